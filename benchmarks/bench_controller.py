@@ -11,7 +11,7 @@ import time
 
 import numpy as np
 
-from ecu.config import load_config
+from hil.config import load_config
 from ecu.control import TorqueController
 from ecu.lti import LinearFilter
 

@@ -10,7 +10,7 @@ import argparse
 import sys
 import warnings
 from collections.abc import Callable, Mapping, Sequence
-from typing import Any, NoReturn
+from typing import Any, NoReturn, TypeVar
 
 from ecu.config import Config, load_config
 from ecu.errors import EcuDobError
@@ -53,9 +53,16 @@ def add_common(p: argparse.ArgumentParser, *, json: bool = True, plot: bool = Tr
         p.add_argument("--plot", metavar="PATH", help="write the figure(s) (PNG)")
 
 
-def config_from(args: argparse.Namespace, preset: Mapping[str, Any] | None = None) -> Config:
-    """Load the configuration named on the command line."""
-    return load_config(args.config, args.overrides, preset=preset)
+C = TypeVar("C", bound=Config)
+
+
+def config_from(
+    args: argparse.Namespace,
+    preset: Mapping[str, Any] | None = None,
+    model: type[C] = Config,  # type: ignore[assignment]
+) -> C:
+    """Load the configuration named on the command line as ``model``."""
+    return load_config(args.config, args.overrides, preset=preset, model=model)
 
 
 def _one_line_warning(

@@ -14,7 +14,7 @@ import tomllib
 import warnings
 from collections.abc import Iterable, Mapping
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, TypeVar
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
@@ -44,25 +44,26 @@ class NominalConfig(DemParameters):
         return DemParameters.model_validate(self.model_dump())
 
 
-class PlantConfig(DemParameters):
-    """The emulated engine.
+class PlantModel(DemParameters):
+    """The engine as the linear analysis sees it (G_act of eq. 8): the DEM parameters of the
+    ``plant`` section, by default the paper's identified engine (X ≈ 0.07, F ≈ 0.7, K ≈ 0.8,
+    §2.3) with an indicated efficiency 12 % below the nominal (η = 0.35, as retarded spark
+    gives).
 
-    ``kind = "dem"``: the DEM parameters below, by default the paper's identified engine
-    (X ≈ 0.07, F ≈ 0.7, K ≈ 0.8, §2.3) with an indicated efficiency 12 % below the nominal
-    (η = 0.35, as retarded spark gives). ``kind = "mvem"``: the nonlinear crank-angle model
-    (``hil/plants/mvem.py``) from the parameter file ``params`` (default the 2AZ-FE class
-    set) with nested ``mvem`` overrides (e.g. ``plant.mvem.sensors.seed = 3``), on a
-    dynamometer at ``rpm``; both are checked when the plant is built, before the run.
+    The section's other keys (``plant.kind``, ``plant.pacing``, ``plant.rpm``, …) configure
+    the emulated world; ``hil``'s commands validate them (:class:`hil.config.PlantConfig`
+    extends this class), ``ecu``'s commands leave them to it.
     """
 
     K: float = Field(0.8, ge=0.0, le=1.0)
     eta: float = Field(0.35, gt=0.0, le=1.0)
-    kind: Literal["dem", "mvem"] = "dem"
-    pacing: Literal["lockstep", "realtime"] = "lockstep"
-    rpm: float = Field(1500.0, gt=0.0, le=8000.0)
-    command_timeout_ms: float = Field(500.0, gt=0.0)
-    params: str | None = None
-    mvem: dict[str, Any] = Field(default_factory=dict)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _leave_world_keys(cls, data: Any) -> Any:
+        if cls is PlantModel and isinstance(data, Mapping):
+            return {k: v for k, v in data.items() if k in DemParameters.model_fields}
+        return data
 
     def dem(self) -> DemParameters:
         """The plant's DEM parameters (without the run settings)."""
@@ -165,60 +166,6 @@ class ActuatorConfig(_Section):
         return self
 
 
-class GearshiftConfig(_Section):
-    """A 1st → 2nd up-shift torque profile after the paper's Fig. 2 (strokes, N·m).
-
-    Hold ``torque`` until the shift starts; torque phase: fall to ``torque·torque_phase_ratio``
-    over ``torque_phase_strokes``; inertia phase: ease to ``torque·inertia_phase_ratio`` and
-    hold it for ``inertia_phase_strokes``; recovery: raised-cosine rise to
-    ``torque·recovery_ratio`` over ``recovery_strokes``.
-    """
-
-    torque_phase_strokes: int = Field(6, ge=1)
-    torque_phase_ratio: float = Field(0.8, gt=0.0, le=2.0)
-    inertia_phase_strokes: int = Field(20, ge=1)
-    inertia_phase_ratio: float = Field(0.6, gt=0.0, le=2.0)
-    recovery_strokes: int = Field(40, ge=1)
-    recovery_ratio: float = Field(0.9, gt=0.0, le=2.0)
-
-
-class ScenarioConfig(_Section):
-    """What the TCU asks for.
-
-    Attributes
-    ----------
-    kind : {"sine", "gearshift", "step", "throttle-step"}
-        Reference profile; ``throttle-step`` is the open-loop experiment of Fig. 9–10.
-    torque : float
-        Base torque, N·m.
-    amplitude : float
-        Sine amplitude (``sine``) or step height (``step``), N·m.
-    omega : float
-        Sine frequency, rad/stroke; default the paper's bandwidth 0.05π.
-    start_stroke : int
-        First stroke of the step or of the first gear shift.
-    period_strokes : int
-        Gear shifts repeat with this period (0: one shift only).
-    settle_strokes : int
-        Strokes excluded from the metrics.
-    throttle_from_deg, throttle_to_deg : float
-        ``throttle-step`` on the nonlinear plant: the throttle angles of Fig. 9 (5° → 7.5°),
-        stepped at ``start_stroke``. On the DEM plant the step is in air instead, from the
-        air of ``torque`` to that of ``torque + amplitude``.
-    """
-
-    kind: Literal["sine", "gearshift", "step", "throttle-step"] = "gearshift"
-    torque: float = Field(100.0, ge=-100.0, le=400.0)
-    amplitude: float = Field(20.0, ge=-300.0, le=300.0)
-    omega: float = Field(0.05 * math.pi, gt=0.0, le=math.pi)
-    start_stroke: int = Field(250, ge=0)
-    period_strokes: int = Field(300, ge=0)
-    settle_strokes: int = Field(200, ge=0)
-    throttle_from_deg: float = Field(5.0, ge=0.0, le=90.0)
-    throttle_to_deg: float = Field(7.5, ge=0.0, le=90.0)
-    gearshift: GearshiftConfig = Field(default_factory=GearshiftConfig)
-
-
 class LadderConfig(_Section):
     """Thresholds of the ladder, strokes.
 
@@ -280,39 +227,6 @@ class EcuConfig(_Section):
     ladder: LadderConfig = Field(default_factory=LadderConfig)
 
 
-class TcuConfig(_Section):
-    """The TCU node.
-
-    Attributes
-    ----------
-    lead_strokes : int
-        The request for stroke j goes out this many strokes before the ECU needs it.
-    """
-
-    lead_strokes: int = Field(4, ge=1, le=64)
-
-
-class FaultConfig(_Section):
-    """Faults the plant injects into its own frames, as ``[first, last)`` stroke ranges.
-
-    Attributes
-    ----------
-    torque_drop, air_drop : list of [int, int]
-        Strokes whose ``EngineTorque`` / ``EngineAir`` frame is not sent.
-    torque_corrupt, air_corrupt : list of [int, int]
-        Strokes whose frame is sent with a flipped payload bit (the CRC no longer matches).
-    """
-
-    torque_drop: list[tuple[int, int]] = Field(default_factory=list)
-    air_drop: list[tuple[int, int]] = Field(default_factory=list)
-    torque_corrupt: list[tuple[int, int]] = Field(default_factory=list)
-    air_corrupt: list[tuple[int, int]] = Field(default_factory=list)
-
-    def hits(self, ranges: list[tuple[int, int]], k: int) -> bool:
-        """Stroke ``k`` lies in one of ``ranges``."""
-        return any(a <= k < b for a, b in ranges)
-
-
 class BusConfig(_Section):
     """python-can bus, passed to ``can.Bus(**...)``."""
 
@@ -357,20 +271,34 @@ class AnalysisConfig(_Section):
         return v
 
 
+WORLD_SECTIONS: tuple[str, ...] = ("scenario", "tcu", "faults", "mapping")
+"""Sections of a shared configuration file that configure the emulated world (``hil``):
+an ``ecu`` command accepts them in a file and leaves them to their owner."""
+
+
 class Config(_Section):
-    """The whole configuration."""
+    """What the ECU needs: the nominal model, observer, feed-forward, actuator, the node's
+    supervision and ladder, the bus, and the analysis (with the plant model it compares
+    against). :class:`hil.config.HilConfig` extends it with the world's sections; every
+    dotted key is the same either way."""
 
     nominal: NominalConfig = Field(default_factory=NominalConfig)
-    plant: PlantConfig = Field(default_factory=PlantConfig)
+    plant: PlantModel = Field(default_factory=PlantModel)
     observer: ObserverConfig = Field(default_factory=ObserverConfig)
     feedforward: FeedforwardConfig = Field(default_factory=FeedforwardConfig)
     actuator: ActuatorConfig = Field(default_factory=ActuatorConfig)
-    scenario: ScenarioConfig = Field(default_factory=ScenarioConfig)
     bus: BusConfig = Field(default_factory=BusConfig)
     ecu: EcuConfig = Field(default_factory=EcuConfig)
-    tcu: TcuConfig = Field(default_factory=TcuConfig)
-    faults: FaultConfig = Field(default_factory=FaultConfig)
     analysis: AnalysisConfig = Field(default_factory=AnalysisConfig)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _leave_world_sections(cls, data: Any) -> Any:
+        if isinstance(data, Mapping):
+            return {
+                k: v for k, v in data.items() if k in cls.model_fields or k not in WORLD_SECTIONS
+            }
+        return data
 
     @property
     def preview_horizon(self) -> int:
@@ -380,16 +308,9 @@ class Config(_Section):
             return 0
         return self.nominal.d + self.observer.transport_delay
 
-    @model_validator(mode="after")
-    def _same_delay(self) -> Config:
-        if self.nominal.d != self.plant.d and self.plant.kind == "dem":
-            # Allowed (a delay mismatch is a model error the observer must cope with),
-            # but the analysis of eq. 8 assumes equal delays; say so once.
-            warnings.warn(
-                f"plant.d = {self.plant.d} differs from nominal.d = {self.nominal.d}",
-                stacklevel=2,
-            )
-        return self
+    def ecu_only(self) -> Config:
+        """The ECU's own sections (for a node process that is given only what it owns)."""
+        return Config.model_validate(self.model_dump(include=set(Config.model_fields)))
 
 
 # -- loading --------------------------------------------------------------------------
@@ -454,10 +375,13 @@ def _format_error(exc: ValidationError) -> str:
     return f"invalid configuration: {where}{msg}{shown}{more}"
 
 
-def build_config(tree: Mapping[str, Any]) -> Config:
-    """Validate a configuration tree; raise ConfigError naming the key."""
+C = TypeVar("C", bound=Config)
+
+
+def build_config(tree: Mapping[str, Any], model: type[C] = Config) -> C:  # type: ignore[assignment]
+    """Validate a configuration tree as ``model``; raise ConfigError naming the key."""
     try:
-        return Config.model_validate(tree)
+        return model.model_validate(tree)
     except ValidationError as exc:
         raise ConfigError(_format_error(exc)) from None
 
@@ -467,7 +391,8 @@ def load_config(
     overrides: Iterable[str] = (),
     *,
     preset: Mapping[str, Any] | None = None,
-) -> Config:
+    model: type[C] = Config,  # type: ignore[assignment]
+) -> C:
     """Load and validate a configuration.
 
     Parameters
@@ -478,6 +403,9 @@ def load_config(
         ``dotted.key=value`` items, applied in order.
     preset : mapping, optional
         A command's defaults, applied below the file.
+    model : type
+        The configuration class: :class:`Config` (the ECU's) or one that extends it
+        (:class:`hil.config.HilConfig`).
 
     Raises
     ------
@@ -500,7 +428,7 @@ def load_config(
     for item in overrides:
         parts, value = parse_override(item)
         _set_dotted(tree, parts, value)
-    return build_config(tree)
+    return build_config(tree, model)
 
 
 def _toml_value(v: Any) -> str:
@@ -515,7 +443,7 @@ def _toml_value(v: Any) -> str:
     raise ConfigError(f"cannot write {type(v).__name__} to TOML")
 
 
-def dump_toml(cfg: Config) -> str:
+def dump_toml(cfg: BaseModel) -> str:
     """The configuration as TOML that :func:`load_config` reads back to an equal Config."""
     lines: list[str] = []
 

@@ -24,8 +24,9 @@ import can
 import numpy as np
 
 from ecu.bus.codec import FrameCodec
-from ecu.config import Config, dump_toml
+from ecu.config import dump_toml
 from ecu.errors import ConfigError, EcuDobError
+from hil.config import HilConfig
 from ecu.model import stroke_period_s
 from ecu.node import EcuApplication, NodeStats
 from ecu.node.bus import open_node_bus as open_bus
@@ -53,7 +54,7 @@ class BenchError(EcuDobError):
     """The bench could not run (a node failed to start or to report)."""
 
 
-def check_bench_config(cfg: Config) -> None:
+def check_bench_config(cfg: HilConfig) -> None:
     """Refuse what a bus cannot do."""
     if cfg.observer.transport_delay != 1:
         raise ConfigError(
@@ -70,7 +71,7 @@ def _drain(bus: can.BusABC, handle: Callable[[can.Message], object]) -> int:
     return n
 
 
-def run_in_process(cfg: Config, strokes: int, log: str | Path | None = None) -> BenchRun:
+def run_in_process(cfg: HilConfig, strokes: int, log: str | Path | None = None) -> BenchRun:
     """The three nodes on a python-can ``virtual`` bus, in this process."""
     check_bench_config(cfg)
     reference = reference_profile(cfg.scenario, strokes)
@@ -158,7 +159,7 @@ def run_in_process(cfg: Config, strokes: int, log: str | Path | None = None) -> 
 
 
 def _report(
-    cfg: Config,
+    cfg: HilConfig,
     reference: np.ndarray,
     torque: list[float],
     ecu: EcuApplication | dict[str, Any],
@@ -279,7 +280,7 @@ def _wait_ready(proc: subprocess.Popen[str], name: str, timeout_s: float, stderr
 
 
 def run_processes(
-    cfg: Config, strokes: int, log: str | Path | None = None, *, start_timeout_s: float = 60.0
+    cfg: HilConfig, strokes: int, log: str | Path | None = None, *, start_timeout_s: float = 60.0
 ) -> BenchRun:
     """ECU, TCU and plant as three processes on ``cfg.bus``; this process records the log."""
     check_bench_config(cfg)
@@ -376,7 +377,7 @@ def run_processes(
     )
 
 
-def run_bench(cfg: Config, strokes: int, log: str | Path | None = None) -> BenchRun:
+def run_bench(cfg: HilConfig, strokes: int, log: str | Path | None = None) -> BenchRun:
     """``hil bench``: in this process on ``virtual``, else as three processes."""
     if cfg.bus.interface == "virtual":
         return run_in_process(cfg, strokes, log)

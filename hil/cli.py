@@ -9,10 +9,16 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from ecu.commandline import OneLineParser, add_common, config_from, positive_int, run
-from ecu.config import Config
+from ecu.commandline import OneLineParser, add_common, positive_int, run
+from ecu.commandline import config_from as _config_from
 from ecu.errors import ConfigError
 from ecu.io import Outputs, write_json
+from hil.config import HilConfig
+
+
+def config_from(args: argparse.Namespace) -> HilConfig:
+    """The whole configuration (the ECU's and the world's sections) of the command line."""
+    return _config_from(args, model=HilConfig)
 
 
 def _outputs(args: argparse.Namespace, *more: str | None) -> Outputs:
@@ -42,7 +48,7 @@ def _commit(
     outputs.commit()
 
 
-def _throttle_step(args: argparse.Namespace, cfg: Config) -> int:
+def _throttle_step(args: argparse.Namespace, cfg: HilConfig) -> int:
     from hil.experiments import throttle_step
 
     if not 0 < cfg.scenario.start_stroke < args.strokes - 100:

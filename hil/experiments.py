@@ -9,7 +9,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from ecu.config import Config
+from hil.config import HilConfig
 from hil.plants import DemPlant, MvemPlant
 from hil.plants.mvem import throttle_step_experiment
 from hil.simulate import make_plant
@@ -40,7 +40,7 @@ def _rise(y: Array, k0: int, frac: float) -> int | None:
     return None
 
 
-def throttle_step(cfg: Config, strokes: int) -> ThrottleStep:
+def throttle_step(cfg: HilConfig, strokes: int) -> ThrottleStep:
     """Run the experiment on ``plant.kind``; the nominal model sees the measured air."""
     s = cfg.scenario
     k0 = s.start_stroke

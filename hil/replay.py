@@ -20,7 +20,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ecu.bus.codec import FrameCodec
-from ecu.config import Config
+from hil.config import HilConfig
 from ecu.control import DisturbanceObserver
 from ecu.errors import ConfigError, EcuDobError
 from ecu.lti import LinearFilter
@@ -77,7 +77,7 @@ class StrokeSeries:
     assembly: dict[str, int]
 
 
-def strokes_from_log(msgs: Iterable[can.Message], cfg: Config) -> StrokeSeries:
+def strokes_from_log(msgs: Iterable[can.Message], cfg: HilConfig) -> StrokeSeries:
     """Decode, supervise and pair the plant's frames of a log, one record per stroke."""
     codec = FrameCodec()
     e = cfg.ecu
@@ -138,7 +138,7 @@ class ObserverReplay:
     _q_applied: Array = field(default_factory=lambda: np.zeros(0))
 
 
-def observe_log(cfg: Config, series: StrokeSeries) -> ObserverReplay:
+def observe_log(cfg: HilConfig, series: StrokeSeries) -> ObserverReplay:
     """Run the log open loop through the observer: G̃_nom⁻¹·T against the throttle air.
 
     The observer starts in steady state at the first stroke with both values. A missing
@@ -199,7 +199,7 @@ def observe_log(cfg: Config, series: StrokeSeries) -> ObserverReplay:
 # -- the ECU on a log: regression against goldens ---------------------------------------------
 
 
-def ecu_on_log(cfg: Config, msgs: Sequence[can.Message]) -> dict[str, list[float]]:
+def ecu_on_log(cfg: HilConfig, msgs: Sequence[can.Message]) -> dict[str, list[float]]:
     """The ECU's outputs for the input frames of a log, in log order (openpilot's
     process replay): per command, its target stroke, air, mode, and the estimate."""
     app = EcuApplication(cfg, FrameCodec())
@@ -309,7 +309,7 @@ def replay_to_bus(
 # -- closed loop with plant takeover ----------------------------------------------------------
 
 
-def takeover(cfg: Config, msgs: Sequence[can.Message], at: int, strokes: int) -> dict[str, Any]:
+def takeover(cfg: HilConfig, msgs: Sequence[can.Message], at: int, strokes: int) -> dict[str, Any]:
     """Replay the log into the ECU up to stroke ``at``, then let the plant model run on.
 
     The plant's state at ``at`` is estimated by driving the model from a steady start with

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from ecu.config import GearshiftConfig, ScenarioConfig
+from hil.config import GearshiftConfig, ScenarioConfig
 
 
 def _ease(n: int) -> NDArray[np.float64]:

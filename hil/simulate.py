@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from ecu.config import Config
+from hil.config import HilConfig
 from ecu.control import Mode, TorqueController
 from ecu.errors import ConfigError
 from hil.plants import DemPlant, MvemPlant, Plant
@@ -21,7 +21,7 @@ from hil.scenarios import reference_profile
 Array = NDArray[np.float64]
 
 
-def make_plant(cfg: Config) -> Plant:
+def make_plant(cfg: HilConfig) -> Plant:
     """The plant that ``plant.kind`` names; a bad MVEM parameter set is a ConfigError."""
     if cfg.plant.kind == "dem":
         return DemPlant(cfg.plant.dem(), rpm=cfg.plant.rpm)
@@ -51,7 +51,7 @@ class LoopTrace:
 
 
 def run_loop(
-    cfg: Config,
+    cfg: HilConfig,
     reference: Array,
     *,
     observer_enabled: bool | None = None,
@@ -131,13 +131,13 @@ def tracking_metrics(reference: Array, torque: Array, settle: int) -> dict[str, 
 class SimulationResult:
     """A run with the observer and the same run with feed-forward only."""
 
-    cfg: Config
+    cfg: HilConfig
     with_observer: LoopTrace
     feedforward_only: LoopTrace
     metrics: dict[str, Any] = field(default_factory=dict)
 
 
-def simulate(cfg: Config, strokes: int) -> SimulationResult:
+def simulate(cfg: HilConfig, strokes: int) -> SimulationResult:
     """``hil simulate``: the scenario in closed loop, with and without the observer."""
     if strokes <= cfg.scenario.settle_strokes:
         raise ConfigError(
@@ -176,7 +176,7 @@ def simulate(cfg: Config, strokes: int) -> SimulationResult:
 
 
 def quantization_bound(
-    cfg: Config,
+    cfg: HilConfig,
     reference: Array,
     resolution: dict[str, float],
     *,

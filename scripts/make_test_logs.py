@@ -14,7 +14,7 @@ from pathlib import Path
 import can
 
 from ecu.bus.codec import FrameCodec
-from ecu.config import load_config
+from hil.config import load_config
 from ecu.io import write_with
 from hil.bench import run_bench
 from hil.plants.mvem import MvemPlant, load_parameters, throttle_step_experiment

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from ecu.config import Config, load_config
+from hil.config import HilConfig as Config
+from hil.config import load_config
 
 WIDE_LIMITS = [
     "actuator.air_min_mg=0",

@@ -17,7 +17,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from ecu.bus.codec import DEFAULT_DBC_PATH, FrameCodec
-from ecu.config import load_config
+from hil.config import load_config
 from ecu.node import EcuApplication
 from hil.bench import run_bench
 from hil.cli import main as hil_main

@@ -163,7 +163,8 @@ def test_bad_bus_is_one_line(capfd):
 def test_dump_toml_round_trips_every_setting():
     import tomllib
 
-    from ecu.config import build_config, dump_toml, load_config
+    from ecu.config import build_config, dump_toml
+    from hil.config import HilConfig, load_config
 
     cfg = load_config(
         overrides=[
@@ -173,7 +174,7 @@ def test_dump_toml_round_trips_every_setting():
             "bus.options={fd=false}",
         ]
     )
-    assert build_config(tomllib.loads(dump_toml(cfg))) == cfg
+    assert build_config(tomllib.loads(dump_toml(cfg)), HilConfig) == cfg
 
 
 def test_outputs_are_all_or_none(tmp_path: Path):

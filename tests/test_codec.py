@@ -462,14 +462,32 @@ def _variant(tmp_path: Path, old: str, new: str) -> Path:
          ' SG_ Counter : 48|4@1+ (1,0) [0|14] "" ECU\n SG_ Cylinder', "counter"),
         (' SG_ Crc : 0|8@1+ (1,0) [0|255] "" ECU\n SG_ Counter : 8|4@1+ (1,0) [0|14] "" ECU\n'
          ' SG_ Cylinder', ' SG_ Counter : 8|4@1+ (1,0) [0|14] "" ECU\n SG_ Cylinder', "Crc"),
-        (' SG_ StrokeIndex : 16|16@1+ (1,0) [0|65535] "" ECU\n SG_ IndicatedTorque',
-         ' SG_ StrokeIndex : 23|16@0+ (1,0) [0|65535] "" ECU\n SG_ IndicatedTorque',
-         "little-endian"),
     ],
 )  # fmt: skip
 def test_dbc_layout_rules(tmp_path: Path, old: str, new: str, match: str) -> None:
     with pytest.raises(DbcLayoutError, match=match):
         FrameCodec(_variant(tmp_path, old, new))
+
+
+def test_big_endian_signal_packs_and_unpacks_as_cantools(tmp_path: Path) -> None:
+    # Motorola signals (production ECUs, combustion analysers) work on both sides now:
+    # cantools packs and unpacks them, the codec adds E2E and the typed value.
+    path = _variant(
+        tmp_path,
+        ' SG_ StrokeIndex : 16|16@1+ (1,0) [0|65535] "" ECU\n SG_ IndicatedTorque',
+        ' SG_ StrokeIndex : 23|16@0+ (1,0) [0|65535] "" ECU\n SG_ IndicatedTorque',
+    )
+    codec = FrameCodec(path)
+    values = {"StrokeIndex": 0x1234, "IndicatedTorque": 57.25, "Cylinder": 3}
+    msg = codec.encode("EngineTorque", values, counter=5)
+    m = codec.database.get_message_by_name("EngineTorque")
+    theirs = m.encode({**values, "Crc": 0, "Counter": 5}, strict=False)
+    assert bytes(msg.data)[1:] == theirs[1:]
+    assert msg.data[2:4] == bytes([0x12, 0x34])  # most significant byte first
+    dec = codec.decode(msg)
+    assert dec.status is DecodeStatus.OK and dec.counter == 5
+    assert dec.signals["StrokeIndex"] == 0x1234
+    assert dec.value is not None and dec.value.stroke == 0x1234
 
 
 def test_layout_read_from_dbc(tmp_path: Path) -> None:

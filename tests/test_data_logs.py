@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ecu.config import load_config
+from hil.config import load_config
 from hil import replay as rp
 from hil.cli import main as hil_main
 

@@ -11,7 +11,7 @@ import can
 import numpy as np
 import pytest
 
-from ecu.config import load_config
+from hil.config import load_config
 from ecu.node import EcuApplication
 from hil import replay as rp
 from hil.bench import run_bench

@@ -16,11 +16,13 @@ in mode ``E2E_P01_DATAID_BOTH`` (low byte, then high byte; E2E variant 1A). As i
 profile 1 specification (and the package), the alive counter runs 0..14 and wraps to 0; the
 value 15 is invalid and the package's check rejects it.
 
-The hot path does not go through cantools: for each message, ``__init__`` compiles the DBC
-signal definitions into shift/mask/scale tuples, and a frame is packed or unpacked as one
-little-endian integer (``int.from_bytes``/``int.to_bytes``). cantools is used to parse the DBC
-and is cross-checked against this packing in the tests; ``benchmarks/bench_codec.py`` measures
-the difference.
+cantools unpacks every received frame (any byte order, multiplexing, float signals: the frames
+of a combustion analyser or a production ECU use them); the codec adds the E2E check, the
+range check and the typed value of :mod:`ecu.bus.frames`. On the sending side a compiled
+packer (the DBC's signals as shift/mask/scale tuples, one little-endian integer per frame) is
+about twice as fast as cantools' ``encode`` and covers every Intel integer signal; cantools
+packs the rest. The tests cross-check both against cantools; ``benchmarks/bench_codec.py``
+measures them.
 
 Receiving never raises: :meth:`FrameCodec.decode` turns every defect into a
 :class:`DecodeStatus`. Sending may raise :class:`EncodeError`: a bad value on the sending side
@@ -29,17 +31,19 @@ of a node is a programming error.
 
 from __future__ import annotations
 
+import dataclasses
 import enum
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Final
+from typing import Any, Final, Literal
 
 import can
 import cantools
 import e2e
 
+from ecu.bus.frames import FRAME_TYPES, LAYOUTS, Frame, FrameLayout, layout
 from ecu.errors import EcuDobError
 
 __all__ = [
@@ -140,6 +144,9 @@ class DecodedFrame:
         ``msg.timestamp`` [s].
     out_of_range : tuple of str
         Names of the signals outside their DBC min/max.
+    value : Frame or None
+        The typed frame (:mod:`ecu.bus.frames`) when the message is bound to a frame type
+        and ``status`` is ``OK`` or ``OUT_OF_RANGE``.
     """
 
     name: str
@@ -149,6 +156,7 @@ class DecodedFrame:
     counter: int | None
     timestamp: float
     out_of_range: tuple[str, ...] = ()
+    value: Frame | None = None
 
     @property
     def ok(self) -> bool:
@@ -156,10 +164,11 @@ class DecodedFrame:
         return self.status is DecodeStatus.OK
 
 
-# A payload signal compiled for the hot path:
-# (name, shift [bit], mask, sign bit (0 if unsigned), scale, offset, minimum, maximum,
-#  integer-valued, raw_lo, raw_hi)
-_Field = tuple[str, int, int, int, float, float, float, float, bool, int, int]
+# A payload signal of the compiled encoder:
+# (name, shift [bit], mask, scale, offset, minimum, maximum, raw_lo, raw_hi)
+_Field = tuple[str, int, int, float, float, float, float, int, int]
+# A payload signal's range check on receipt: (name, minimum, maximum, integer-valued)
+_Check = tuple[str, float, float, bool]
 
 _EMPTY: Final[Mapping[str, float]] = {}
 
@@ -172,39 +181,58 @@ class _MessageSpec:
     frame_id: int
     is_extended: bool
     length: int
+    message: Any  # the cantools Message: it unpacks every frame (any byte order, mux, float)
+    e2e: bool
     data_id: int
     e2e_offset: int
     counter_byte: int
-    fields: tuple[_Field, ...]
+    e2e_names: frozenset[str]
+    checks: tuple[_Check, ...]
+    fields: tuple[_Field, ...] | None  # None: cantools packs (big-endian, float, multiplexed)
     field_names: frozenset[str]
+    resolution: Mapping[str, float]
+    ranges: Mapping[str, tuple[float, float]]
     cycle_time_ms: int | None
     choices: Mapping[str, dict[int, str]]
+    layout: FrameLayout | None
 
 
 def _is_integral(x: float) -> bool:
     return float(x).is_integer()
 
 
-def _compile_signal(msg_name: str, sig: Any, length_bytes: int) -> _Field:
-    """Compile one cantools signal into a hot-path field tuple."""
-    where = f"{msg_name}.{sig.name}"
-    if sig.byte_order != "little_endian":
-        raise DbcLayoutError(f"{where}: only little-endian (Intel) signals are supported")
+def _signal_range(sig: Any) -> tuple[float, float, int, int]:
+    """(minimum, maximum) physical and the raw representation limits of a signal."""
+    n = int(sig.length)
     if sig.is_float:
-        raise DbcLayoutError(f"{where}: float signals are not supported")
+        big = float("inf")
+        return (
+            float(sig.minimum) if sig.minimum is not None else -big,
+            float(sig.maximum) if sig.maximum is not None else big,
+            0,
+            0,
+        )
+    if sig.is_signed:
+        rep_lo, rep_hi = -(1 << (n - 1)), (1 << (n - 1)) - 1
+    else:
+        rep_lo, rep_hi = 0, (1 << n) - 1
+    scale, offset = float(sig.scale), float(sig.offset)
+    ends = sorted((rep_lo * scale + offset, rep_hi * scale + offset))
+    minimum = float(sig.minimum) if sig.minimum is not None else ends[0]
+    maximum = float(sig.maximum) if sig.maximum is not None else ends[1]
+    return minimum, maximum, rep_lo, rep_hi
+
+
+def _compile_signal(msg_name: str, sig: Any, length_bytes: int) -> _Field | None:
+    """Compile one cantools signal for the fast encoder; ``None`` where cantools must pack
+    it (big-endian, float or non-positive scale)."""
+    where = f"{msg_name}.{sig.name}"
+    if sig.byte_order != "little_endian" or sig.is_float or not float(sig.scale) > 0.0:
+        return None
     if sig.start < 0 or sig.start + sig.length > 8 * length_bytes:
         raise DbcLayoutError(f"{where}: does not fit into {length_bytes} bytes")
-    scale = float(sig.scale)
-    offset = float(sig.offset)
-    if not scale > 0.0:
-        raise DbcLayoutError(f"{where}: scale must be positive, got {scale}")
-    n = int(sig.length)
-    if sig.is_signed:
-        rep_lo, rep_hi, sign_bit = -(1 << (n - 1)), (1 << (n - 1)) - 1, 1 << (n - 1)
-    else:
-        rep_lo, rep_hi, sign_bit = 0, (1 << n) - 1, 0
-    minimum = float(sig.minimum) if sig.minimum is not None else rep_lo * scale + offset
-    maximum = float(sig.maximum) if sig.maximum is not None else rep_hi * scale + offset
+    scale, offset = float(sig.scale), float(sig.offset)
+    minimum, maximum, rep_lo, rep_hi = _signal_range(sig)
     if minimum > maximum:
         raise DbcLayoutError(f"{where}: minimum {minimum} > maximum {maximum}")
     # Raw limits whose physical values lie inside [minimum, maximum] (a tolerance of 1e-9 raw
@@ -213,48 +241,79 @@ def _compile_signal(msg_name: str, sig: Any, length_bytes: int) -> _Field:
     raw_hi = min(rep_hi, math.floor((maximum - offset) / scale + 1e-9))
     if raw_lo > raw_hi:
         raise DbcLayoutError(f"{where}: no raw value lies inside [{minimum}, {maximum}]")
-    integral = _is_integral(scale) and _is_integral(offset)
-    return (
-        sig.name, int(sig.start), (1 << n) - 1, sign_bit, scale, offset,
-        minimum, maximum, integral, raw_lo, raw_hi,
-    )  # fmt: skip
+    n = int(sig.length)
+    return (sig.name, int(sig.start), (1 << n) - 1, scale, offset, minimum, maximum, raw_lo, raw_hi)
 
 
-def _compile_message(msg: Any) -> _MessageSpec:
-    """Compile one cantools message; raise :class:`DbcLayoutError` if it breaks the rules."""
+def _e2e_layout(msg: Any, *, required: bool) -> tuple[Any, Any, int] | None:
+    """The CRC signal, counter signal and data id of a message, or ``None`` without E2E.
+
+    ``required``: every message must be protected (the project's own DBC). Otherwise a
+    message is protected when it has all three parts and unprotected when it has none.
+    """
     name: str = msg.name
-    if msg.is_container or msg.is_multiplexed():
-        raise DbcLayoutError(f"{name}: container and multiplexed messages are not supported")
-    length = int(msg.length)
     crc_sigs = [s for s in msg.signals if s.name.endswith(CRC_SIGNAL_SUFFIX)]
     ctr_sigs = [s for s in msg.signals if s.name.endswith(COUNTER_SIGNAL_SUFFIX)]
+    attrs = msg.dbc.attributes if msg.dbc is not None else {}
+    has_id = DATA_ID_ATTRIBUTE in attrs
+    if not required and not (len(crc_sigs) == 1 and len(ctr_sigs) == 1 and has_id):
+        return None
     if len(crc_sigs) != 1 or len(ctr_sigs) != 1:
         raise DbcLayoutError(
             f"{name}: needs exactly one signal named *{CRC_SIGNAL_SUFFIX} and one named "
             f"*{COUNTER_SIGNAL_SUFFIX}, found {len(crc_sigs)} and {len(ctr_sigs)}"
         )
-    crc, ctr = crc_sigs[0], ctr_sigs[0]
-    # autosar-e2e P01: CRC byte at byte `offset`, counter = low nibble of byte `offset + 1`.
-    if crc.byte_order != "little_endian" or crc.length != 8 or crc.start % 8 != 0:
-        raise DbcLayoutError(f"{name}.{crc.name}: the E2E CRC must be one whole byte")
-    e2e_offset = crc.start // 8
-    if (
-        ctr.byte_order != "little_endian"
-        or ctr.length != 4
-        or ctr.start != 8 * (e2e_offset + 1)
-        or e2e_offset + 2 > length
-    ):
-        raise DbcLayoutError(
-            f"{name}.{ctr.name}: the E2E counter must be the low nibble of the byte after the CRC"
-        )
-    attrs = msg.dbc.attributes if msg.dbc is not None else {}
-    if DATA_ID_ATTRIBUTE not in attrs:
+    if not has_id:
         raise DbcLayoutError(f"{name}: message attribute {DATA_ID_ATTRIBUTE} is not set")
     data_id = int(attrs[DATA_ID_ATTRIBUTE].value)
     if not 0 <= data_id <= 0xFFFF:
         raise DbcLayoutError(f"{name}: {DATA_ID_ATTRIBUTE} {data_id} is not a 16-bit value")
-    payload = [s for s in msg.signals if s is not crc and s is not ctr]
-    fields = tuple(_compile_signal(name, s, length) for s in payload)
+    return crc_sigs[0], ctr_sigs[0], data_id
+
+
+def _compile_message(msg: Any, *, e2e_required: bool) -> _MessageSpec:
+    """Compile one cantools message; raise :class:`DbcLayoutError` if it breaks the rules."""
+    name: str = msg.name
+    if msg.is_container:
+        raise DbcLayoutError(f"{name}: container messages are not supported")
+    length = int(msg.length)
+    e2e_parts = _e2e_layout(msg, required=e2e_required)
+    e2e_offset = counter_byte = data_id = 0
+    e2e_names: frozenset[str] = frozenset()
+    if e2e_parts is not None:
+        crc, ctr, data_id = e2e_parts
+        # autosar-e2e P01: CRC byte at byte `offset`, counter = low nibble of byte `offset + 1`.
+        if crc.byte_order != "little_endian" or crc.length != 8 or crc.start % 8 != 0:
+            raise DbcLayoutError(f"{name}.{crc.name}: the E2E CRC must be one whole byte")
+        e2e_offset = crc.start // 8
+        if (
+            ctr.byte_order != "little_endian"
+            or ctr.length != 4
+            or ctr.start != 8 * (e2e_offset + 1)
+            or e2e_offset + 2 > length
+        ):
+            raise DbcLayoutError(
+                f"{name}.{ctr.name}: the E2E counter must be the low nibble of the byte after "
+                "the CRC"
+            )
+        counter_byte = e2e_offset + 1
+        e2e_names = frozenset((crc.name, ctr.name))
+    payload = [s for s in msg.signals if s.name not in e2e_names]
+    compiled = [_compile_signal(name, s, length) for s in payload]
+    fields = (
+        None
+        if msg.is_multiplexed() or any(f is None for f in compiled)
+        else tuple(f for f in compiled if f is not None)
+    )
+    checks: list[_Check] = []
+    ranges: dict[str, tuple[float, float]] = {}
+    for s in payload:
+        lo, hi, _, _ = _signal_range(s)
+        if lo > hi:
+            raise DbcLayoutError(f"{name}.{s.name}: minimum {lo} > maximum {hi}")
+        integral = not s.is_float and _is_integral(s.scale) and _is_integral(s.offset)
+        checks.append((s.name, lo, hi, integral))
+        ranges[s.name] = (lo, hi)
     choices = {s.name: {int(k): str(v) for k, v in s.choices.items()} for s in payload if s.choices}
     cycle = msg.cycle_time
     return _MessageSpec(
@@ -262,13 +321,20 @@ def _compile_message(msg: Any) -> _MessageSpec:
         frame_id=int(msg.frame_id),
         is_extended=bool(msg.is_extended_frame),
         length=length,
+        message=msg,
+        e2e=e2e_parts is not None,
         data_id=data_id,
         e2e_offset=e2e_offset,
-        counter_byte=e2e_offset + 1,
+        counter_byte=counter_byte,
+        e2e_names=e2e_names,
+        checks=tuple(checks),
         fields=fields,
-        field_names=frozenset(f[0] for f in fields),
+        field_names=frozenset(s.name for s in payload),
+        resolution={s.name: float(s.scale) for s in payload},
+        ranges=ranges,
         cycle_time_ms=int(cycle) if cycle is not None else None,
         choices=choices,
+        layout=None,
     )
 
 
@@ -283,35 +349,70 @@ class FrameCodec:
         Encoding policy for values outside the DBC min/max of their signal: ``False`` clamps
         them to the nearest value inside [min, max] (and inside the raw range of the signal);
         ``True`` raises :class:`EncodeError`. Decoding is the same in both modes.
+    e2e : {"required", "auto"}
+        ``required`` (the project's DBC): every message must carry E2E profile 1.
+        ``auto`` (someone else's CAN matrix): a message with a ``*Crc`` and a ``*Counter``
+        signal and the ``E2EDataId`` attribute is protected, any other message is not.
+    frames : tuple of frame types
+        The typed vocabulary (:mod:`ecu.bus.frames`) bound to the DBC: a message of one of
+        these names must have exactly the type's payload signals.
 
     Raises
     ------
     DbcLayoutError
-        If a message lacks the E2E data id attribute, a CRC or counter signal, has them where
-        ``e2e.p01`` does not expect them, or uses a signal encoding the codec does not compile
-        (big-endian, float, multiplexed).
+        A DBC that cantools cannot read, a message whose E2E parts are missing or where
+        ``e2e.p01`` does not expect them, or a frame type whose signals the DBC lacks.
 
     Notes
     -----
-    The codec keeps one rolling alive counter per message name for :meth:`encode`; it is not
-    thread-safe. :meth:`decode` is stateless: sequence checks belong to the receiver.
+    cantools unpacks every received frame, whatever its byte order, multiplexing or signal
+    type; the codec adds the E2E check, the range check and the typed value. Sending uses a
+    compiled packer (one little-endian integer per frame) for the messages it covers and
+    cantools for the rest (big-endian, float, multiplexed); ``benchmarks/bench_codec.py``
+    measures both. The codec keeps one rolling alive counter per message for
+    :meth:`encode`; it is not thread-safe. :meth:`decode` is stateless: sequence checks
+    belong to the receiver.
     """
 
-    def __init__(self, dbc_path: str | Path | None = None, *, strict: bool = False) -> None:
+    def __init__(
+        self,
+        dbc_path: str | Path | None = None,
+        *,
+        strict: bool = False,
+        e2e: Literal["required", "auto"] = "required",
+        frames: tuple[type[Frame], ...] = FRAME_TYPES,
+    ) -> None:
         path = Path(dbc_path) if dbc_path is not None else DEFAULT_DBC_PATH
         self._path = path
         self._strict = strict
-        db = cantools.database.load_file(str(path), database_format="dbc")
+        try:
+            db = cantools.database.load_file(str(path), database_format="dbc")
+        except OSError as exc:
+            raise DbcLayoutError(f"cannot read DBC {str(path)!r}: {exc.strerror}") from None
+        except Exception as exc:  # cantools raises many kinds on a malformed file
+            first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+            raise DbcLayoutError(f"DBC {str(path)!r} does not parse: {first}") from None
         if not isinstance(db, cantools.database.can.Database):
             raise DbcLayoutError(f"{path}: not a CAN database")
         self._db = db
-        specs = [_compile_message(m) for m in db.messages]
+        specs = [_compile_message(m, e2e_required=e2e == "required") for m in db.messages]
         self._by_name: dict[str, _MessageSpec] = {s.name: s for s in specs}
+        for cls in frames:
+            spec = self._by_name.get(cls.NAME)
+            if spec is None:
+                continue
+            lay = LAYOUTS.get(cls.NAME) or layout(cls)
+            if lay.signals != spec.field_names:
+                raise DbcLayoutError(
+                    f"{cls.NAME}: the DBC's payload signals {sorted(spec.field_names)} are not "
+                    f"those of the frame type ({sorted(lay.signals)})"
+                )
+            self._by_name[cls.NAME] = dataclasses.replace(spec, layout=lay)
         self._by_id: dict[int, _MessageSpec] = {}
-        for s in specs:
+        for s in self._by_name.values():
             key = s.frame_id | (0x8000_0000 if s.is_extended else 0)
             self._by_id[key] = s
-        ids = [s.data_id for s in specs]
+        ids = [s.data_id for s in self._by_name.values() if s.e2e]
         if len(set(ids)) != len(ids):
             raise DbcLayoutError(f"{path}: E2E data ids are not distinct: {sorted(ids)}")
         self._next_counter: dict[str, int] = dict.fromkeys(self._by_name, 0)
@@ -329,7 +430,7 @@ class FrameCodec:
 
     @property
     def database(self) -> cantools.database.can.Database:
-        """The underlying ``cantools.database.can.Database`` (not used on the hot path)."""
+        """The underlying ``cantools.database.can.Database``."""
         return self._db
 
     def _spec(self, name: str) -> _MessageSpec:
@@ -342,13 +443,17 @@ class FrameCodec:
         """Names of all messages in the DBC, in DBC order."""
         return tuple(self._by_name)
 
-    def frame_id(self, name: str) -> int:
-        """CAN arbitration id of message ``name``."""
-        return self._spec(name).frame_id
+    def frame_id(self, name: str | type[Frame]) -> int:
+        """CAN arbitration id of a message (by name or frame type)."""
+        return self._spec(name if isinstance(name, str) else name.NAME).frame_id
 
     def data_id(self, name: str) -> int:
         """16-bit E2E profile 1 data id of message ``name`` (DBC attribute ``E2EDataId``)."""
         return self._spec(name).data_id
+
+    def protected(self, name: str) -> bool:
+        """Whether message ``name`` carries E2E profile 1 (CRC and alive counter)."""
+        return self._spec(name).e2e
 
     def cycle_time_ms(self, name: str) -> int | None:
         """``GenMsgCycleTime`` of message ``name`` [ms], ``None`` if not set."""
@@ -356,21 +461,21 @@ class FrameCodec:
 
     def signal_names(self, name: str) -> tuple[str, ...]:
         """Payload signal names of message ``name`` (CRC and counter excluded)."""
-        return tuple(f[0] for f in self._spec(name).fields)
+        return tuple(c[0] for c in self._spec(name).checks)
 
     def signal_range(self, name: str, signal: str) -> tuple[float, float]:
         """DBC (minimum, maximum) of a payload signal, in its physical unit."""
-        for f in self._spec(name).fields:
-            if f[0] == signal:
-                return f[6], f[7]
-        raise UnknownNameError(f"message {name!r} has no payload signal {signal!r}")
+        try:
+            return self._spec(name).ranges[signal]
+        except KeyError:
+            raise UnknownNameError(f"message {name!r} has no payload signal {signal!r}") from None
 
     def resolution(self, name: str, signal: str) -> float:
         """Scale (physical value of one raw step) of a payload signal, in its physical unit."""
-        for f in self._spec(name).fields:
-            if f[0] == signal:
-                return f[4]
-        raise UnknownNameError(f"message {name!r} has no payload signal {signal!r}")
+        try:
+            return self._spec(name).resolution[signal]
+        except KeyError:
+            raise UnknownNameError(f"message {name!r} has no payload signal {signal!r}") from None
 
     def value_table(self, name: str, signal: str) -> dict[int, str]:
         """Value table (``VAL_``) of a payload signal; empty if it has none."""
@@ -388,6 +493,14 @@ class FrameCodec:
         self._next_counter[name] = 0 if last >= P01_COUNTER_MAX else last + 1
 
     # ------------------------------------------------------------------ encode
+    def pack(self, frame: Frame, *, counter: int | None = None) -> can.Message:
+        """Encode a typed frame (see :meth:`encode`)."""
+        spec = self._spec(frame.NAME)
+        lay = spec.layout
+        if lay is None:
+            raise UnknownNameError(f"{frame.NAME} is not bound to a frame type in {self._path}")
+        return self._encode(spec, lay.to_signals(frame), counter)
+
     def encode(
         self, name: str, signals: Mapping[str, float], *, counter: int | None = None
     ) -> can.Message:
@@ -407,7 +520,7 @@ class FrameCodec:
         Returns
         -------
         can.Message
-            Standard-id data frame of the DBC length with the CRC computed by
+            Data frame of the DBC length; for a protected message with the CRC computed by
             ``e2e.p01.e2e_p01_protect`` over the message's data id (mode BOTH).
 
         Raises
@@ -419,26 +532,63 @@ class FrameCodec:
             clamped), the counter is outside 0..15, or — when ``strict`` — a value lies outside
             its DBC min/max. Non-strict codecs clamp such values instead.
         """
-        spec = self._spec(name)
+        return self._encode(self._spec(name), signals, counter)
+
+    def _encode(
+        self, spec: _MessageSpec, signals: Mapping[str, float], counter: int | None
+    ) -> can.Message:
+        name = spec.name
         if counter is None:
             ctr = self._next_counter[name]
         elif 0 <= counter <= _COUNTER_MASK:
             ctr = int(counter)
         else:
             raise EncodeError(f"{name}: alive counter {counter} outside 0..15")
-        if len(signals) != len(spec.fields):
+        if spec.fields is None and spec.message.is_multiplexed():
+            self._check_names(spec, signals, subset=True)
+        elif len(signals) != len(spec.field_names):
             self._check_names(spec, signals)
+        if spec.fields is not None:
+            data = self._pack_compiled(spec, signals)
+        else:
+            data = self._pack_cantools(spec, signals)
+        if spec.e2e:
+            cb = spec.counter_byte
+            data[cb] = (data[cb] & 0xF0) | ctr
+            _p01_protect(
+                data,
+                spec.data_id,
+                data_id_mode=_DATA_ID_MODE,
+                offset=spec.e2e_offset,
+                increment_counter=False,
+            )
+            if counter is None:  # advance only once the frame exists
+                self._next_counter[name] = 0 if ctr >= P01_COUNTER_MAX else ctr + 1
+        return can.Message(
+            arbitration_id=spec.frame_id,
+            is_extended_id=spec.is_extended,
+            dlc=spec.length,
+            data=data,
+        )
+
+    def _clamp(self, name: str, sig: str, value: float, lo: float, hi: float) -> float:
+        if not lo <= value <= hi:
+            if value != value:
+                raise EncodeError(f"{name}.{sig}: value is NaN")
+            if self._strict:
+                raise EncodeError(f"{name}.{sig}: {value} outside [{lo}, {hi}]")
+            value = lo if value < lo else hi
+        return value
+
+    def _pack_compiled(self, spec: _MessageSpec, signals: Mapping[str, float]) -> bytearray:
+        assert spec.fields is not None
+        name = spec.name
         word = 0
-        strict = self._strict
         try:
-            for sig, shift, mask, _sb, scale, off, lo, hi, _i, raw_lo, raw_hi in spec.fields:
+            for sig, shift, mask, scale, off, lo, hi, raw_lo, raw_hi in spec.fields:
                 value = signals[sig]
                 if not lo <= value <= hi:
-                    if value != value:
-                        raise EncodeError(f"{name}.{sig}: value is NaN")
-                    if strict:
-                        raise EncodeError(f"{name}.{sig}: {value} outside [{lo}, {hi}]")
-                    value = lo if value < lo else hi
+                    value = self._clamp(name, sig, value, lo, hi)
                 raw = round((value - off) / scale)
                 if raw < raw_lo:
                     raw = raw_lo
@@ -450,29 +600,32 @@ class FrameCodec:
             raise
         except TypeError as exc:
             raise EncodeError(f"{name}: signal values must be real numbers ({exc})") from None
-        data = bytearray(word.to_bytes(spec.length, "little"))
-        cb = spec.counter_byte
-        data[cb] = (data[cb] & 0xF0) | ctr
-        _p01_protect(
-            data,
-            spec.data_id,
-            data_id_mode=_DATA_ID_MODE,
-            offset=spec.e2e_offset,
-            increment_counter=False,
-        )
-        if counter is None:  # advance only once the frame exists
-            self._next_counter[name] = 0 if ctr >= P01_COUNTER_MAX else ctr + 1
-        return can.Message(
-            arbitration_id=spec.frame_id,
-            is_extended_id=spec.is_extended,
-            dlc=spec.length,
-            data=data,
-        )
+        return bytearray(word.to_bytes(spec.length, "little"))
+
+    def _pack_cantools(self, spec: _MessageSpec, signals: Mapping[str, float]) -> bytearray:
+        name = spec.name
+        values: dict[str, float] = {}
+        for sig, lo, hi, _integral in spec.checks:
+            if sig not in signals:
+                continue
+            try:
+                values[sig] = self._clamp(name, sig, signals[sig], lo, hi)
+            except TypeError as exc:
+                raise EncodeError(f"{name}: signal values must be real numbers ({exc})") from None
+        for sig in spec.e2e_names:
+            values[sig] = 0
+        try:
+            data = spec.message.encode(values, strict=False)
+        except Exception as exc:  # cantools: missing multiplexer, unencodable value …
+            raise EncodeError(f"{name}: {exc}") from None
+        return bytearray(data)
 
     @staticmethod
-    def _check_names(spec: _MessageSpec, signals: Mapping[str, float]) -> None:
+    def _check_names(
+        spec: _MessageSpec, signals: Mapping[str, float], *, subset: bool = False
+    ) -> None:
         given = set(signals)
-        missing = sorted(spec.field_names - given)
+        missing = [] if subset else sorted(spec.field_names - given)
         unknown = sorted(given - spec.field_names)
         if missing or unknown:
             raise EncodeError(f"{spec.name}: missing signals {missing}, unknown signals {unknown}")
@@ -490,7 +643,8 @@ class FrameCodec:
         -------
         DecodedFrame
             ``status`` tells what is wrong, checked in the order of :class:`DecodeStatus`;
-            signals and counter are filled only for ``OK`` and ``OUT_OF_RANGE``.
+            signals, counter and the typed value are filled only for ``OK`` and
+            ``OUT_OF_RANGE``.
         """
         try:
             return self._decode(msg)
@@ -512,29 +666,40 @@ class FrameCodec:
         n = spec.length
         if len(data) != n or msg.dlc != n:
             return DecodedFrame(spec.name, arb, DecodeStatus.BAD_LENGTH, _EMPTY, None, ts)
-        if type(data) is not bytearray:
-            data = bytearray(data)  # e2e_p01_check wants a writable buffer
-        ctr = data[spec.counter_byte] & _COUNTER_MASK
-        if ctr == _P01_COUNTER_INVALID:
-            return DecodedFrame(spec.name, arb, DecodeStatus.INVALID_COUNTER, _EMPTY, None, ts)
-        if not _p01_check(data, spec.data_id, data_id_mode=_DATA_ID_MODE, offset=spec.e2e_offset):
-            return DecodedFrame(spec.name, arb, DecodeStatus.CRC_ERROR, _EMPTY, None, ts)
-        word = int.from_bytes(data, "little")
+        ctr: int | None = None
+        if spec.e2e:
+            if type(data) is not bytearray:
+                data = bytearray(data)  # e2e_p01_check wants a writable buffer
+            ctr = data[spec.counter_byte] & _COUNTER_MASK
+            if ctr == _P01_COUNTER_INVALID:
+                return DecodedFrame(spec.name, arb, DecodeStatus.INVALID_COUNTER, _EMPTY, None, ts)
+            if not _p01_check(
+                data, spec.data_id, data_id_mode=_DATA_ID_MODE, offset=spec.e2e_offset
+            ):
+                return DecodedFrame(spec.name, arb, DecodeStatus.CRC_ERROR, _EMPTY, None, ts)
+        try:
+            raw_values = spec.message.decode(bytes(data), decode_choices=False)
+        except Exception:  # a multiplexer value the DBC does not define, …
+            return DecodedFrame(spec.name, arb, DecodeStatus.INVALID_FRAME, _EMPTY, None, ts)
         values: dict[str, float] = {}
         bad: list[str] | None = None
-        for sig, shift, mask, sign_bit, scale, off, lo, hi, integral, _rl, _rh in spec.fields:
-            raw = (word >> shift) & mask
-            if raw & sign_bit:
-                raw -= sign_bit << 1
-            value: float = int(raw * scale + off) if integral else raw * scale + off
+        for sig, lo, hi, integral in spec.checks:
+            if sig not in raw_values:
+                continue  # a multiplexed signal of another page
+            value: float = raw_values[sig]
+            if integral:
+                value = int(value)
             values[sig] = value
             if not lo <= value <= hi:
                 if bad is None:
                     bad = []
                 bad.append(sig)
+        typed = spec.layout.from_signals(values) if spec.layout is not None else None
         if bad is None:
-            return DecodedFrame(spec.name, arb, DecodeStatus.OK, values, ctr, ts)
-        return DecodedFrame(spec.name, arb, DecodeStatus.OUT_OF_RANGE, values, ctr, ts, tuple(bad))
+            return DecodedFrame(spec.name, arb, DecodeStatus.OK, values, ctr, ts, (), typed)
+        return DecodedFrame(
+            spec.name, arb, DecodeStatus.OUT_OF_RANGE, values, ctr, ts, tuple(bad), typed
+        )
 
 
 def _safe_int(x: object) -> int:

@@ -14,7 +14,7 @@ from typing import Any
 import can
 
 from ecu.bus.codec import FrameCodec
-from ecu.config import FaultConfig
+from hil.config import FaultConfig
 from ecu.supervision import unwrap
 from hil.plants import Plant
 

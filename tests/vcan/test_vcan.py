@@ -17,7 +17,7 @@ import can
 import pytest
 
 from ecu.bus.codec import DEFAULT_DBC_PATH, FrameCodec
-from ecu.config import load_config
+from hil.config import load_config
 from ecu.node import EcuApplication
 from ecu.node.bus import set_receive_buffer
 

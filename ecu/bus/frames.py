@@ -1,0 +1,199 @@
+"""The frame vocabulary: one typed object per message of ``dbc/engine.dbc``.
+
+This module is the only place outside the DBC where message and signal names are written.
+Each frame type is a frozen dataclass whose fields carry physical values in the DBC's units;
+the field's ``signal`` metadata names the DBC signal it maps to. The codec binds these types
+to the DBC at start-up (:meth:`ecu.bus.codec.FrameCodec.bind`) and refuses a DBC whose
+messages do not have exactly these payload signals, so a renamed signal fails at once, not
+as a missing key inside the loop (opendbc's per-car packers follow the same rule).
+
+Stroke indices travel modulo :data:`STROKE_WRAP` (a 16-bit signal). A frame built to be sent
+may carry the unwrapped index: it is reduced when packed. A received frame carries the wire
+value; unwrap it against the stroke expected next (:func:`ecu.supervision.unwrap`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any, ClassVar, Final, TypeAlias
+
+STROKE_WRAP: Final[int] = 1 << 16
+"""Stroke indices (``StrokeIndex``, ``TargetStroke``) are sent modulo this (16-bit signals)."""
+
+def _sig(name: str, *, stroke: bool = False) -> Any:
+    """A dataclass field mapped to DBC signal ``name`` (a stroke index if ``stroke``)."""
+    return field(metadata={"signal": name, "wrap": stroke})
+
+
+@dataclass(frozen=True, slots=True)
+class EngineTorque:
+    """PLANT → ECU at crank event k: the mean indicated torque of segment k−1 → k.
+
+    Attributes
+    ----------
+    stroke : int
+        Crank event index k (mod 2^16 on the wire).
+    torque_nm : float
+        Mean indicated torque over the segment, N·m.
+    cylinder : int
+        Cylinder whose power stroke ends at this event, 1…n.
+    """
+
+    NAME: ClassVar[str] = "EngineTorque"
+    stroke: int = _sig("StrokeIndex", stroke=True)
+    torque_nm: float = _sig("IndicatedTorque")
+    cylinder: int = _sig("Cylinder")
+
+
+@dataclass(frozen=True, slots=True)
+class EngineAir:
+    """PLANT → ECU at crank event k: the throttle air of segment k−1 → k and the speed.
+
+    Attributes
+    ----------
+    stroke : int
+        Crank event index k (mod 2^16 on the wire).
+    air_mg : float
+        Throttle air mass inducted in the segment, mg per stroke.
+    rpm : float
+        Mean engine speed over the segment, rev/min.
+    """
+
+    NAME: ClassVar[str] = "EngineAir"
+    stroke: int = _sig("StrokeIndex", stroke=True)
+    air_mg: float = _sig("ThrottleAirMass")
+    rpm: float = _sig("EngineSpeed")
+
+
+@dataclass(frozen=True, slots=True)
+class ThrottleAirCommand:
+    """ECU → PLANT, the answer to crank event k: the throttle air for segment k+1.
+
+    Attributes
+    ----------
+    target_stroke : int
+        Stroke the command is for, k+1 (mod 2^16 on the wire).
+    air_mg : float
+        Commanded throttle air mass, mg per stroke.
+    mode : int
+        Applied control mode (value table ``ControlMode``, :class:`ecu.control.Mode`).
+    """
+
+    NAME: ClassVar[str] = "ThrottleAirCommand"
+    target_stroke: int = _sig("TargetStroke", stroke=True)
+    air_mg: float = _sig("AirMassCommand")
+    mode: int = _sig("Mode")
+
+
+@dataclass(frozen=True, slots=True)
+class EcuStatus:
+    """ECU → all, per stroke: disturbance estimate, fault flags and mode.
+
+    Attributes
+    ----------
+    stroke : int
+        Crank event k the status belongs to (mod 2^16 on the wire).
+    disturbance_mg : float
+        Observer disturbance estimate as equivalent air, mg per stroke.
+    fault_flags : int
+        :class:`ecu.supervision.FaultFlag` bits.
+    mode : int
+        Applied control mode.
+    """
+
+    NAME: ClassVar[str] = "EcuStatus"
+    stroke: int = _sig("StrokeIndex", stroke=True)
+    disturbance_mg: float = _sig("DisturbanceEstimate")
+    fault_flags: int = _sig("FaultFlags")
+    mode: int = _sig("Mode")
+
+
+@dataclass(frozen=True, slots=True)
+class TorqueRequest:
+    """TCU → ECU: the indicated torque requested for a stroke.
+
+    Attributes
+    ----------
+    target_stroke : int
+        Stroke the request is for (mod 2^16 on the wire).
+    torque_nm : float
+        Requested indicated torque, N·m.
+    """
+
+    NAME: ClassVar[str] = "TorqueRequest"
+    target_stroke: int = _sig("TargetStroke", stroke=True)
+    torque_nm: float = _sig("TorqueRequest")
+
+
+Frame: TypeAlias = EngineTorque | EngineAir | ThrottleAirCommand | EcuStatus | TorqueRequest
+"""Any frame of the vocabulary."""
+
+FRAME_TYPES: Final[tuple[type[Frame], ...]] = (
+    EngineTorque,
+    EngineAir,
+    ThrottleAirCommand,
+    EcuStatus,
+    TorqueRequest,
+)
+"""Every message of ``dbc/engine.dbc``, as a type."""
+
+PLANT_FRAMES: Final[tuple[type[Frame], ...]] = (EngineTorque, EngineAir)
+"""What the engine sends at each crank event."""
+
+ECU_INPUTS: Final[tuple[type[Frame], ...]] = (EngineTorque, EngineAir, TorqueRequest)
+"""What the ECU listens to (and a replay sends it)."""
+
+
+@dataclass(frozen=True, slots=True)
+class FrameLayout:
+    """How one frame type maps to its DBC signals, precomputed once per type.
+
+    Attributes
+    ----------
+    cls : type
+        The frame type.
+    fields : tuple of (attribute, signal, wrap)
+        Dataclass attribute, DBC signal name, whether it is a stroke index taken mod 2^16.
+    """
+
+    cls: type[Frame]
+    fields: tuple[tuple[str, str, bool], ...]
+
+    @property
+    def name(self) -> str:
+        """DBC message name."""
+        return self.cls.NAME
+
+    @property
+    def signals(self) -> frozenset[str]:
+        """The DBC payload signal names."""
+        return frozenset(s for _, s, _ in self.fields)
+
+    def to_signals(self, frame: Frame) -> dict[str, float]:
+        """Physical values by signal name (stroke indices reduced mod 2^16)."""
+        out: dict[str, float] = {}
+        for attr, sig, wrap in self.fields:
+            v = getattr(frame, attr)
+            out[sig] = v % STROKE_WRAP if wrap else v
+        return out
+
+    def from_signals(self, signals: Mapping[str, float]) -> Frame:
+        """The typed frame of decoded physical values (integer signals become ``int``)."""
+        return self.cls(*(signals[sig] for _, sig, _ in self.fields))
+
+
+def layout(cls: type[Frame]) -> FrameLayout:
+    """The signal layout of a frame type, from its field metadata."""
+    return FrameLayout(
+        cls,
+        tuple(
+            (f.name, str(f.metadata["signal"]), bool(f.metadata["wrap"]))
+            for f in dataclasses.fields(cls)
+        ),
+    )
+
+
+LAYOUTS: Final[Mapping[str, FrameLayout]] = {c.NAME: layout(c) for c in FRAME_TYPES}
+"""Layout by DBC message name."""

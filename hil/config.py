@@ -1,0 +1,187 @@
+"""The world's configuration: the emulated plant, the scenario the TCU asks for, the TCU
+node and the faults the plant injects.
+
+:class:`HilConfig` extends the ECU's :class:`ecu.config.Config` with these sections; every
+dotted key keeps the name it has in a shared file (``plant.kind``, ``scenario.kind``, …).
+``hil``'s commands load :class:`HilConfig`; the ECU never sees these classes.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from collections.abc import Iterable, Mapping
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from ecu.config import Config, PlantModel
+from ecu.config import load_config as _load
+from ecu.errors import EcuDobError
+
+if TYPE_CHECKING:
+    from hil.plants.mvem import MvemParameters
+
+
+class _Section(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class PlantConfig(PlantModel):
+    """The emulated engine.
+
+    ``kind = "dem"``: the DEM parameters below, by default the paper's identified engine
+    (X ≈ 0.07, F ≈ 0.7, K ≈ 0.8, §2.3) with an indicated efficiency 12 % below the nominal
+    (η = 0.35, as retarded spark gives). ``kind = "mvem"``: the nonlinear crank-angle model
+    (``hil/plants/mvem.py``) from the parameter file ``params`` (default the 2AZ-FE class
+    set) with nested ``mvem`` overrides (e.g. ``plant.mvem.sensors.seed = 3``), on a
+    dynamometer at ``rpm``; both are validated when the configuration loads.
+    """
+
+    kind: Literal["dem", "mvem"] = "dem"
+    pacing: Literal["lockstep", "realtime"] = "lockstep"
+    rpm: float = Field(1500.0, gt=0.0, le=8000.0)
+    command_timeout_ms: float = Field(500.0, gt=0.0)
+    params: str | None = None
+    mvem: dict[str, Any] = Field(default_factory=dict)
+
+    @model_validator(mode="after")
+    def _mvem_valid(self) -> PlantConfig:
+        if self.kind == "mvem" or self.mvem or self.params is not None:
+            self.mvem_parameters()
+        return self
+
+    def mvem_parameters(self) -> MvemParameters:
+        """The nonlinear plant's parameters: the file ``params`` with the ``mvem`` overrides,
+        on a dynamometer at ``rpm``.
+
+        Raises
+        ------
+        ValueError
+            One line naming the bad parameter (pydantic reports it under ``plant``).
+        """
+        from hil.plants.mvem import load_parameters
+
+        try:
+            return load_parameters(self.params, load={"dyno": {"rpm": self.rpm}}, **self.mvem)
+        except (ValueError, OSError, EcuDobError) as exc:
+            raise ValueError(f"plant.params / plant.mvem: {exc}".splitlines()[0]) from None
+
+
+class GearshiftConfig(_Section):
+    """A 1st → 2nd up-shift torque profile after the paper's Fig. 2 (strokes, N·m).
+
+    Hold ``torque`` until the shift starts; torque phase: fall to ``torque·torque_phase_ratio``
+    over ``torque_phase_strokes``; inertia phase: ease to ``torque·inertia_phase_ratio`` and
+    hold it for ``inertia_phase_strokes``; recovery: raised-cosine rise to
+    ``torque·recovery_ratio`` over ``recovery_strokes``.
+    """
+
+    torque_phase_strokes: int = Field(6, ge=1)
+    torque_phase_ratio: float = Field(0.8, gt=0.0, le=2.0)
+    inertia_phase_strokes: int = Field(20, ge=1)
+    inertia_phase_ratio: float = Field(0.6, gt=0.0, le=2.0)
+    recovery_strokes: int = Field(40, ge=1)
+    recovery_ratio: float = Field(0.9, gt=0.0, le=2.0)
+
+
+class ScenarioConfig(_Section):
+    """What the TCU asks for.
+
+    Attributes
+    ----------
+    kind : {"sine", "gearshift", "step", "throttle-step"}
+        Reference profile; ``throttle-step`` is the open-loop experiment of Fig. 9–10.
+    torque : float
+        Base torque, N·m.
+    amplitude : float
+        Sine amplitude (``sine``) or step height (``step``), N·m.
+    omega : float
+        Sine frequency, rad/stroke; default the paper's bandwidth 0.05π.
+    start_stroke : int
+        First stroke of the step or of the first gear shift.
+    period_strokes : int
+        Gear shifts repeat with this period (0: one shift only).
+    settle_strokes : int
+        Strokes excluded from the metrics.
+    throttle_from_deg, throttle_to_deg : float
+        ``throttle-step`` on the nonlinear plant: the throttle angles of Fig. 9 (5° → 7.5°),
+        stepped at ``start_stroke``. On the DEM plant the step is in air instead, from the
+        air of ``torque`` to that of ``torque + amplitude``.
+    """
+
+    kind: Literal["sine", "gearshift", "step", "throttle-step"] = "gearshift"
+    torque: float = Field(100.0, ge=-100.0, le=400.0)
+    amplitude: float = Field(20.0, ge=-300.0, le=300.0)
+    omega: float = Field(0.05 * math.pi, gt=0.0, le=math.pi)
+    start_stroke: int = Field(250, ge=0)
+    period_strokes: int = Field(300, ge=0)
+    settle_strokes: int = Field(200, ge=0)
+    throttle_from_deg: float = Field(5.0, ge=0.0, le=90.0)
+    throttle_to_deg: float = Field(7.5, ge=0.0, le=90.0)
+    gearshift: GearshiftConfig = Field(default_factory=GearshiftConfig)
+
+
+class TcuConfig(_Section):
+    """The TCU node.
+
+    Attributes
+    ----------
+    lead_strokes : int
+        The request for stroke j goes out this many strokes before the ECU needs it.
+    """
+
+    lead_strokes: int = Field(4, ge=1, le=64)
+
+
+class FaultConfig(_Section):
+    """Faults the plant injects into its own frames, as ``[first, last)`` stroke ranges.
+
+    Attributes
+    ----------
+    torque_drop, air_drop : list of [int, int]
+        Strokes whose ``EngineTorque`` / ``EngineAir`` frame is not sent.
+    torque_corrupt, air_corrupt : list of [int, int]
+        Strokes whose frame is sent with a flipped payload bit (the CRC no longer matches).
+    """
+
+    torque_drop: list[tuple[int, int]] = Field(default_factory=list)
+    air_drop: list[tuple[int, int]] = Field(default_factory=list)
+    torque_corrupt: list[tuple[int, int]] = Field(default_factory=list)
+    air_corrupt: list[tuple[int, int]] = Field(default_factory=list)
+
+    def hits(self, ranges: list[tuple[int, int]], k: int) -> bool:
+        """Stroke ``k`` lies in one of ``ranges``."""
+        return any(a <= k < b for a, b in ranges)
+
+
+class HilConfig(Config):
+    """The whole configuration of a bench, simulation or replay: the ECU's sections and
+    the world's."""
+
+    plant: PlantConfig = Field(default_factory=PlantConfig)
+    scenario: ScenarioConfig = Field(default_factory=ScenarioConfig)
+    tcu: TcuConfig = Field(default_factory=TcuConfig)
+    faults: FaultConfig = Field(default_factory=FaultConfig)
+
+    @model_validator(mode="after")
+    def _same_delay(self) -> HilConfig:
+        if self.nominal.d != self.plant.d and self.plant.kind == "dem":
+            # Allowed (a delay mismatch is a model error the observer must cope with),
+            # but the analysis of eq. 8 assumes equal delays; say so once.
+            warnings.warn(
+                f"plant.d = {self.plant.d} differs from nominal.d = {self.nominal.d}",
+                stacklevel=2,
+            )
+        return self
+
+
+def load_config(
+    path: str | Path | None = None,
+    overrides: Iterable[str] = (),
+    *,
+    preset: Mapping[str, Any] | None = None,
+) -> HilConfig:
+    """:func:`ecu.config.load_config` for the whole configuration (:class:`HilConfig`)."""
+    return _load(path, overrides, preset=preset, model=HilConfig)
