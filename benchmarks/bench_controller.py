@@ -11,9 +11,9 @@ import time
 
 import numpy as np
 
-from hil.config import load_config
 from ecu.control import TorqueController
 from ecu.lti import LinearFilter
+from hil.config import load_config
 
 
 def _best(fn, n: int, repeats: int = 7) -> float:  # type: ignore[no-untyped-def]

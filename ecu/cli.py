@@ -8,7 +8,7 @@ import sys
 from collections.abc import Sequence
 
 from ecu.commandline import OneLineParser, add_common, config_from, positive_int, run
-from ecu.config import PAPER_PRESET
+from ecu.config import PAPER_PRESET, Config
 from ecu.io import Outputs
 from ecu.node.recorder import FrameRecorder
 
@@ -16,41 +16,38 @@ from ecu.node.recorder import FrameRecorder
 def _analyze(args: argparse.Namespace) -> int:
     from ecu.analysis.study import analyze
 
-    cfg = config_from(args, preset=ANALYZE_PRESET)
+    cfg: Config = config_from(args, preset=ANALYZE_PRESET)
     outputs = Outputs()
     if args.json:
         outputs.check(args.json)
     if args.plot:
         outputs.check(args.plot)  # a .png file, or a directory whose parent exists
-    result = analyze(cfg)
-    outputs.add_json(args.json, result)
+    report = analyze(cfg)
+    outputs.add_json(args.json, report.to_json())
     if args.plot:
         from ecu.analysis.plots import add_figures
 
         add_figures(outputs, cfg, args.plot)
     outputs.commit()
     print(
-        f"bandwidth {result['bandwidth']:.4f} rad/stroke, loop delay {result['loop_delay']}, "
-        f"K_nom ≤ {result['k_nom_max_minimum_phase']:.3g} for minimum phase"
+        f"bandwidth {report.bandwidth:.4f} rad/stroke, loop delay {report.loop_delay}, "
+        f"K_nom ≤ {report.k_nom_max_minimum_phase:.3g} for minimum phase"
     )
     print(" K_act  |G_act|@ωb dB  G_DOB/G_nom@ωb dB  sup|QΔ|  small gain")
-    for row in result["sweep"]:
+    for row in report.sweep:
         print(
-            f"  {row['K_act']:.2f}  {row['gact_db_at_bandwidth']:10.2f}  "
-            f"{row['gdob_error_db_at_bandwidth']:15.2f}  {row['max_abs_q_delta']:8.3f}  "
-            f"{'ok' if row['small_gain_ok'] else 'VIOLATED'}"
+            f"  {row.K_act:.2f}  {row.gact_db_at_bandwidth:10.2f}  "
+            f"{row.gdob_error_db_at_bandwidth:15.2f}  {row.max_abs_q_delta:8.3f}  "
+            f"{'ok' if row.small_gain_ok else 'VIOLATED'}"
         )
-    box = result["robust_box"]
-    worst = box["worst"]
+    box = report.robust_box
+    worst = box.worst
+    failing = box.cases - box.small_gain_ok_cases
     print(
-        f"box of {box['cases']} plants: worst sup|QΔ| {worst['max_abs_q_delta']:.3f} at "
-        + ", ".join(f"{k}={v:.3g}" for k, v in worst["at"].items())
-        + f" (ω = {worst['omega']:.3f}); small gain "
-        + (
-            "holds"
-            if box["small_gain_ok"]
-            else f"fails in {box['cases'] - box['small_gain_ok_cases']} cases"
-        )
+        f"box of {box.cases} plants: worst sup|QΔ| {worst.max_abs_q_delta:.3f} at "
+        + ", ".join(f"{k}={v:.3g}" for k, v in worst.at.to_json().items())
+        + f" (ω = {worst.omega:.3f}); small gain "
+        + ("holds" if box.small_gain_ok else f"fails in {failing} cases")
     )
     return 0
 
@@ -58,11 +55,12 @@ def _analyze(args: argparse.Namespace) -> int:
 def _run(args: argparse.Namespace) -> int:
     import can
 
+    from ecu.bus.frames import ThrottleAirCommand
     from ecu.node import EcuApplication, serve
     from ecu.node.bus import open_node_bus, set_receive_buffer
     from ecu.node.process import StopFlag, announce_ready
 
-    cfg = config_from(args)
+    cfg: Config = config_from(args)
     app = EcuApplication(cfg, keep_log=False)
     outputs = Outputs()
     if args.json:
@@ -75,7 +73,7 @@ def _run(args: argparse.Namespace) -> int:
         recorder.close(False)
         raise
     rcvbuf = set_receive_buffer(bus, cfg.ecu.receive_buffer_bytes)
-    command_id = app.codec.frame_id("ThrottleAirCommand")
+    command_id = app.codec.frame_id(ThrottleAirCommand)
     announce_ready()
     ok = False
     try:
@@ -96,16 +94,15 @@ def _run(args: argparse.Namespace) -> int:
     finally:
         bus.shutdown()
         recorder.close(ok)
-    summary = {
-        **app.summary(),
-        "latency": stats.latency_summary(),
-        "send_errors": stats.send_errors,
-        "stopped_by": stop.reason or "strokes",
-        "receive_buffer_bytes": rcvbuf,
-    }
-    outputs.add_json(args.json, summary)
+    report = app.report()
+    report.latency = stats.latency_summary()
+    report.send_errors = stats.send_errors
+    report.stopped_by = stop.reason or "strokes"
+    report.receive_buffer_bytes = rcvbuf
+    outputs.add_json(args.json, report.to_json())
     outputs.commit()
-    print(json.dumps({k: summary[k] for k in ("strokes", "final_mode", "latency")}))
+    brief = {"strokes": report.strokes, "final_mode": report.final_mode}
+    print(json.dumps({**brief, "latency": report.latency.to_json()}))
     return 0
 
 

@@ -18,29 +18,49 @@ class OutputError(EcuDobError):
     """An output file cannot be written (missing directory, permissions)."""
 
 
-@contextlib.contextmanager
-def atomic_path(path: str | Path) -> Iterator[Path]:
-    """Yield a temporary path beside ``path``; move it into place only on success.
-
-    The temporary name keeps the extension, so writers that pick a format by suffix work.
-    """
+def check_output(path: str | Path) -> Path:
+    """The target, after checking that its directory exists (one-line :class:`OutputError`)."""
     target = Path(path)
     parent = target.parent if str(target.parent) else Path(".")
     if not parent.is_dir():
         raise OutputError(f"cannot write {str(target)!r}: directory {str(parent)!r} does not exist")
+    return target
+
+
+def stage(target: Path) -> Path:
+    """A new, empty temporary file beside ``target`` that keeps its suffix (writers pick the
+    format by suffix), to be moved into place by :func:`publish` or removed."""
+    parent = target.parent if str(target.parent) else Path(".")
     fd, tmp = tempfile.mkstemp(prefix=f".{target.stem}.", suffix=target.suffix, dir=parent)
     os.close(fd)
-    tmp_path = Path(tmp)
+    return Path(tmp)
+
+
+def publish(tmp: Path, target: Path) -> None:
+    """Move a staged file into place, with the permissions a plain ``open()`` would give
+    (``mkstemp`` makes it private)."""
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(tmp, 0o666 & ~umask)
+    os.replace(tmp, target)
+
+
+def discard(tmp: Path) -> None:
+    """Remove a staged file (it may already be gone)."""
+    with contextlib.suppress(FileNotFoundError):
+        tmp.unlink()
+
+
+@contextlib.contextmanager
+def atomic_path(path: str | Path) -> Iterator[Path]:
+    """Yield a temporary path beside ``path``; move it into place only on success."""
+    target = check_output(path)
+    tmp_path = stage(target)
     try:
         yield tmp_path
-        # mkstemp makes the file private; give it the permissions a plain open() would.
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp_path, 0o666 & ~umask)
-        os.replace(tmp_path, target)
+        publish(tmp_path, target)
     except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            tmp_path.unlink()
+        discard(tmp_path)
         raise
 
 
@@ -87,13 +107,7 @@ class Outputs:
     @staticmethod
     def check(path: str | Path) -> Path:
         """The target, after checking that its directory exists."""
-        target = Path(path)
-        parent = target.parent if str(target.parent) else Path(".")
-        if not parent.is_dir():
-            raise OutputError(
-                f"cannot write {str(target)!r}: directory {str(parent)!r} does not exist"
-            )
-        return target
+        return check_output(path)
 
     def add(self, path: str | Path | None, writer: Callable[[Path], None]) -> None:
         """Write ``path`` with ``writer(tmp_path)`` on commit (None: nothing)."""
@@ -130,21 +144,13 @@ class Outputs:
         temps: list[tuple[Path, Path]] = []
         try:
             for target, writer in self._items:
-                fd, tmp = tempfile.mkstemp(
-                    prefix=f".{target.stem}.", suffix=target.suffix, dir=target.parent
-                )
-                os.close(fd)
-                temps.append((Path(tmp), target))
-                writer(Path(tmp))
-            umask = os.umask(0)
-            os.umask(umask)
+                temps.append((stage(target), target))
+                writer(temps[-1][0])
             for tmp_path, target in temps:
-                os.chmod(tmp_path, 0o666 & ~umask)
-                os.replace(tmp_path, target)
+                publish(tmp_path, target)
         finally:
             for tmp_path, _ in temps:
-                with contextlib.suppress(FileNotFoundError):
-                    tmp_path.unlink()
+                discard(tmp_path)
             self.close_figures()
         self._items.clear()
 
@@ -156,3 +162,17 @@ class Outputs:
             for fig in self._figures:
                 plt.close(fig)
             self._figures.clear()
+
+
+def readable_log_suffixes() -> tuple[str, ...]:
+    """CAN log formats python-can reads (its reader registry, e.g. ``.mf4`` with asammdf)."""
+    from can.io.player import MESSAGE_READERS
+
+    return tuple(sorted(MESSAGE_READERS))
+
+
+def writable_log_suffixes() -> tuple[str, ...]:
+    """CAN log formats python-can writes (its writer registry; ``.txt`` is print-only)."""
+    from can.io.logger import MESSAGE_WRITERS
+
+    return tuple(sorted(s for s in MESSAGE_WRITERS if s != ".txt"))

@@ -58,15 +58,15 @@ def _throttle_step(args: argparse.Namespace, cfg: HilConfig) -> int:
         )
     outputs = _outputs(args)
     result = throttle_step(cfg, args.strokes)
-    m = result.metrics
-    _commit(args, outputs, m, "plot_throttle_step", result)
+    m = result.report
+    _commit(args, outputs, m.to_json(), "plot_throttle_step", result)
     print(
-        f"throttle step on {m['plant']} at stroke {m['step_at']}: air {m['air_before_mg']:.1f} → "
-        f"{m['air_after_mg']:.1f} mg, torque {m['torque_before']:.1f} → {m['torque_after']:.1f} "
-        f"N·m (nominal {m['nominal_torque_after']:.1f}); 90 % rise in {m['rise_strokes_90']} "
-        f"strokes (nominal {m['nominal_rise_strokes_90']}); actual − nominal rms "
-        f"{m['rms_nominal_error']:.2f}, peak {m['peak_nominal_error']:+.2f} N·m at stroke "
-        f"{m['peak_nominal_error_stroke']}"
+        f"throttle step on {m.plant} at stroke {m.step_at}: air {m.air_before_mg:.1f} → "
+        f"{m.air_after_mg:.1f} mg, torque {m.torque_before:.1f} → {m.torque_after:.1f} "
+        f"N·m (nominal {m.nominal_torque_after:.1f}); 90 % rise in {m.rise_strokes_90} "
+        f"strokes (nominal {m.nominal_rise_strokes_90}); actual − nominal rms "
+        f"{m.rms_nominal_error:.2f}, peak {m.peak_nominal_error:+.2f} N·m at stroke "
+        f"{m.peak_nominal_error_stroke}"
     )
     return 0
 
@@ -79,17 +79,17 @@ def _simulate(args: argparse.Namespace) -> int:
         return _throttle_step(args, cfg)
     outputs = _outputs(args)
     result = simulate(cfg, args.strokes)
-    m = result.metrics
-    _commit(args, outputs, m, "plot_simulation", result)
+    m = result.report
+    _commit(args, outputs, m.to_json(), "plot_simulation", result)
     print(
-        f"{m['scenario']}: {m['strokes']} strokes (metrics after {m['settle_strokes']}), "
-        f"loop delay {m['loop_delay']}, preview {'on' if m['preview'] else 'off'}"
+        f"{m.scenario}: {m.strokes} strokes (metrics after {m.settle_strokes}), "
+        f"loop delay {m.loop_delay}, preview {'on' if m.preview else 'off'}"
     )
     print(
-        f"  rms error {m['rms_error']:.3f} with observer, "
-        f"{m['rms_error_feedforward_only']:.3f} feed-forward only; "
-        f"peak {m['peak_error']:.3f} / {m['peak_error_feedforward_only']:.3f} "
-        f"[{m['units']['torque']}]"
+        f"  rms error {m.rms_error:.3f} with observer, "
+        f"{m.rms_error_feedforward_only:.3f} feed-forward only; "
+        f"peak {m.peak_error:.3f} / {m.peak_error_feedforward_only:.3f} "
+        f"[{m.units['torque']}]"
     )
     return 0
 
@@ -99,10 +99,9 @@ def _node_setup(args: argparse.Namespace):  # type: ignore[no-untyped-def]
     from hil.scenarios import reference_profile
 
     cfg = config_from(args)
-    if cfg.observer.transport_delay != 1:
-        from hil.bench import check_bench_config
+    from hil.bench import check_bench_config
 
-        check_bench_config(cfg)
+    check_bench_config(cfg)
     reference = reference_profile(cfg.scenario, args.strokes)
     return cfg, reference, open_node_bus(cfg)
 
@@ -130,19 +129,20 @@ def _plant(args: argparse.Namespace) -> int:
             app,
             args.strokes,
             pacing=cfg.plant.pacing,
-            period_s=stroke_period_s(cfg.plant.rpm),
+            period_s=stroke_period_s(cfg.plant.rpm, cfg.plant.cylinders),
             command_timeout_s=cfg.plant.command_timeout_ms / 1000.0,
             stop=lambda: stop.signalled,
         )
     finally:
         bus.shutdown()
-    summary = {**app.summary(), "elapsed_s": elapsed}
+    report = app.report()
+    report.elapsed_s = elapsed
     if args.torque_out:
         from ecu.io import write_with
 
         write_with(args.torque_out, lambda p: np.save(p, np.asarray(app.torque)))
     if args.json:
-        write_json(args.json, summary)
+        write_json(args.json, report.to_json())
     return 0
 
 
@@ -160,7 +160,7 @@ def _tcu(args: argparse.Namespace) -> int:
     stop = StopFlag(args.idle_timeout)
     stats = NodeStats()
     try:
-        send_all(bus, app.prefill(), stats)
+        send_all(bus, app.prefill().frames, stats)
         announce_ready()
 
         def seen(msg: can.Message) -> None:
@@ -175,7 +175,9 @@ def _tcu(args: argparse.Namespace) -> int:
     finally:
         bus.shutdown()
     if args.json:
-        write_json(args.json, {**app.summary(), "send_errors": stats.send_errors})
+        report = app.report()
+        report.send_errors = stats.send_errors
+        write_json(args.json, report.to_json())
     return 0
 
 
@@ -185,34 +187,32 @@ def _bench(args: argparse.Namespace) -> int:
     cfg = config_from(args)
     outputs = _outputs(args, args.log)
     run = run_bench(cfg, args.strokes, args.log)
-    m = run.metrics
-    _commit(args, outputs, m, "plot_bench", run)
-    lat = m["latency"]
+    m = run.report
+    _commit(args, outputs, m.to_json(), "plot_bench", run)
+    lat = m.latency
 
     def num(x: float | None, fmt: str = ".0f") -> str:
         return "n/a" if x is None else format(x, fmt)
 
     print(
-        f"{m['scenario']} on {m['interface']} ({m['pacing']}): {m['strokes']} strokes, "
-        f"{num(m['strokes_per_s'])} strokes/s, processes {m['processes']}"
+        f"{m.scenario} on {m.interface} ({m.pacing}): {m.strokes} strokes, "
+        f"{num(m.strokes_per_s)} strokes/s, processes {m.processes}"
     )
     print(
-        f"  rms error {m['rms_error']:.3f} with observer, "
-        f"{num(m.get('rms_error_feedforward_only'), '.3f')} feed-forward only (offline); "
-        f"bench − simulate max {num(m.get('max_deviation_from_simulate'), '.4f')} "
-        f"(bound {num(m.get('deviation_bound'), '.4f')})"
+        f"  rms error {m.rms_error:.3f} with observer, "
+        f"{num(m.rms_error_feedforward_only, '.3f')} feed-forward only (offline); "
+        f"bench − simulate max {num(m.max_deviation_from_simulate, '.4f')} "
+        f"(bound {num(m.deviation_bound, '.4f')})"
     )
     print(
-        f"  latency p50 {num(lat['p50_us'])} µs, p99 {num(lat['p99_us'])} µs, "
-        f"max {num(lat['max_us'])} µs; deadline misses {m['deadline_misses']}; "
-        f"modes {m['modes']}; final {m['final_mode']}"
+        f"  latency p50 {num(lat.p50_us)} µs, p99 {num(lat.p99_us)} µs, "
+        f"max {num(lat.max_us)} µs; deadline misses {m.deadline_misses}; "
+        f"modes {m.modes}; final {m.final_mode}"
     )
     return 0
 
 
 def _replay(args: argparse.Namespace) -> int:
-    import json as _json
-
     from hil import replay as rp
 
     cfg = config_from(args)
@@ -234,46 +234,45 @@ def _replay(args: argparse.Namespace) -> int:
         produced = rp.ecu_on_log(cfg, msgs)
         golden_path = Path(args.golden)
         if args.update_golden:
-            write_json(golden_path, {"log": Path(args.log).name, **produced})
-            print(f"golden outputs written to {golden_path} ({len(produced['target'])} strokes)")
+            write_json(golden_path, {"log": Path(args.log).name, **produced.to_json()})
+            print(f"golden outputs written to {golden_path} ({len(produced.target)} strokes)")
             return 0
         if not golden_path.is_file():
             raise rp.ReplayError(
                 f"golden file {str(golden_path)!r} does not exist (create it with --update-golden)"
             )
-        try:
-            golden = _json.loads(golden_path.read_text(encoding="utf-8"))
-        except ValueError as exc:
-            raise rp.ReplayError(f"golden file {str(golden_path)!r} is not JSON: {exc}") from None
+        golden = rp.load_golden(golden_path)
         try:
             report = rp.compare_golden(produced, golden, args.tolerance)
         except rp.GoldenMismatchError as exc:
             print(f"hil replay: {exc}", file=sys.stderr)
             return 1
         if args.json:
-            write_json(args.json, report)
+            write_json(args.json, report.to_json())
         print(
-            f"outputs match {golden_path} ({len(produced['target'])} strokes, "
-            f"max |Δair| {report['max_diff_air_command']:.3g} mg)"
+            f"outputs match {golden_path} ({len(produced.target)} strokes, "
+            f"max |Δair| {report.max_diff_air_command:.3g} mg)"
         )
         return 0
     if args.takeover is not None:
         result = rp.takeover(cfg, msgs, args.takeover, args.strokes)
         if args.json:
-            write_json(args.json, result)
+            write_json(args.json, result.to_json())
         print(
-            f"plant takes over at stroke {result['takeover_stroke']}: torque step "
-            f"{result['torque_step_at_takeover']:+.3f} N·m, final mode {result['final_mode']}"
+            f"plant takes over at stroke {result.takeover_stroke}: torque step "
+            f"{result.torque_step_at_takeover:+.3f} N·m, final mode {result.final_mode}"
         )
         return 0
     outputs = _outputs(args)
     series = rp.strokes_from_log(msgs, cfg)
     observed = rp.observe_log(cfg, series)
-    m = observed.metrics
-    _commit(args, outputs, m, "plot_replay", observed, title=Path(args.log).name)
+    m = observed.report
+    _commit(args, outputs, m.to_json(), "plot_replay", observed, title=Path(args.log).name)
+    rms = "n/a" if m.rms_disturbance_mg is None else f"{m.rms_disturbance_mg:.2f}"
+    peak = "n/a" if m.max_disturbance_mg is None else f"{m.max_disturbance_mg:.2f}"
     print(
-        f"{Path(args.log).name}: {m['strokes']} strokes, {m['frames_rejected']} frames rejected; "
-        f"disturbance rms {m['rms_disturbance_mg']:.2f} mg, max {m['max_disturbance_mg']:.2f} mg"
+        f"{Path(args.log).name}: {m.strokes} strokes, {m.frames_rejected} frames rejected; "
+        f"disturbance rms {rms} mg, max {peak} mg"
     )
     return 0
 

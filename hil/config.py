@@ -19,6 +19,8 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 from ecu.config import Config, PlantModel
 from ecu.config import load_config as _load
 from ecu.errors import EcuDobError
+from ecu.model import require_same_cylinders
+from hil.plants.mvem.params import CYLINDERS as CYLINDERS_MVEM
 
 if TYPE_CHECKING:
     from hil.plants.mvem import MvemParameters
@@ -34,7 +36,7 @@ class PlantConfig(PlantModel):
     ``kind = "dem"``: the DEM parameters below, by default the paper's identified engine
     (X ≈ 0.07, F ≈ 0.7, K ≈ 0.8, §2.3) with an indicated efficiency 12 % below the nominal
     (η = 0.35, as retarded spark gives). ``kind = "mvem"``: the nonlinear crank-angle model
-    (``hil/plants/mvem.py``) from the parameter file ``params`` (default the 2AZ-FE class
+    (``hil/plants/mvem/``) from the parameter file ``params`` (default the 2AZ-FE class
     set) with nested ``mvem`` overrides (e.g. ``plant.mvem.sensors.seed = 3``), on a
     dynamometer at ``rpm``; both are validated when the configuration loads.
     """
@@ -48,6 +50,11 @@ class PlantConfig(PlantModel):
 
     @model_validator(mode="after")
     def _mvem_valid(self) -> PlantConfig:
+        if self.kind == "mvem" and self.cylinders != CYLINDERS_MVEM:
+            raise ValueError(
+                f"plant.cylinders = {self.cylinders}: the nonlinear plant models a "
+                f"{CYLINDERS_MVEM}-cylinder engine (its geometry and port films)"
+            )
         if self.kind == "mvem" or self.mvem or self.params is not None:
             self.mvem_parameters()
         return self
@@ -164,6 +171,15 @@ class HilConfig(Config):
     scenario: ScenarioConfig = Field(default_factory=ScenarioConfig)
     tcu: TcuConfig = Field(default_factory=TcuConfig)
     faults: FaultConfig = Field(default_factory=FaultConfig)
+
+    @model_validator(mode="after")
+    def _same_engine(self) -> HilConfig:
+        if self.plant.kind == "dem":
+            try:
+                require_same_cylinders(self.nominal, self.plant)
+            except EcuDobError as exc:
+                raise ValueError(str(exc)) from None
+        return self
 
     @model_validator(mode="after")
     def _same_delay(self) -> HilConfig:

@@ -4,17 +4,41 @@ the engine's torque against the nominal model's torque for the same throttle air
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
+from ecu.report import Report
 from hil.config import HilConfig
 from hil.plants import DemPlant, MvemPlant
 from hil.plants.mvem import throttle_step_experiment
 from hil.simulate import make_plant
 
 Array = NDArray[np.float64]
+
+
+@dataclass
+class ThrottleStepReport(Report):
+    """``hil simulate`` with ``scenario.kind = "throttle-step"``: the engine's step response
+    against the nominal model's (torque in N·m, air in mg per stroke, times in strokes)."""
+
+    scenario: str
+    plant: str
+    strokes: int
+    step_at: int
+    throttle_from_deg: float | None
+    throttle_to_deg: float | None
+    air_before_mg: float
+    air_after_mg: float
+    torque_before: float
+    torque_after: float
+    nominal_torque_after: float
+    rise_strokes_50: int | None
+    rise_strokes_90: int | None
+    nominal_rise_strokes_90: int | None
+    rms_nominal_error: float
+    peak_nominal_error: float
+    peak_nominal_error_stroke: int
 
 
 @dataclass
@@ -25,7 +49,12 @@ class ThrottleStep:
     torque: Array
     nominal_torque: Array
     step_at: int
-    metrics: dict[str, Any]
+    report: ThrottleStepReport
+
+    @property
+    def metrics(self) -> dict[str, object]:
+        """The report as JSON."""
+        return self.report.to_json()
 
 
 def _rise(y: Array, k0: int, frac: float) -> int | None:
@@ -68,23 +97,23 @@ def throttle_step(cfg: HilConfig, strokes: int) -> ThrottleStep:
     nominal_torque = np.array([nominal.step(float(u)).torque for u in air])
     err = (torque - nominal_torque)[max(0, k0 - 20) :]
     i_peak = int(np.argmax(np.abs(err)))
-    metrics: dict[str, Any] = {
-        "scenario": "throttle-step",
-        "plant": cfg.plant.kind,
-        "strokes": strokes,
-        "step_at": k0,
-        "throttle_from_deg": s.throttle_from_deg if cfg.plant.kind == "mvem" else None,
-        "throttle_to_deg": s.throttle_to_deg if cfg.plant.kind == "mvem" else None,
-        "air_before_mg": float(np.mean(air[max(0, k0 - 50) : k0])),
-        "air_after_mg": float(np.mean(air[-100:])),
-        "torque_before": float(np.mean(torque[max(0, k0 - 50) : k0])),
-        "torque_after": float(np.mean(torque[-100:])),
-        "nominal_torque_after": float(np.mean(nominal_torque[-100:])),
-        "rise_strokes_50": _rise(torque, k0, 0.5),
-        "rise_strokes_90": _rise(torque, k0, 0.9),
-        "nominal_rise_strokes_90": _rise(nominal_torque, k0, 0.9),
-        "rms_nominal_error": float(np.sqrt(np.mean(err**2))),
-        "peak_nominal_error": float(err[i_peak]),
-        "peak_nominal_error_stroke": int(max(0, k0 - 20) + i_peak),
-    }
-    return ThrottleStep(air, torque, nominal_torque, k0, metrics)
+    report = ThrottleStepReport(
+        scenario="throttle-step",
+        plant=cfg.plant.kind,
+        strokes=strokes,
+        step_at=k0,
+        throttle_from_deg=s.throttle_from_deg if cfg.plant.kind == "mvem" else None,
+        throttle_to_deg=s.throttle_to_deg if cfg.plant.kind == "mvem" else None,
+        air_before_mg=float(np.mean(air[max(0, k0 - 50) : k0])),
+        air_after_mg=float(np.mean(air[-100:])),
+        torque_before=float(np.mean(torque[max(0, k0 - 50) : k0])),
+        torque_after=float(np.mean(torque[-100:])),
+        nominal_torque_after=float(np.mean(nominal_torque[-100:])),
+        rise_strokes_50=_rise(torque, k0, 0.5),
+        rise_strokes_90=_rise(torque, k0, 0.9),
+        nominal_rise_strokes_90=_rise(nominal_torque, k0, 0.9),
+        rms_nominal_error=float(np.sqrt(np.mean(err**2))),
+        peak_nominal_error=float(err[i_peak]),
+        peak_nominal_error_stroke=int(max(0, k0 - 20) + i_peak),
+    )
+    return ThrottleStep(air, torque, nominal_torque, k0, report)

@@ -19,7 +19,7 @@ def plot_simulation(result: SimulationResult, title: str = "") -> Figure:
     """Reference and torque with and without the observer; command; estimate (cf. Fig. 8)."""
     dob, ff = result.with_observer, result.feedforward_only
     k = np.arange(len(dob.reference))
-    m = result.metrics
+    m = result.report
     fig, (a1, a2, a3) = plt.subplots(
         3, 1, figsize=(9, 8), sharex=True, gridspec_kw={"height_ratios": [2, 1.2, 1]}
     )
@@ -29,19 +29,19 @@ def plot_simulation(result: SimulationResult, title: str = "") -> Figure:
         ff.torque,
         color="tab:orange",
         lw=1.0,
-        label=f"feed-forward only (rms err {m['rms_error_feedforward_only']:.2f})",
+        label=f"feed-forward only (rms err {m.rms_error_feedforward_only:.2f})",
     )
     a1.plot(
         k,
         dob.torque,
         color="tab:blue",
         lw=1.2,
-        label=f"with observer (rms err {m['rms_error']:.2f})",
+        label=f"with observer (rms err {m.rms_error:.2f})",
     )
-    unit = m["units"]["torque"]
+    unit = m.units["torque"]
     a1.set_ylabel(f"indicated torque [{unit}]")
     a1.legend(fontsize=8, loc="lower left")
-    a1.set_title(title or f"hil simulate — {m['scenario']}", fontsize=10)
+    a1.set_title(title or f"hil simulate — {m.scenario}", fontsize=10)
     a2.plot(k, ff.air, color="tab:orange", lw=1.0, label="air, feed-forward only")
     a2.plot(k, dob.air, color="tab:blue", lw=1.0, label="air, with observer")
     a2.plot(k, dob.feedforward, color="tab:gray", lw=0.8, ls=":", label="feed-forward c")
@@ -53,7 +53,7 @@ def plot_simulation(result: SimulationResult, title: str = "") -> Figure:
     a3.legend(fontsize=8, loc="lower left")
     for ax in (a1, a2, a3):
         ax.grid(True, alpha=0.3)
-        ax.axvspan(0, result.metrics["settle_strokes"], color="0.9", zorder=-1)
+        ax.axvspan(0, result.report.settle_strokes, color="0.9", zorder=-1)
     fig.tight_layout()
     return fig
 
@@ -61,7 +61,7 @@ def plot_simulation(result: SimulationResult, title: str = "") -> Figure:
 def plot_bench(run: BenchRun) -> Figure:
     """Bench run: torque against reference and the offline simulation; command, estimate
     and mode (when the ECU ran in this process); latency."""
-    m = run.metrics
+    m = run.report
     k = np.arange(len(run.torque))
     fig, axes = plt.subplots(
         3, 1, figsize=(9, 8), sharex=True, gridspec_kw={"height_ratios": [2, 1.2, 1]}
@@ -82,15 +82,15 @@ def plot_bench(run: BenchRun) -> Figure:
         run.torque,
         color="tab:blue",
         lw=1.0,
-        label=f"bench, {m['interface']} (rms err {m['rms_error']:.2f})",
+        label=f"bench, {m.interface} (rms err {m.rms_error:.2f})",
     )
     a1.set_ylabel("indicated torque [N·m]")
     a1.legend(fontsize=8, loc="lower left")
-    lat = m["latency"]
+    lat = m.latency
     a1.set_title(
-        f"hil bench — {m['scenario']}, {m['pacing']}: {m['strokes_per_s']:.0f} strokes/s, "
-        f"latency p50 {lat['p50_us']:.0f} µs / p99 {lat['p99_us']:.0f} µs, "
-        f"deadline misses {m['deadline_misses']}",
+        f"hil bench — {m.scenario}, {m.pacing}: {m.strokes_per_s:.0f} strokes/s, "
+        f"latency p50 {lat.p50_us or 0:.0f} µs / p99 {lat.p99_us or 0:.0f} µs, "
+        f"deadline misses {m.deadline_misses}",
         fontsize=9,
     )
     if run.air_command is not None and run.disturbance is not None and run.mode is not None:
@@ -147,7 +147,7 @@ def plot_replay(result: ObserverReplay, title: str = "") -> Figure:
 
 def plot_throttle_step(result: ThrottleStep) -> Figure:
     """Fig. 9 (throttle air, torque) and Fig. 10 (actual against nominal, and a zoom)."""
-    m = result.metrics
+    m = result.report
     k = np.arange(len(result.air))
     k0 = result.step_at
     fig, axes = plt.subplots(4, 1, figsize=(9, 10))
@@ -155,7 +155,7 @@ def plot_throttle_step(result: ThrottleStep) -> Figure:
     a1.plot(k, result.air, color="k", lw=0.9)
     a1.set_ylabel("m_at [mg/stroke]")
     a1.set_title(
-        f"throttle step on the {m['plant']} plant — Fig. 9: throttle air and torque", fontsize=10
+        f"throttle step on the {m.plant} plant — Fig. 9: throttle air and torque", fontsize=10
     )
     a2.plot(k, result.torque, color="tab:blue", lw=0.9)
     a2.set_ylabel("T_gen [N·m]")

@@ -20,19 +20,29 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ecu.bus.codec import FrameCodec
-from hil.config import HilConfig
+from ecu.bus.frames import (
+    ECU_INPUTS,
+    EcuStatus,
+    EngineAir,
+    EngineTorque,
+    ThrottleAirCommand,
+    TorqueRequest,
+)
 from ecu.control import DisturbanceObserver
 from ecu.errors import ConfigError, EcuDobError
+from ecu.io import readable_log_suffixes
 from ecu.lti import LinearFilter
 from ecu.model import stroke_period_s
 from ecu.node import EcuApplication
-from ecu.supervision import FrameSupervisor, StrokeAssembler, unwrap
+from ecu.report import Report
+from ecu.supervision import unwrap
+from ecu.supervision.pipeline import ReceivePipeline
+from hil.config import HilConfig
 from hil.nodes import PlantApplication
 from hil.simulate import make_plant
 
 Array = NDArray[np.float64]
-INPUTS = ("EngineTorque", "EngineAir", "TorqueRequest")
-LOG_SUFFIXES = (".blf", ".asc", ".log", ".csv", ".trc", ".mf4")
+INPUTS = tuple(f.NAME for f in ECU_INPUTS)
 
 
 class ReplayError(EcuDobError):
@@ -48,9 +58,10 @@ def read_log(path: str | Path) -> list[can.Message]:
     p = Path(path)
     if not p.is_file():
         raise ReplayError(f"log {str(p)!r} does not exist")
-    if p.suffix.lower() not in LOG_SUFFIXES:
+    suffixes = readable_log_suffixes()
+    if p.suffix.lower() not in suffixes:
         raise ReplayError(
-            f"log {str(p)!r}: unsupported format {p.suffix!r} (use {', '.join(LOG_SUFFIXES)})"
+            f"log {str(p)!r}: unsupported format {p.suffix!r} (use {', '.join(suffixes)})"
         )
     try:
         with can.LogReader(str(p)) as reader:
@@ -78,31 +89,13 @@ class StrokeSeries:
 
 
 def strokes_from_log(msgs: Iterable[can.Message], cfg: HilConfig) -> StrokeSeries:
-    """Decode, supervise and pair the plant's frames of a log, one record per stroke."""
-    codec = FrameCodec()
-    e = cfg.ecu
-    sup = FrameSupervisor(
-        {"EngineTorque": e.torque_timeout_strokes, "EngineAir": e.air_timeout_strokes},
-        max_delta=e.max_counter_delta,
-    )
-    asm = StrokeAssembler(reorder_window=e.reorder_window)
+    """Decode, supervise and pair the plant's frames of a log, one record per stroke —
+    through the ECU's own receive pipeline."""
+    inputs = ReceivePipeline(cfg.ecu, FrameCodec(), requests=False)
     records = []
-    rejected = 0
     for msg in msgs:
-        frame = codec.decode(msg)
-        if frame.name not in ("EngineTorque", "EngineAir"):
-            continue
-        if not sup.check(frame, asm.next_stroke).accepted:
-            rejected += 1
-            continue
-        s = frame.signals
-        raw = int(s["StrokeIndex"])
-        if frame.name == "EngineTorque":
-            records += asm.add_torque(raw, float(s["IndicatedTorque"]), int(s["Cylinder"]), 0)
-        else:
-            records += asm.add_air(raw, float(s["ThrottleAirMass"]), float(s["EngineSpeed"]), 0)
-    while rest := asm.flush():
-        records += rest
+        records += inputs.push(msg, 0).records
+    records += inputs.drain()
     if not records:
         raise ReplayError("the log holds no EngineTorque/EngineAir frames")
     nan = math.nan
@@ -111,13 +104,41 @@ def strokes_from_log(msgs: Iterable[can.Message], cfg: HilConfig) -> StrokeSerie
         torque=np.array([nan if r.torque is None else r.torque for r in records]),
         air=np.array([nan if r.air is None else r.air for r in records]),
         rpm=np.array([nan if r.rpm is None else r.rpm for r in records]),
-        frames_rejected=rejected,
-        supervision=sup.stats(),
-        assembly=asm.stats.as_dict(),
+        frames_rejected=inputs.rejected,
+        supervision=inputs.supervisor.stats(),
+        assembly=inputs.assembler.stats.as_dict(),
     )
 
 
 # -- open loop through the observer (Fig. 11) ------------------------------------------------
+
+
+@dataclass
+class ReplaySeries(Report):
+    """Per-stroke series of an observer replay (mg, N·m; NaN before the first valid stroke)."""
+
+    k: list[int]
+    torque: list[float]
+    air: list[float]
+    equivalent_input: list[float]
+    air_delayed: list[float]
+    disturbance: list[float]
+
+
+@dataclass
+class ReplayReport(Report):
+    """``hil replay LOG --json``: the disturbance the observer sees in a log (mg per stroke)."""
+
+    strokes: int
+    frames_rejected: int
+    rms_disturbance_mg: float | None
+    max_disturbance_mg: float | None
+    rms_equivalent_input_error_mg: float
+    missing_torque_strokes: int
+    missing_air_strokes: int
+    supervision: dict[str, dict[str, int]]
+    assembly: dict[str, int]
+    series: ReplaySeries
 
 
 @dataclass
@@ -128,14 +149,18 @@ class ObserverReplay:
     equivalent_input: Array
     applied_delayed: Array
     disturbance: Array
-    metrics: dict[str, Any] = field(default_factory=dict)
+    report: ReplayReport
+    _q_applied: Array = field(default_factory=lambda: np.zeros(0))
+
+    @property
+    def metrics(self) -> dict[str, Any]:
+        """The report as JSON."""
+        return self.report.to_json()
 
     @property
     def equivalent_input_filtered(self) -> Array:
         """Q·(G̃_nom⁻¹·T) = d̂ + Q·u[k−d]: the equivalent input as the observer sees it."""
         return self.disturbance + self._q_applied
-
-    _q_applied: Array = field(default_factory=lambda: np.zeros(0))
 
 
 def observe_log(cfg: HilConfig, series: StrokeSeries) -> ObserverReplay:
@@ -168,80 +193,154 @@ def observe_log(cfg: HilConfig, series: StrokeSeries) -> ObserverReplay:
         obs.record(last_u)
     d = est[first:]
     d = d[np.isfinite(d)]
-    metrics = {
-        "strokes": int(n),
-        "frames_rejected": series.frames_rejected,
-        "rms_disturbance_mg": float(np.sqrt(np.mean(d**2))) if d.size else None,
-        "max_disturbance_mg": float(np.max(np.abs(d))) if d.size else None,
-        "rms_equivalent_input_error_mg": float(
+    report = ReplayReport(
+        strokes=int(n),
+        frames_rejected=series.frames_rejected,
+        rms_disturbance_mg=float(np.sqrt(np.mean(d**2))) if d.size else None,
+        max_disturbance_mg=float(np.max(np.abs(d))) if d.size else None,
+        rms_equivalent_input_error_mg=float(
             np.sqrt(np.nanmean((v[first:] - u_delayed[first:]) ** 2))
         ),
-        "missing_torque_strokes": int(np.count_nonzero(~np.isfinite(y))),
-        "missing_air_strokes": int(np.count_nonzero(~np.isfinite(u))),
-        "supervision": series.supervision,
-        "assembly": series.assembly,
-        "series": {
-            "k": series.k.tolist(),
-            "torque": series.torque.tolist(),
-            "air": series.air.tolist(),
-            "equivalent_input": v.tolist(),
-            "air_delayed": u_delayed.tolist(),
-            "disturbance": est.tolist(),
-        },
-    }
+        missing_torque_strokes=int(np.count_nonzero(~np.isfinite(y))),
+        missing_air_strokes=int(np.count_nonzero(~np.isfinite(u))),
+        supervision=series.supervision,
+        assembly=series.assembly,
+        series=ReplaySeries(
+            k=series.k.tolist(),
+            torque=series.torque.tolist(),
+            air=series.air.tolist(),
+            equivalent_input=v.tolist(),
+            air_delayed=u_delayed.tolist(),
+            disturbance=est.tolist(),
+        ),
+    )
     q_applied = np.full(n, math.nan)
     q = LinearFilter(cfg.observer.q())
     q.reset_steady(float(u[first]))
     q_applied[first:], _ = q.filter(u_delayed[first:])
-    return ObserverReplay(series, v, u_delayed, est, metrics, q_applied)
+    return ObserverReplay(series, v, u_delayed, est, report, q_applied)
 
 
 # -- the ECU on a log: regression against goldens ---------------------------------------------
 
 
-def ecu_on_log(cfg: HilConfig, msgs: Sequence[can.Message]) -> dict[str, list[float]]:
-    """The ECU's outputs for the input frames of a log, in log order (openpilot's
-    process replay): per command, its target stroke, air, mode, and the estimate."""
+@dataclass
+class EcuOutputs(Report):
+    """The ECU's outputs on a log, per stroke it commanded (a golden record)."""
+
+    target: list[float] = field(default_factory=list)
+    air_command: list[float] = field(default_factory=list)
+    mode: list[float] = field(default_factory=list)
+    disturbance: list[float] = field(default_factory=list)
+
+
+GOLDEN_KEYS: tuple[str, ...] = ("target", "air_command", "mode", "disturbance")
+
+
+def ecu_on_log(cfg: HilConfig, msgs: Sequence[can.Message]) -> EcuOutputs:
+    """The ECU's outputs for the input frames of a log (openpilot's process replay), driven
+    by the log's own clock: each frame is handed over at its recorded time, and between two
+    frames the ECU's timer runs whenever its pairing deadline falls before the next one, so
+    a stroke whose partner frame is missing is closed exactly as on the bus."""
     app = EcuApplication(cfg, FrameCodec())
-    t0 = msgs[0].timestamp if msgs else 0.0
-    out: dict[str, list[float]] = {"target": [], "air_command": [], "mode": [], "disturbance": []}
     codec = app.codec
-    for msg in msgs:
-        frame_name = codec.decode(msg).name
-        if frame_name not in INPUTS:
-            continue
-        t_ns = int((msg.timestamp - t0) * 1e9)
-        for sent, _ in app.on_message(msg, t_ns):
-            f = codec.decode(sent)
-            if f.name == "ThrottleAirCommand":
-                out["target"].append(float(f.signals["TargetStroke"]))
-                out["air_command"].append(float(f.signals["AirMassCommand"]))
-                out["mode"].append(float(f.signals["Mode"]))
-            elif f.name == "EcuStatus":
-                out["disturbance"].append(float(f.signals["DisturbanceEstimate"]))
+    out = EcuOutputs()
+    inputs = [m for m in msgs if codec.decode(m).name in INPUTS]
+    if not inputs:
+        return out
+    t0 = inputs[0].timestamp
+
+    def take(frames: Iterable[can.Message]) -> None:
+        for sent in frames:
+            v = codec.decode(sent).value
+            if isinstance(v, ThrottleAirCommand):
+                out.target.append(float(v.target_stroke))
+                out.air_command.append(float(v.air_mg))
+                out.mode.append(float(v.mode))
+            elif isinstance(v, EcuStatus):
+                out.disturbance.append(float(v.disturbance_mg))
+
+    for msg in inputs:
+        t_ns = round((msg.timestamp - t0) * 1e9)
+        while (deadline := app.next_deadline_ns()) is not None and deadline < t_ns:
+            take(o.msg for o in app.on_timer(deadline).frames)
+        take(o.msg for o in app.on_message(msg, t_ns).frames)
+    while (deadline := app.next_deadline_ns()) is not None:
+        step = app.on_timer(deadline)
+        if not step.frames and app.next_deadline_ns() == deadline:
+            break
+        take(o.msg for o in step.frames)
+    return out
+
+
+@dataclass
+class GoldenReport(Report):
+    """``hil replay --golden --json``: the largest differences from the golden record."""
+
+    tolerance_mg: float
+    max_diff_target: float = 0.0
+    max_diff_mode: float = 0.0
+    max_diff_air_command: float = 0.0
+    max_diff_disturbance: float = 0.0
+
+
+def load_golden(path: Path) -> dict[str, list[float]]:
+    """A golden record: a JSON object whose keys :data:`GOLDEN_KEYS` are lists of numbers."""
+    import json
+
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (ValueError, UnicodeDecodeError) as exc:
+        raise ReplayError(f"golden file {str(path)!r} is not JSON: {exc}") from None
+    if not isinstance(data, dict):
+        raise ReplayError(f"golden file {str(path)!r} is not a JSON object")
+    out: dict[str, list[float]] = {}
+    for key in GOLDEN_KEYS:
+        values = data.get(key)
+        if not isinstance(values, list) or not all(
+            isinstance(x, int | float) and not isinstance(x, bool) for x in values
+        ):
+            raise ReplayError(
+                f"golden file {str(path)!r}: {key!r} must be a list of numbers "
+                "(null and non-numbers are refused)"
+            )
+        out[key] = [float(x) for x in values]
     return out
 
 
 def compare_golden(
-    outputs: dict[str, list[float]], golden: dict[str, Any], tolerance_mg: float
-) -> dict[str, Any]:
-    """Differences between outputs and a golden record; raises GoldenMismatchError if any."""
-    report: dict[str, Any] = {"tolerance_mg": tolerance_mg}
+    outputs: EcuOutputs, golden: dict[str, list[float]], tolerance_mg: float
+) -> GoldenReport:
+    """Differences between outputs and a golden record; raises GoldenMismatchError if any.
+
+    Fails safe: a non-finite value on either side or a non-finite tolerance is a mismatch,
+    never a pass (a NaN difference is not greater than any tolerance).
+    """
+    if not (math.isfinite(tolerance_mg) and tolerance_mg >= 0.0):
+        raise ConfigError(f"--tolerance must be a finite number ≥ 0, got {tolerance_mg}")
+    report = GoldenReport(tolerance_mg=tolerance_mg)
     problems = []
+    produced = outputs.to_json()
     for key, tol in (
         ("target", 0.0),
         ("mode", 0.0),
         ("air_command", tolerance_mg),
         ("disturbance", tolerance_mg),
     ):
-        a = np.asarray(outputs.get(key, []), dtype=float)
+        a = np.asarray(produced.get(key, []), dtype=float)
         b = np.asarray(golden.get(key, []), dtype=float)
         if a.shape != b.shape:
             problems.append(f"{key}: {a.size} values, golden has {b.size}")
             continue
+        bad = ~(np.isfinite(a) & np.isfinite(b))
+        if bad.any():
+            i = int(np.argmax(bad))
+            problems.append(f"{key}[{i}] = {a[i]:g}, golden {b[i]:g} (not a finite number)")
+            setattr(report, f"max_diff_{key}", math.inf)
+            continue
         diff = float(np.max(np.abs(a - b))) if a.size else 0.0
-        report[f"max_diff_{key}"] = diff
-        if diff > tol:
+        setattr(report, f"max_diff_{key}", diff)
+        if not diff <= tol:
             i = int(np.argmax(np.abs(a - b)))
             problems.append(f"{key}[{i}] = {a[i]:g}, golden {b[i]:g} (|diff| {diff:g} > {tol:g})")
     if problems:
@@ -266,8 +365,8 @@ def replay_to_bus(
     ``original`` keeps the recorded gaps between frames; ``stroke`` sends each crank event's
     frames at ``k · T`` with T the stroke period at ``rpm``. ``speed`` divides the time.
     """
-    if speed <= 0.0:
-        raise ConfigError(f"--speed must be positive, got {speed}")
+    if not (math.isfinite(speed) and speed > 0.0):
+        raise ConfigError(f"--speed must be a positive number, got {speed}")
     codec = FrameCodec()
     chosen = [(m, codec.decode(m)) for m in msgs]
     chosen = [(m, f) for m, f in chosen if f.name in names]
@@ -280,18 +379,17 @@ def replay_to_bus(
     t_start = time.perf_counter()
     sent = 0
     for msg, frame in chosen:
+        event = frame.value
         if timing == "original":
             due = (msg.timestamp - t0_log) / speed
+        elif isinstance(event, EngineTorque | EngineAir):
+            k = event.stroke if last_k is None else unwrap(event.stroke, last_k)
+            if last_k is None:
+                k0 = k
+            last_k = k
+            due = (k - k0) * period
         else:
-            raw = frame.signals.get("StrokeIndex", frame.signals.get("TargetStroke"))
-            if raw is None or frame.name == "TorqueRequest":
-                due = time.perf_counter() - t_start  # requests go out with the last event
-            else:
-                k = int(raw) if last_k is None else unwrap(int(raw), last_k)
-                if last_k is None:
-                    k0 = k
-                last_k = k
-                due = (k - k0) * period
+            due = time.perf_counter() - t_start  # requests go out with the last event
         delay = due - (time.perf_counter() - t_start)
         if delay > 0:
             time.sleep(delay)
@@ -309,7 +407,31 @@ def replay_to_bus(
 # -- closed loop with plant takeover ----------------------------------------------------------
 
 
-def takeover(cfg: HilConfig, msgs: Sequence[can.Message], at: int, strokes: int) -> dict[str, Any]:
+@dataclass
+class TakeoverSeries(Report):
+    """The model's torque (N·m) and the ECU's commands (mg) after the takeover."""
+
+    model_torque: list[float]
+    air_command: list[float]
+
+
+@dataclass
+class TakeoverReport(Report):
+    """``hil replay --takeover N --json``."""
+
+    takeover_stroke: int
+    strokes_after: int
+    torque_before_takeover: float
+    torque_at_takeover_model: float
+    torque_step_at_takeover: float
+    max_abs_model_minus_log: float | None
+    deadline_misses: int
+    final_mode: str
+    modes: dict[str, int]
+    series: TakeoverSeries
+
+
+def takeover(cfg: HilConfig, msgs: Sequence[can.Message], at: int, strokes: int) -> TakeoverReport:
     """Replay the log into the ECU up to stroke ``at``, then let the plant model run on.
 
     The plant's state at ``at`` is estimated by driving the model from a steady start with
@@ -328,16 +450,20 @@ def takeover(cfg: HilConfig, msgs: Sequence[can.Message], at: int, strokes: int)
     last_command: can.Message | None = None
     rest = 0
     for i, (msg, f) in enumerate(decoded):
-        if f.name in ("EngineTorque", "EngineAir") and f.ok:
-            if ecu.assembler.unwrap(int(f.signals["StrokeIndex"])) >= at:
+        v = f.value
+        if isinstance(v, EngineTorque | EngineAir) and f.ok:
+            if ecu.assembler.unwrap(v.stroke) >= at:
                 rest = i
                 break
-        elif f.name != "TorqueRequest":
+        elif f.name != TorqueRequest.NAME:
             continue
-        for sent, _ in ecu.on_message(msg, 0):
-            if sent.arbitration_id == codec.frame_id("ThrottleAirCommand"):
-                last_command = sent
-    later_requests = [m for m, f in decoded[rest:] if f.name == "TorqueRequest" and f.ok]
+        for out in ecu.on_message(msg, 0).frames:
+            if isinstance(codec.decode(out.msg).value, ThrottleAirCommand):
+                last_command = out.msg
+    later_requests = [
+        f.value for _, f in decoded[rest:] if isinstance(f.value, TorqueRequest) and f.ok
+    ]
+    later_frames = [m for m, f in decoded[rest:] if isinstance(f.value, TorqueRequest) and f.ok]
 
     before = series.k < at
     air = series.air[before]
@@ -348,44 +474,40 @@ def takeover(cfg: HilConfig, msgs: Sequence[can.Message], at: int, strokes: int)
         plant.step(float(u))
     plant_codec = FrameCodec()
     for _, f in decoded[:rest]:  # the model's frames go on with the engine's alive counters
-        if f.name in ("EngineTorque", "EngineAir") and f.counter is not None:
+        if f.name in (EngineTorque.NAME, EngineAir.NAME) and f.counter is not None:
             plant_codec.continue_counter(f.name, f.counter)
     app = PlantApplication(plant, float(air[-1]), plant_codec, first_stroke=k0)
     if last_command is not None:
         app.on_message(last_command)
-    command_id = codec.frame_id("ThrottleAirCommand")
     commands: list[float] = []
     r = 0
     for _ in range(strokes):
         j = app.k
         while r < len(later_requests):  # what the TCU had sent by this crank event
-            target = ecu.assembler.unwrap(
-                int(codec.decode(later_requests[r]).signals["TargetStroke"])
-            )
+            target = ecu.assembler.unwrap(later_requests[r].target_stroke)
             if target > j + ecu.horizon + cfg.tcu.lead_strokes:
                 break
-            ecu.on_message(later_requests[r], 0)
+            ecu.on_message(later_frames[r], 0)
             r += 1
         for frame in app.event():
-            for sent, _ in ecu.on_message(frame, 0):
-                if sent.arbitration_id == command_id:
-                    app.on_message(sent)
-                    commands.append(float(codec.decode(sent).signals["AirMassCommand"]))
+            for out in ecu.on_message(frame, 0).frames:
+                cmd = codec.decode(out.msg).value
+                if isinstance(cmd, ThrottleAirCommand):
+                    app.on_message(out.msg)
+                    commands.append(float(cmd.air_mg))
     model = np.asarray(app.torque)
     log_after = series.torque[(series.k >= at) & (series.k < at + strokes)]
     n = min(len(log_after), len(model))
     log_before = series.torque[before]
-    return {
-        "takeover_stroke": at,
-        "strokes_after": strokes,
-        "torque_before_takeover": float(log_before[-1]),
-        "torque_at_takeover_model": float(model[0]),
-        "torque_step_at_takeover": float(model[0] - log_before[-1]),
-        "max_abs_model_minus_log": float(np.nanmax(np.abs(model[:n] - log_after[:n])))
-        if n
-        else None,
-        "deadline_misses": app.deadline_misses,
-        "final_mode": ecu.ladder.mode.name,
-        "modes": ecu.summary()["modes"],
-        "series": {"model_torque": model.tolist(), "air_command": commands},
-    }
+    return TakeoverReport(
+        takeover_stroke=at,
+        strokes_after=strokes,
+        torque_before_takeover=float(log_before[-1]),
+        torque_at_takeover_model=float(model[0]),
+        torque_step_at_takeover=float(model[0] - log_before[-1]),
+        max_abs_model_minus_log=float(np.nanmax(np.abs(model[:n] - log_after[:n]))) if n else None,
+        deadline_misses=app.deadline_misses,
+        final_mode=ecu.ladder.mode.name,
+        modes=ecu.report().modes,
+        series=TakeoverSeries(model_torque=model.tolist(), air_command=commands),
+    )

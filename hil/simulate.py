@@ -7,14 +7,14 @@ values passed directly instead of through CAN frames.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from hil.config import HilConfig
 from ecu.control import Mode, TorqueController
 from ecu.errors import ConfigError
+from ecu.report import Report
+from hil.config import HilConfig
 from hil.plants import DemPlant, MvemPlant, Plant
 from hil.scenarios import reference_profile
 
@@ -25,14 +25,10 @@ def make_plant(cfg: HilConfig) -> Plant:
     """The plant that ``plant.kind`` names; a bad MVEM parameter set is a ConfigError."""
     if cfg.plant.kind == "dem":
         return DemPlant(cfg.plant.dem(), rpm=cfg.plant.rpm)
-    from hil.plants.mvem import load_parameters
-
     try:
-        params = load_parameters(
-            cfg.plant.params, load={"dyno": {"rpm": cfg.plant.rpm}}, **cfg.plant.mvem
-        )
-    except (ValueError, OSError) as exc:
-        raise ConfigError(f"plant.params / plant.mvem: {exc}".splitlines()[0]) from None
+        params = cfg.plant.mvem_parameters()  # validated when the configuration loaded
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from None
     return MvemPlant(params)
 
 
@@ -128,13 +124,42 @@ def tracking_metrics(reference: Array, torque: Array, settle: int) -> dict[str, 
 
 
 @dataclass
+class SimulationReport(Report):
+    """``hil simulate --json``: tracking errors with and without the observer.
+
+    Errors in N·m (``normalised`` units when H_u = 1), disturbance in mg per stroke; metrics
+    are taken after ``settle_strokes``.
+    """
+
+    scenario: str
+    strokes: int
+    settle_strokes: int
+    rms_error: float
+    peak_error: float
+    rms_error_feedforward_only: float
+    peak_error_feedforward_only: float
+    error_ratio: float | None
+    rms_reference: float
+    limited_strokes: int
+    max_abs_disturbance_mg: float
+    preview: bool
+    loop_delay: int
+    units: dict[str, str] = field(default_factory=dict)
+
+
+@dataclass
 class SimulationResult:
     """A run with the observer and the same run with feed-forward only."""
 
     cfg: HilConfig
     with_observer: LoopTrace
     feedforward_only: LoopTrace
-    metrics: dict[str, Any] = field(default_factory=dict)
+    report: SimulationReport
+
+    @property
+    def metrics(self) -> dict[str, object]:
+        """The report as JSON."""
+        return self.report.to_json()
 
 
 def simulate(cfg: HilConfig, strokes: int) -> SimulationResult:
@@ -154,25 +179,25 @@ def simulate(cfg: HilConfig, strokes: int) -> SimulationResult:
     settle = cfg.scenario.settle_strokes
     m_dob = tracking_metrics(reference, dob.torque, settle)
     m_ff = tracking_metrics(reference, ff.torque, settle)
-    metrics: dict[str, Any] = {
-        "scenario": cfg.scenario.kind,
-        "strokes": strokes,
-        "settle_strokes": settle,
-        "rms_error": m_dob["rms_error"],
-        "peak_error": m_dob["peak_error"],
-        "rms_error_feedforward_only": m_ff["rms_error"],
-        "peak_error_feedforward_only": m_ff["peak_error"],
-        "error_ratio": m_dob["rms_error"] / m_ff["rms_error"] if m_ff["rms_error"] else None,
-        "rms_reference": float(
+    report = SimulationReport(
+        scenario=cfg.scenario.kind,
+        strokes=strokes,
+        settle_strokes=settle,
+        rms_error=m_dob["rms_error"],
+        peak_error=m_dob["peak_error"],
+        rms_error_feedforward_only=m_ff["rms_error"],
+        peak_error_feedforward_only=m_ff["peak_error"],
+        error_ratio=m_dob["rms_error"] / m_ff["rms_error"] if m_ff["rms_error"] else None,
+        rms_reference=float(
             np.sqrt(np.mean((reference[settle:] - reference[settle:].mean()) ** 2))
         ),
-        "limited_strokes": int(np.count_nonzero(dob.limited[settle:])),
-        "max_abs_disturbance_mg": float(np.max(np.abs(dob.disturbance[settle:]))),
-        "preview": cfg.feedforward.preview,
-        "loop_delay": cfg.nominal.d + cfg.observer.transport_delay,
-        "units": {"torque": "N·m" if cfg.nominal.Hu != 1.0 else "normalised", "air": "mg/stroke"},
-    }
-    return SimulationResult(cfg, dob, ff, metrics)
+        limited_strokes=int(np.count_nonzero(dob.limited[settle:])),
+        max_abs_disturbance_mg=float(np.max(np.abs(dob.disturbance[settle:]))),
+        preview=cfg.feedforward.preview,
+        loop_delay=cfg.nominal.d + cfg.observer.transport_delay,
+        units={"torque": "N·m" if cfg.nominal.Hu != 1.0 else "normalised", "air": "mg/stroke"},
+    )
+    return SimulationResult(cfg, dob, ff, report)
 
 
 def quantization_bound(

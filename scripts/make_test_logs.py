@@ -14,9 +14,12 @@ from pathlib import Path
 import can
 
 from ecu.bus.codec import FrameCodec
-from hil.config import load_config
+from ecu.bus.frames import EngineAir, EngineTorque
 from ecu.io import write_with
-from hil.bench import run_bench
+from ecu.model import stroke_period_s
+from hil.bench import LOG_EPOCH_S, run_bench
+from hil.config import load_config
+from hil.plants.base import FIRING_ORDER
 from hil.plants.mvem import MvemPlant, load_parameters, throttle_step_experiment
 
 DATA = Path(__file__).resolve().parents[1] / "tests" / "data"
@@ -29,31 +32,18 @@ def throttle_step_log(path: Path, strokes: int = 800, step_at: int = 300) -> Non
         plant, angle_from_deg=5.0, angle_to_deg=7.5, step_at=step_at, strokes=strokes
     )
     codec = FrameCodec()
-    period = 30.0 / 1500.0
+    period = stroke_period_s(1500.0)
 
     def write(tmp: Path) -> None:
         with can.Logger(str(tmp)) as log:
             for k in range(strokes):
-                t = 1_700_000_000.0 + k * period
-                for name, signals in (
-                    (
-                        "EngineTorque",
-                        {
-                            "StrokeIndex": k,
-                            "IndicatedTorque": res.torque_nm[k],
-                            "Cylinder": (0, 2, 3, 1)[k % 4] + 1,
-                        },
-                    ),
-                    (
-                        "EngineAir",
-                        {
-                            "StrokeIndex": k,
-                            "ThrottleAirMass": res.throttle_air_mg[k],
-                            "EngineSpeed": res.rpm[k],
-                        },
-                    ),
+                t = LOG_EPOCH_S + k * period
+                cylinder = FIRING_ORDER[k % len(FIRING_ORDER)]
+                for frame in (
+                    EngineTorque(k, float(res.torque_nm[k]), cylinder),
+                    EngineAir(k, float(res.throttle_air_mg[k]), float(res.rpm[k])),
                 ):
-                    msg = codec.encode(name, signals)
+                    msg = codec.pack(frame)
                     msg.timestamp = t
                     log.on_message_received(msg)
 

@@ -17,10 +17,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from ecu.bus.codec import DEFAULT_DBC_PATH, FrameCodec
-from hil.config import load_config
 from ecu.node import EcuApplication
 from hil.bench import run_bench
 from hil.cli import main as hil_main
+from hil.config import load_config
 
 # Small sine: no actuator limit is reached, so the loop is linear and the bound applies.
 LINEAR = ["scenario.kind=sine", "scenario.amplitude=5", "scenario.torque=150"]
@@ -137,8 +137,8 @@ def test_ecu_never_raises_on_garbage(frames):
     app = _app()
     for arb, data in frames:
         out = app.on_message(can.Message(arbitration_id=arb, data=data, is_extended_id=False), 1)
-        for msg, _ in out:
-            assert msg.dlc == 8
+        for o in out.frames:
+            assert o.msg.dlc == 8
         app.on_timer(10**12)
 
 
@@ -171,7 +171,7 @@ def test_ecu_answers_every_stroke_with_limits_even_when_requests_stop():
             ),
             0,
         )
-        cmd = codec.decode(out[0][0])
+        cmd = codec.decode(out.frames[0].msg)
         cmds.append((cmd.signals["TargetStroke"], cmd.signals["Mode"]))
     assert [t for t, _ in cmds] == list(range(1, 81))
     assert cmds[5][1] == 0 and cmds[-1][1] == 3  # requests stopped at 10+3: limp by now

@@ -124,7 +124,7 @@ def test_dbc_priorities_and_ranges(db: Any) -> None:
     assert rng["EngineAir", "ThrottleAirMass"] == (0, 1000)
     assert rng["EngineAir", "EngineSpeed"] == (0, 8000)
     assert rng["EngineTorque", "IndicatedTorque"] == (-100, 400)
-    assert rng["EngineTorque", "Cylinder"] == (1, 4)
+    assert rng["EngineTorque", "Cylinder"] == (1, 12)  # engines of 1 to 12 cylinders
     assert rng["TorqueRequest", "TorqueRequest"] == (-100, 400)
 
 
@@ -396,7 +396,7 @@ AIR = {"StrokeIndex": 10, "ThrottleAirMass": 300.0, "EngineSpeed": 1500.0}
         ("EcuStatus", {"StrokeIndex": 0, "DisturbanceEstimate": 0.0, "FaultFlags": 0, "Mode": 0},
          "DisturbanceEstimate", -5000.0, -1000.0),
         ("EngineTorque", {"StrokeIndex": 0, "IndicatedTorque": 0.0, "Cylinder": 1},
-         "Cylinder", 9, 4),
+         "Cylinder", 14, 12),
     ],
 )  # fmt: skip
 def test_out_of_range_encode_strict_raises_nonstrict_clamps(

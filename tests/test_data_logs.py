@@ -7,9 +7,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hil.config import load_config
 from hil import replay as rp
 from hil.cli import main as hil_main
+from hil.config import load_config
 
 DATA = Path(__file__).parent / "data"
 LOGS = ["mvem_gearshift.blf", "mvem_throttle_step.asc", "dem_nominal_sine.log", "mvem_faults.csv"]
@@ -82,7 +82,7 @@ def test_ecu_outputs_match_the_golden_record(name, tmp_path: Path):
 def test_takeover_on_the_nonlinear_log():
     cfg = load_config(overrides=["plant.kind=mvem", "scenario.kind=gearshift"])
     msgs = rp.read_log(DATA / "mvem_gearshift.blf")
-    r = rp.takeover(cfg, msgs, at=150, strokes=200)
+    r = rp.takeover(cfg, msgs, at=150, strokes=200).to_json()
     # the model's sensor noise (1 %, ~1 N·m) is all that separates it from the log
     assert abs(r["torque_step_at_takeover"]) < 4.0
     assert r["deadline_misses"] == 0

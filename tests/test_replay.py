@@ -11,11 +11,11 @@ import can
 import numpy as np
 import pytest
 
-from hil.config import load_config
 from ecu.node import EcuApplication
 from hil import replay as rp
 from hil.bench import run_bench
 from hil.cli import main as hil_main
+from hil.config import load_config
 
 SINE = ["scenario.kind=sine", "scenario.amplitude=5", "scenario.torque=150"]
 
@@ -124,7 +124,7 @@ def test_missing_golden_is_bad_input(logs, tmp_path: Path):
 def test_takeover_is_bumpless_when_the_model_matches(logs):
     cfg = load_config(overrides=["scenario.kind=gearshift"])
     msgs = rp.read_log(logs["perturbed.blf"])
-    r = rp.takeover(cfg, msgs, at=240, strokes=200)
+    r = rp.takeover(cfg, msgs, at=240, strokes=200).to_json()
     assert abs(r["torque_step_at_takeover"]) < 0.05
     assert r["max_abs_model_minus_log"] < 0.1  # the model continues what the engine did
     assert r["deadline_misses"] == 0
@@ -135,7 +135,7 @@ def test_takeover_is_bumpless_when_the_model_matches(logs):
         msgs,
         at=240,
         strokes=200,
-    )
+    ).to_json()
     assert worse["max_abs_model_minus_log"] > 1.0
 
 
@@ -155,7 +155,7 @@ def test_timed_replay_feeds_a_live_ecu(logs):
         while not stop.is_set():
             msg = ecu_bus.recv(timeout=0.01)
             if msg is not None:
-                answered.extend(app.on_message(msg, time.perf_counter_ns()))
+                answered.extend(app.on_message(msg, time.perf_counter_ns()).frames)
 
     t = threading.Thread(target=ecu)
     t.start()
@@ -171,7 +171,7 @@ def test_timed_replay_feeds_a_live_ecu(logs):
         tx.shutdown()
         ecu_bus.shutdown()
     assert n == sum(1 for m in msgs if m.arbitration_id in (0x100, 0x101, 0x120))
-    commands = [m for m, _ in answered if m.arbitration_id == 0x110]
+    commands = [o.msg for o in answered if o.msg.arbitration_id == 0x110]
     assert len(commands) == 300
     # 300 strokes at 6000 rpm (5 ms) and speed ×2: about 0.75 s, never faster
     assert elapsed >= 299 * 0.0025

@@ -46,7 +46,8 @@ class DobLoop:
     Parameters
     ----------
     nominal, actual : DemParameters
-        Nominal model (must be minimum phase) and actual plant. Their delays must agree.
+        Nominal model (must be minimum phase) and actual plant. Their delays must agree,
+        and they must have the same number of cylinders (``study.loop_for`` checks that).
     q : TransferFunction
         Q filter.
     loop_delay : int

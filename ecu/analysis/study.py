@@ -1,109 +1,344 @@
-"""``ecu analyze``: the paper's §4 study and the robust-stability box beyond it."""
+"""``ecu analyze``: the paper's §4 study and the robust-stability box beyond it.
+
+The result is typed: an :class:`AnalysisReport` with one :class:`SweepRow` per K_act and a
+:class:`RobustBox` holding its :class:`WorstCase`; ``AnalysisReport.to_json()`` is the JSON
+of the command (the keys of DESIGN.md §5, in this order).
+"""
 
 from __future__ import annotations
 
 import itertools
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from ecu.analysis.loop import DobLoop, db, frequency_grid, sup_abs
 from ecu.config import Config
-from ecu.model import DemParameters, k_max_minimum_phase
+from ecu.model import DemParameters, k_max_minimum_phase, require_same_cylinders
+
+BOX_AXES = ("K", "F", "X", "eta")
+"""The plant parameters the robust box spans, in this order."""
+
+
+@dataclass(frozen=True)
+class SweepRow:
+    """One row of the K_act sweep (Fig. 4–6), figures at the bandwidth ω_b.
+
+    Attributes
+    ----------
+    K_act : float
+        Fuel adhesion of the actual plant.
+    gact_db_at_bandwidth : float
+        |G_act(e^{jω_b})|, dB (Fig. 4).
+    gdob_error_db_at_bandwidth : float
+        |G_DOB/G_nom| at ω_b, dB (Fig. 5): the model-matching error.
+    max_abs_q_delta : float
+        sup over the grid of |Q Δ| (Fig. 6), –.
+    gdob_phase_error_deg_at_bandwidth : float
+        arg(G_DOB/G_nom) at ω_b, degrees.
+    gact_error_db_at_bandwidth : float
+        |G_act/G_nom| at ω_b, dB: the mismatch without the observer.
+    omega_max_abs_q_delta : float
+        Where the sup of |Q Δ| lies, rad/stroke.
+    closed_loop_spectral_radius : float
+        Largest closed-loop pole magnitude, –.
+    """
+
+    K_act: float
+    gact_db_at_bandwidth: float
+    gdob_error_db_at_bandwidth: float
+    max_abs_q_delta: float
+    gdob_phase_error_deg_at_bandwidth: float
+    gact_error_db_at_bandwidth: float
+    omega_max_abs_q_delta: float
+    closed_loop_spectral_radius: float
+
+    @property
+    def small_gain_ok(self) -> bool:
+        """sup |QΔ| < 1: robustly stable by the small gain theorem."""
+        return bool(self.max_abs_q_delta < 1.0)
+
+    @property
+    def closed_loop_stable(self) -> bool:
+        """Every closed-loop pole strictly inside the unit circle (the exact test)."""
+        return bool(self.closed_loop_spectral_radius < 1.0)
+
+    def to_json(self) -> dict[str, Any]:
+        """The row as in ``ecu analyze --json``'s ``sweep``."""
+        return {
+            "K_act": self.K_act,
+            "gact_db_at_bandwidth": self.gact_db_at_bandwidth,
+            "gdob_error_db_at_bandwidth": self.gdob_error_db_at_bandwidth,
+            "max_abs_q_delta": self.max_abs_q_delta,
+            "small_gain_ok": self.small_gain_ok,
+            # beyond the paper
+            "gdob_phase_error_deg_at_bandwidth": self.gdob_phase_error_deg_at_bandwidth,
+            "gact_error_db_at_bandwidth": self.gact_error_db_at_bandwidth,
+            "omega_max_abs_q_delta": self.omega_max_abs_q_delta,
+            "closed_loop_spectral_radius": self.closed_loop_spectral_radius,
+            "closed_loop_stable": self.closed_loop_stable,
+        }
+
+
+@dataclass(frozen=True)
+class BoxPoint:
+    """A plant of the robust box: its K, F, X and η (the other parameters are the plant's)."""
+
+    K: float
+    F: float
+    X: float
+    eta: float
+
+    def to_json(self) -> dict[str, float]:
+        """``{"K": …, "F": …, "X": …, "eta": …}``."""
+        return {"K": self.K, "F": self.F, "X": self.X, "eta": self.eta}
+
+
+@dataclass(frozen=True)
+class WorstCase:
+    """The plant of the box with the largest sup |QΔ|.
+
+    Attributes
+    ----------
+    max_abs_q_delta : float
+        Its sup |QΔ|, –.
+    omega : float
+        Where the sup lies, rad/stroke.
+    at : BoxPoint
+        The plant.
+    closed_loop_spectral_radius : float
+        Its largest closed-loop pole magnitude, –.
+    """
+
+    max_abs_q_delta: float
+    omega: float
+    at: BoxPoint
+    closed_loop_spectral_radius: float
+
+    def to_json(self) -> dict[str, Any]:
+        """As in ``robust_box.worst``."""
+        return {
+            "max_abs_q_delta": self.max_abs_q_delta,
+            "omega": self.omega,
+            "at": self.at.to_json(),
+            "closed_loop_spectral_radius": self.closed_loop_spectral_radius,
+        }
+
+
+@dataclass(frozen=True)
+class RobustBox:
+    """sup |QΔ| and the exact closed-loop test over a grid of the box of actual K, F, X, η.
+
+    Attributes
+    ----------
+    ranges : dict of str to (float, float)
+        The box, per parameter of :data:`BOX_AXES`.
+    points_per_axis : int
+        Grid points per axis.
+    cases : int
+        Plants evaluated (``points_per_axis ** 4``).
+    small_gain_ok_cases, closed_loop_stable_cases : int
+        How many pass the small gain test, and how many are stable.
+    worst : WorstCase
+        The largest sup |QΔ|.
+    worst_closed_loop_spectral_radius : float
+        The largest closed-loop pole magnitude over the box, –.
+    worst_closed_loop_at : BoxPoint or None
+        Where it occurs (None if no plant has a pole off the origin).
+    """
+
+    ranges: dict[str, tuple[float, float]]
+    points_per_axis: int
+    cases: int
+    small_gain_ok_cases: int
+    worst: WorstCase
+    worst_closed_loop_spectral_radius: float
+    worst_closed_loop_at: BoxPoint | None
+    closed_loop_stable_cases: int
+
+    @property
+    def small_gain_ok(self) -> bool:
+        """The small gain test holds for every plant of the box."""
+        return self.small_gain_ok_cases == self.cases
+
+    @property
+    def closed_loop_stable(self) -> bool:
+        """Every plant of the box gives a stable loop."""
+        return self.closed_loop_stable_cases == self.cases
+
+    def to_json(self) -> dict[str, Any]:
+        """As in ``ecu analyze --json``'s ``robust_box``."""
+        at = self.worst_closed_loop_at
+        return {
+            "ranges": {name: list(r) for name, r in self.ranges.items()},
+            "points_per_axis": self.points_per_axis,
+            "cases": self.cases,
+            "small_gain_ok_cases": self.small_gain_ok_cases,
+            "small_gain_ok": self.small_gain_ok,
+            "worst": self.worst.to_json(),
+            "worst_closed_loop_spectral_radius": self.worst_closed_loop_spectral_radius,
+            "worst_closed_loop_at": at.to_json() if at is not None else {},
+            "closed_loop_stable_cases": self.closed_loop_stable_cases,
+            "closed_loop_stable": self.closed_loop_stable,
+        }
+
+
+@dataclass(frozen=True)
+class AnalysisReport:
+    """What ``ecu analyze`` finds.
+
+    Attributes
+    ----------
+    bandwidth : float
+        Required bandwidth ω_b, rad/stroke.
+    k_nom_max_minimum_phase : float
+        Largest minimum-phase K_nom for the nominal F, ``(1+F)/2`` (eq. 13).
+    sweep : tuple of SweepRow
+        One row per K_act.
+    nominal : DemParameters
+        The nominal model.
+    actual : DemParameters
+        The plant whose K is swept (its own K is not part of the JSON).
+    q_num, q_den : tuple of float
+        Q(z), powers of z⁻¹.
+    loop_delay : int
+        L = d + λ, strokes.
+    nominal_zero_coefficient : float
+        ``a = (F−K)/(1−K)`` of the nominal model.
+    frequencies : int
+        Size of the frequency grid.
+    robust_box : RobustBox
+        The box study.
+    """
+
+    bandwidth: float
+    k_nom_max_minimum_phase: float
+    sweep: tuple[SweepRow, ...]
+    nominal: DemParameters
+    actual: DemParameters
+    q_num: tuple[float, ...]
+    q_den: tuple[float, ...]
+    loop_delay: int
+    nominal_zero_coefficient: float
+    frequencies: int
+    robust_box: RobustBox
+
+    def to_json(self) -> dict[str, Any]:
+        """The JSON of ``ecu analyze`` (DESIGN.md §5)."""
+        return {
+            "bandwidth": self.bandwidth,
+            "k_nom_max_minimum_phase": self.k_nom_max_minimum_phase,
+            "sweep": [row.to_json() for row in self.sweep],
+            "nominal": self.nominal.model_dump(),
+            "actual": {k: v for k, v in self.actual.model_dump().items() if k != "K"},
+            "q": {"num": list(self.q_num), "den": list(self.q_den)},
+            "loop_delay": self.loop_delay,
+            "nominal_zero_coefficient": self.nominal_zero_coefficient,
+            "frequencies": self.frequencies,
+            "robust_box": self.robust_box.to_json(),
+        }
 
 
 def loop_for(cfg: Config, actual: DemParameters) -> DobLoop:
-    """The DOB loop of ``cfg``'s nominal model and Q against ``actual``."""
+    """The DOB loop of ``cfg``'s nominal model and Q against ``actual``.
+
+    Raises
+    ------
+    ConfigError
+        If ``actual`` has another number of cylinders than the nominal model.
+    """
+    nominal = cfg.nominal.dem()
+    require_same_cylinders(nominal, actual)
     return DobLoop(
-        cfg.nominal.dem(),
+        nominal,
         actual,
         cfg.observer.q(),
         cfg.nominal.d + cfg.observer.transport_delay,
     )
 
 
-def sweep_entry(cfg: Config, actual: DemParameters, w: np.ndarray) -> dict[str, Any]:
+def sweep_entry(cfg: Config, actual: DemParameters, w: np.ndarray) -> SweepRow:
     """One row of the K_act sweep (Fig. 4–6)."""
     loop = loop_for(cfg, actual)
     wb = np.array([cfg.analysis.bandwidth])
     at_b = loop.response(wb)
     grid = loop.response(w)
     qd_max, qd_w = sup_abs(grid["q_delta"], w)
-    rho = loop.closed_loop_spectral_radius()
     ratio_b = at_b["G_DOB"][0] / at_b["G_nom"][0]
-    return {
-        "K_act": actual.K,
-        "gact_db_at_bandwidth": float(db(at_b["G_act"])[0]),
-        "gdob_error_db_at_bandwidth": float(db(ratio_b)),
-        "max_abs_q_delta": qd_max,
-        "small_gain_ok": bool(qd_max < 1.0),
-        # beyond the paper
-        "gdob_phase_error_deg_at_bandwidth": float(np.degrees(np.angle(ratio_b))),
-        "gact_error_db_at_bandwidth": float(db(at_b["G_act"][0] / at_b["G_nom"][0])),
-        "omega_max_abs_q_delta": qd_w,
-        "closed_loop_spectral_radius": rho,
-        "closed_loop_stable": bool(rho < 1.0),
-    }
+    return SweepRow(
+        K_act=actual.K,
+        gact_db_at_bandwidth=float(db(at_b["G_act"])[0]),
+        gdob_error_db_at_bandwidth=float(db(ratio_b)),
+        max_abs_q_delta=qd_max,
+        gdob_phase_error_deg_at_bandwidth=float(np.degrees(np.angle(ratio_b))),
+        gact_error_db_at_bandwidth=float(db(at_b["G_act"][0] / at_b["G_nom"][0])),
+        omega_max_abs_q_delta=qd_w,
+        closed_loop_spectral_radius=loop.closed_loop_spectral_radius(),
+    )
 
 
-def robust_box(cfg: Config, w: np.ndarray) -> dict[str, Any]:
+def robust_box(cfg: Config, w: np.ndarray) -> RobustBox:
     """sup |QΔ| over a grid of the box of actual K, F, X, η; the worst case and where."""
     box = cfg.analysis.box
     base = cfg.plant.dem()
-    ranges: dict[str, tuple[float, float]] = {n: getattr(box, n) for n in ("K", "F", "X", "eta")}
-    axes = {name: np.linspace(lo, hi, box.points) for name, (lo, hi) in ranges.items()}
-    worst: dict[str, Any] | None = None
+    ranges: dict[str, tuple[float, float]] = {name: getattr(box, name) for name in BOX_AXES}
+    axes = [np.linspace(lo, hi, box.points) for lo, hi in ranges.values()]
+    worst: WorstCase | None = None
     n_ok = n = n_stable = 0
     rho_worst = 0.0
-    rho_worst_at: dict[str, float] = {}
-    for K, F, X, eta in itertools.product(*axes.values()):
-        actual = base.perturbed(K=float(K), F=float(F), X=float(X), eta=float(eta))
+    rho_worst_at: BoxPoint | None = None
+    for K, F, X, eta in itertools.product(*axes):
+        at = BoxPoint(K=float(K), F=float(F), X=float(X), eta=float(eta))
+        actual = base.perturbed(K=at.K, F=at.F, X=at.X, eta=at.eta)
         loop = loop_for(cfg, actual)
         qd_max, qd_w = sup_abs(loop.response(w)["q_delta"], w)
         rho = loop.closed_loop_spectral_radius()
-        at = {"K": float(K), "F": float(F), "X": float(X), "eta": float(eta)}
         if rho > rho_worst:
             rho_worst, rho_worst_at = rho, at
         n_stable += rho < 1.0
         n += 1
         n_ok += qd_max < 1.0
-        if worst is None or qd_max > worst["max_abs_q_delta"]:
-            worst = {
-                "max_abs_q_delta": qd_max,
-                "omega": qd_w,
-                "at": at,
-                "closed_loop_spectral_radius": rho,
-            }
+        if worst is None or qd_max > worst.max_abs_q_delta:
+            worst = WorstCase(
+                max_abs_q_delta=qd_max, omega=qd_w, at=at, closed_loop_spectral_radius=rho
+            )
     assert worst is not None
-    return {
-        "ranges": {name: list(getattr(box, name)) for name in ("K", "F", "X", "eta")},
-        "points_per_axis": box.points,
-        "cases": n,
-        "small_gain_ok_cases": n_ok,
-        "small_gain_ok": n_ok == n,
-        "worst": worst,
-        "worst_closed_loop_spectral_radius": rho_worst,
-        "worst_closed_loop_at": rho_worst_at,
-        "closed_loop_stable_cases": n_stable,
-        "closed_loop_stable": n_stable == n,
-    }
+    return RobustBox(
+        ranges=ranges,
+        points_per_axis=box.points,
+        cases=n,
+        small_gain_ok_cases=n_ok,
+        worst=worst,
+        worst_closed_loop_spectral_radius=rho_worst,
+        worst_closed_loop_at=rho_worst_at,
+        closed_loop_stable_cases=n_stable,
+    )
 
 
-def analyze(cfg: Config) -> dict[str, Any]:
-    """The JSON of ``ecu analyze``."""
-    w = frequency_grid(cfg.analysis.frequencies)
+def analyze(cfg: Config) -> AnalysisReport:
+    """``ecu analyze``: the K_act sweep and the robust box of ``cfg``.
+
+    Raises
+    ------
+    ConfigError
+        If ``nominal.cylinders`` and ``plant.cylinders`` differ.
+    """
     base = cfg.plant.dem()
     nominal = cfg.nominal.dem()
-    sweep = [sweep_entry(cfg, base.perturbed(K=k), w) for k in cfg.analysis.k_act]
-    return {
-        "bandwidth": cfg.analysis.bandwidth,
-        "k_nom_max_minimum_phase": k_max_minimum_phase(nominal.F),
-        "sweep": sweep,
-        "nominal": nominal.model_dump(),
-        "actual": {k: v for k, v in base.model_dump().items() if k != "K"},
-        "q": {"num": list(cfg.observer.q_num), "den": list(cfg.observer.q_den)},
-        "loop_delay": cfg.nominal.d + cfg.observer.transport_delay,
-        "nominal_zero_coefficient": nominal.zero_coefficient,
-        "frequencies": len(w),
-        "robust_box": robust_box(cfg, w),
-    }
+    require_same_cylinders(nominal, base)
+    w = frequency_grid(cfg.analysis.frequencies)
+    sweep = tuple(sweep_entry(cfg, base.perturbed(K=k), w) for k in cfg.analysis.k_act)
+    return AnalysisReport(
+        bandwidth=cfg.analysis.bandwidth,
+        k_nom_max_minimum_phase=k_max_minimum_phase(nominal.F),
+        sweep=sweep,
+        nominal=nominal,
+        actual=base,
+        q_num=tuple(cfg.observer.q_num),
+        q_den=tuple(cfg.observer.q_den),
+        loop_delay=cfg.nominal.d + cfg.observer.transport_delay,
+        nominal_zero_coefficient=nominal.zero_coefficient,
+        frequencies=len(w),
+        robust_box=robust_box(cfg, w),
+    )

@@ -22,6 +22,7 @@ from typing import Any, ClassVar, Final, TypeAlias
 STROKE_WRAP: Final[int] = 1 << 16
 """Stroke indices (``StrokeIndex``, ``TargetStroke``) are sent modulo this (16-bit signals)."""
 
+
 def _sig(name: str, *, stroke: bool = False) -> Any:
     """A dataclass field mapped to DBC signal ``name`` (a stroke index if ``stroke``)."""
     return field(metadata={"signal": name, "wrap": stroke})
@@ -181,7 +182,8 @@ class FrameLayout:
 
     def from_signals(self, signals: Mapping[str, float]) -> Frame:
         """The typed frame of decoded physical values (integer signals become ``int``)."""
-        return self.cls(*(signals[sig] for _, sig, _ in self.fields))
+        args: list[Any] = [signals[sig] for _, sig, _ in self.fields]
+        return self.cls(*args)
 
 
 def layout(cls: type[Frame]) -> FrameLayout:
@@ -197,3 +199,11 @@ def layout(cls: type[Frame]) -> FrameLayout:
 
 LAYOUTS: Final[Mapping[str, FrameLayout]] = {c.NAME: layout(c) for c in FRAME_TYPES}
 """Layout by DBC message name."""
+
+
+def signal(cls: type[Frame], attr: str) -> str:
+    """The DBC signal name behind attribute ``attr`` of a frame type."""
+    for a, sig, _ in LAYOUTS[cls.NAME].fields:
+        if a == attr:
+            return sig
+    raise KeyError(f"{cls.NAME} has no field {attr!r}")

@@ -1,36 +1,39 @@
-"""The discrete event engine model (DEM) of the paper, eq. 1–6 and 13.
+"""The discrete event engine model (DEM) of the paper, eq. 1–6 and 13, for n cylinders.
 
-Index k counts 180° crank segments: one stroke of a four-cylinder four-stroke engine.
-Per segment,
+Index k counts crank segments between successive firings: one stroke of a four-stroke engine
+with n cylinders, 4π/n rad of crank (180° for the paper's n = 4). Per segment,
 
-* fuel film (eq. 1), one puddle per cylinder, so the puddle recurs every 4 strokes::
+* fuel film (eq. 1), one puddle per cylinder, so the puddle recurs once per engine cycle,
+  every n strokes (z⁻⁴ in the paper)::
 
-      m_fp[k+4] = F·m_fp[k] + K·m_fi[k]
+      m_fp[k+n] = F·m_fp[k] + K·m_fi[k]
       m_f[k]    = (1−F)·m_fp[k] + (1−K)·m_fi[k]
 
 * manifold air (eq. 2)::
 
       m_a[k+1] = m_a[k]/(1+X) + X/(1+X)·m_at[k+1]
 
-* AFR regulator ``m_fi[k] = m_a[k]/AFR`` and torque (eq. 3)::
+* AFR regulator ``m_fi[k] = m_a[k]/AFR`` and the mean torque over the segment (eq. 3)::
 
-      T[k] = (H_u/π)·η_i·m_f[k−d]
+      T[k] = H_u·η_i·m_f[k−d] / (4π/n)        (= (H_u/π)·η_i·m_f[k−d] for n = 4)
 
 and their composition, the LTI model of eq. 4::
 
-    G(z) = C'·z⁻ᵈ·((1−K) − (F−K) z⁻⁴) / ((1 − z⁻¹/(1+X))·(1 − F z⁻⁴)),
-    C'   = (H_u/π)·η_i/AFR·X/(1+X),
+    G(z) = C'·z⁻ᵈ·((1−K) − (F−K) z⁻ⁿ) / ((1 − z⁻¹/(1+X))·(1 − F z⁻ⁿ)),
+    C'   = H_u·η_i·n/(4π)/AFR·X/(1+X),
 
-whose DC gain is ``H_u·η_i/(AFR·π)``. Writing the numerator as ``(1−K) − (F−K) z⁻⁴``
-(instead of the paper's ``1 − a z⁻⁴`` times ``C ∝ (1−K)``) keeps K = 1 finite.
+whose DC gain is ``H_u·η_i·n/(4π·AFR)`` (``H_u·η_i/(AFR·π)`` for n = 4). Writing the
+numerator as ``(1−K) − (F−K) z⁻ⁿ`` (instead of the paper's ``1 − a z⁻ⁿ`` times ``C ∝ (1−K)``)
+keeps K = 1 finite.
 
 Units
 -----
-The equations are unit-agnostic: torque = ``H_u/π · η · mass``. With masses in mg per
+The equations are unit-agnostic: torque = ``H_u·η·mass / (4π/n)``. With masses in mg per
 stroke and ``H_u`` in MJ/kg (= J/mg) torque comes out in N·m — the *physical* convention
 of this project (gasoline ``H_u = 44`` MJ/kg, so 1 mg of fuel at η = 0.4 gives
-5.6 N·m over a segment). The paper's analysis normalises ``H_u = 1`` (torque in arbitrary
-units); select it with ``nominal.Hu = 1`` and ``plant.Hu = 1``.
+5.6 N·m over a 180° segment of a four-cylinder engine). The paper's analysis normalises
+``H_u = 1`` (torque in arbitrary units); select it with ``nominal.Hu = 1`` and
+``plant.Hu = 1``.
 """
 
 from __future__ import annotations
@@ -39,7 +42,7 @@ import math
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from ecu.errors import ModelError
+from ecu.errors import ConfigError, ModelError
 from ecu.lti import TransferFunction
 
 AFR_STOICH = 14.7
@@ -48,19 +51,58 @@ AFR_STOICH = 14.7
 HU_GASOLINE_MJ_PER_KG = 44.0
 """Lower heating value of gasoline, MJ/kg (= J/mg)."""
 
+DEFAULT_CYLINDERS = 4
+"""The paper's engine: four cylinders, one 180° segment per stroke."""
 
-def stroke_period_s(rpm: float) -> float:
-    """Duration of one 180° segment at ``rpm`` rev/min, s (20 ms at 1500 rpm)."""
-    return 30.0 / rpm
+MAX_CYLINDERS = 12
+"""Largest cylinder count the model accepts."""
+
+
+def segment_angle_rad(cylinders: int = DEFAULT_CYLINDERS) -> float:
+    """Crank angle of one segment (between successive firings) of a four-stroke engine
+    with ``cylinders`` cylinders, rad: ``4π/n`` (π for n = 4)."""
+    return 4.0 * math.pi / cylinders
+
+
+def strokes_per_s(rpm: float, cylinders: int = DEFAULT_CYLINDERS) -> float:
+    """Crank events per second at ``rpm`` rev/min: ``rpm/60 · n/2`` for a four-stroke
+    engine (50 /s for four cylinders at 1500 rpm)."""
+    return rpm * cylinders / 120.0
+
+
+def stroke_period_s(rpm: float, cylinders: int = DEFAULT_CYLINDERS) -> float:
+    """Duration of one segment at ``rpm`` rev/min, s: ``120/(rpm·n)`` (20 ms for four
+    cylinders at 1500 rpm)."""
+    return 120.0 / (rpm * cylinders)
 
 
 def k_max_minimum_phase(F: float) -> float:
     """Largest fuel adhesion K for which the fuel path is minimum phase (eq. 6, 13).
 
-    The zeros of ``(1−K) − (F−K) z⁻⁴`` lie on ``|z| = |a|^{1/4}`` with ``a = (F−K)/(1−K)``;
-    ``|a| ≤ 1`` ⇔ ``K ≤ (1+F)/2`` for ``0 ≤ F < 1``.
+    The zeros of ``(1−K) − (F−K) z⁻ⁿ`` lie on ``|z| = |a|^{1/n}`` with ``a = (F−K)/(1−K)``;
+    ``|a| ≤ 1`` ⇔ ``K ≤ (1+F)/2`` for ``0 ≤ F < 1``, whatever the number of cylinders n.
     """
     return (1.0 + F) / 2.0
+
+
+def require_same_cylinders(nominal: DemParameters, actual: DemParameters) -> None:
+    """Refuse a nominal model and a plant of different engines (``nominal.cylinders`` ≠
+    ``plant.cylinders``).
+
+    Their transfer functions are both in strokes, but the wall film recurs every n strokes:
+    comparing G_act with G_nom, or running the one's inverse on the other, only makes sense
+    for one engine.
+
+    Raises
+    ------
+    ConfigError
+        Naming both keys.
+    """
+    if nominal.cylinders != actual.cylinders:
+        raise ConfigError(
+            f"nominal.cylinders = {nominal.cylinders} differs from plant.cylinders = "
+            f"{actual.cylinders}: the nominal model and the plant must describe the same engine"
+        )
 
 
 class DemParameters(BaseModel):
@@ -71,9 +113,9 @@ class DemParameters(BaseModel):
     K : float
         Fuel adhesion: fraction of injected fuel that lands in the wall puddle, [0, 1].
     F : float
-        Puddle retention per engine cycle (4 strokes), ``exp(−4π/(ω_e τ_f))``, [0, 1).
+        Puddle retention per engine cycle (n strokes), ``exp(−4π/(ω_e τ_f))``, [0, 1).
     X : float
-        Manifold filling ratio ``η_vol·V_d/(4·V_man)``, > 0.
+        Manifold filling ratio ``η_vol·V_d/(n·V_man)``, > 0.
     eta : float
         Indicated (thermal) efficiency η_i, (0, 1].
     Hu : float
@@ -83,6 +125,9 @@ class DemParameters(BaseModel):
         whose torque it makes (2: intake → power stroke).
     afr : float
         Air/fuel mass ratio held by the AFR regulator.
+    cylinders : int
+        Number of cylinders n of the four-stroke engine, 1…12: a stroke (segment) spans
+        4π/n rad of crank and each cylinder's wall film recurs every n strokes.
     """
 
     model_config = ConfigDict(extra="forbid", frozen=True)
@@ -94,6 +139,7 @@ class DemParameters(BaseModel):
     Hu: float = Field(HU_GASOLINE_MJ_PER_KG, gt=0.0)
     d: int = Field(2, ge=1, le=16)
     afr: float = Field(AFR_STOICH, gt=0.0)
+    cylinders: int = Field(DEFAULT_CYLINDERS, ge=1, le=MAX_CYLINDERS)
 
     # -- derived quantities -----------------------------------------------------------
     @property
@@ -120,22 +166,30 @@ class DemParameters(BaseModel):
         return k_max_minimum_phase(self.F) > self.K
 
     @property
+    def segment_angle(self) -> float:
+        """Crank angle of one segment, ``4π/n`` rad (π for four cylinders)."""
+        return segment_angle_rad(self.cylinders)
+
+    @property
     def dc_gain(self) -> float:
-        """Steady-state torque per unit throttle air, ``H_u·η/(AFR·π)`` (N·m per mg)."""
-        return self.Hu * self.eta / (self.afr * math.pi)
+        """Steady-state torque per unit throttle air, ``H_u·η/(AFR·4π/n)`` (N·m per mg;
+        ``H_u·η/(AFR·π)`` for four cylinders)."""
+        return self.Hu * self.eta / (self.afr * self.segment_angle)
 
     @property
     def torque_per_fuel(self) -> float:
-        """``H_u·η/π``: torque of one mass unit of fuel burnt in a segment (N·m per mg)."""
-        return self.Hu * self.eta / math.pi
+        """``H_u·η/(4π/n)``: mean torque over a segment of one mass unit of fuel burnt in it
+        (N·m per mg; ``H_u·η/π`` for four cylinders)."""
+        return self.Hu * self.eta / self.segment_angle
 
     def undelayed_tf(self) -> TransferFunction:
-        """G̃(z): eq. 4 without its delay z⁻ᵈ (throttle air → torque)."""
+        """G̃(z): eq. 4 without its delay z⁻ᵈ (throttle air → torque), z⁻⁴ → z⁻ⁿ."""
         X, F, K = self.X, self.F, self.K
         gain = self.torque_per_fuel / self.afr * X / (1.0 + X)
-        num = [gain * (1.0 - K), 0.0, 0.0, 0.0, -gain * (F - K)]
+        gap = [0.0] * (self.cylinders - 1)  # the film recurs after n strokes
+        num = [gain * (1.0 - K), *gap, -gain * (F - K)]
         den_air = [1.0, -1.0 / (1.0 + X)]
-        den_fuel = [1.0, 0.0, 0.0, 0.0, -F]
+        den_fuel = [1.0, *gap, -F]
         return TransferFunction(num, den_air) * TransferFunction([1.0], den_fuel)
 
     def tf(self) -> TransferFunction:
@@ -199,7 +253,7 @@ class PhysicalOperatingPoint(BaseModel):
         Engine displacement V_d, litres (all cylinders).
     manifold_volume_l : float
         Intake manifold volume V_man, litres.
-    K, eta, Hu, d, afr
+    K, eta, Hu, d, afr, cylinders
         As in :class:`DemParameters`.
     """
 
@@ -215,6 +269,7 @@ class PhysicalOperatingPoint(BaseModel):
     Hu: float = Field(HU_GASOLINE_MJ_PER_KG, gt=0.0)
     d: int = Field(2, ge=1, le=16)
     afr: float = Field(AFR_STOICH, gt=0.0)
+    cylinders: int = Field(DEFAULT_CYLINDERS, ge=1, le=MAX_CYLINDERS)
 
     @property
     def omega_e(self) -> float:
@@ -223,8 +278,9 @@ class PhysicalOperatingPoint(BaseModel):
 
     @property
     def stroke_period_s(self) -> float:
-        """Duration of one 180° segment, s (20 ms at 1500 rpm)."""
-        return stroke_period_s(self.rpm)
+        """Duration of one segment (4π/n rad of crank), s (20 ms for four cylinders at
+        1500 rpm)."""
+        return stroke_period_s(self.rpm, self.cylinders)
 
     @model_validator(mode="after")
     def _finite(self) -> PhysicalOperatingPoint:
@@ -233,7 +289,11 @@ class PhysicalOperatingPoint(BaseModel):
         return self
 
     def to_dem(self) -> DemParameters:
-        """F = exp(−4π/(ω_e τ_f)) (one puddle visit per cycle), X = η_vol V_d / (4 V_man)."""
+        """F = exp(−4π/(ω_e τ_f)) (one puddle visit per cycle, whatever n), and
+        X = η_vol V_d / (n V_man) (one cylinder's share of the displacement per stroke)."""
+        n = self.cylinders
         F = math.exp(-4.0 * math.pi / (self.omega_e * self.tau_f))
-        X = self.eta_vol * self.displacement_l / (4.0 * self.manifold_volume_l)
-        return DemParameters(K=self.K, F=F, X=X, eta=self.eta, Hu=self.Hu, d=self.d, afr=self.afr)
+        X = self.eta_vol * self.displacement_l / (n * self.manifold_volume_l)
+        return DemParameters(
+            K=self.K, F=F, X=X, eta=self.eta, Hu=self.Hu, d=self.d, afr=self.afr, cylinders=n
+        )

@@ -2,12 +2,13 @@
 
 Receive path, never raising::
 
-    can.Message ─► codec.decode ─► FrameSupervisor.check ─► StrokeAssembler
+    can.Message ─► ReceivePipeline (codec.decode ─► FrameSupervisor ─► StrokeAssembler)
                 ─► Health ─► ModeLadder ─► TorqueController.step(k, …)
                 ─► ThrottleAirCommand(k+1), EcuStatus(k)
 
-``on_message`` and ``on_timer`` return the frames to send, each with the receipt time of
-the last frame it needed, so the runner can measure the latency up to the ``send`` call.
+``on_message`` and ``on_timer`` return an :class:`~ecu.node.step.EcuStep`: the controller's
+outputs and the frames to send, each with the receipt time of the last frame it needed, so
+the runner can measure the latency up to the ``send`` call.
 """
 
 from __future__ import annotations
@@ -15,30 +16,20 @@ from __future__ import annotations
 import math
 from collections import Counter
 from dataclasses import dataclass, field
-from typing import Any
 
 import can
 
-from ecu.bus.codec import DecodedFrame, FrameCodec
+from ecu.bus.codec import FrameCodec
+from ecu.bus.frames import EcuStatus, ThrottleAirCommand, TorqueRequest
 from ecu.config import Config
 from ecu.control import ControllerOutput, Mode, TorqueController
-from ecu.supervision import (
-    FaultFlag,
-    FrameSupervisor,
-    Health,
-    ModeLadder,
-    StrokeAssembler,
-    StrokeRecord,
-    unwrap,
-)
+from ecu.errors import ConfigError
+from ecu.node.report import EcuReport
+from ecu.node.step import IDLE, EcuStep, Outgoing
+from ecu.supervision import FaultFlag, Health, ModeLadder, StrokeRecord, unwrap
+from ecu.supervision.pipeline import ReceivePipeline
 
-TORQUE, AIR, COMMAND, STATUS, REQUEST = (
-    "EngineTorque",
-    "EngineAir",
-    "ThrottleAirCommand",
-    "EcuStatus",
-    "TorqueRequest",
-)
+_FLAG_NAMES = tuple((f, f.name.lower()) for f in FaultFlag if f and f.name)
 
 
 @dataclass
@@ -92,8 +83,9 @@ class EcuApplication:
     Parameters
     ----------
     cfg : Config
-        Validated configuration (needs ``observer.transport_delay = 1``: on a bus the torque
-        of stroke k is known at crank event k, so the command is for stroke k+1).
+        Validated configuration. ``observer.transport_delay`` must be 1 (on a bus the torque
+        of stroke k is known at crank event k, so the command is for stroke k+1); anything
+        else is refused with a :class:`~ecu.errors.ConfigError`.
     codec : FrameCodec, optional
         Shared codec (one is built from the DBC otherwise).
     keep_log : bool
@@ -103,30 +95,21 @@ class EcuApplication:
     def __init__(
         self, cfg: Config, codec: FrameCodec | None = None, *, keep_log: bool = True
     ) -> None:
+        self.check_config(cfg)
         self.cfg = cfg
         self.codec = codec or FrameCodec()
-        e = cfg.ecu
-        self.supervisor = FrameSupervisor(
-            {
-                TORQUE: e.torque_timeout_strokes,
-                AIR: e.air_timeout_strokes,
-                REQUEST: e.request_timeout_strokes,
-            },
-            max_delta=e.max_counter_delta,
-        )
-        self.assembler = StrokeAssembler(reorder_window=e.reorder_window)
-        self.ladder = ModeLadder(e.ladder)
+        self.inputs = ReceivePipeline(cfg.ecu, self.codec)
+        self.supervisor = self.inputs.supervisor
+        self.assembler = self.inputs.assembler
+        self.ladder = ModeLadder(cfg.ecu.ladder)
         self.controller = TorqueController.from_config(cfg)
         self.schedule = ReferenceSchedule()
-        self.horizon = (
-            (cfg.nominal.d + cfg.observer.transport_delay) if cfg.feedforward.preview else 0
-        )
-        self.pair_timeout_ns = int(e.pair_timeout_ms * 1e6)
+        self.horizon = cfg.preview_horizon
+        self.pair_timeout_ns = int(cfg.ecu.pair_timeout_ms * 1e6)
         self.initialised = False
         self.strokes = 0
         self.modes: Counter[str] = Counter()
         self.faults: Counter[str] = Counter()
-        self.received: Counter[str] = Counter()
         self.sent: Counter[str] = Counter()
         self._torque_missing = 0
         self._last_reference: float | None = None
@@ -134,60 +117,63 @@ class EcuApplication:
         self.keep_log = keep_log
         self.log = StepLog()
 
-    # -- inputs -----------------------------------------------------------------------
-    def on_message(self, msg: can.Message, t_ns: int) -> list[tuple[can.Message, int]]:
-        """Handle one received frame; return the frames to send with their reference time."""
-        frame = self.codec.decode(msg)
-        self.received[frame.name or f"0x{frame.arbitration_id:x}"] += 1
-        if frame.name not in (TORQUE, AIR, REQUEST):
-            return []  # not an input of the ECU (e.g. its own frames echoed)
-        verdict = self.supervisor.check(frame, self.assembler.next_stroke)
-        if not verdict.accepted:
-            return []
-        if frame.name == REQUEST:
-            self._on_request(frame)
-            return []
-        records = self._assemble(frame, t_ns)
-        return self._process(records)
+    @staticmethod
+    def check_config(cfg: Config) -> None:
+        """Refuse what the ECU on a bus cannot do (a one-line :class:`ConfigError`)."""
+        if cfg.observer.transport_delay != 1:
+            raise ConfigError(
+                f"observer.transport_delay = {cfg.observer.transport_delay}: on a bus the "
+                "torque of stroke k is known at crank event k, so the ECU can only command "
+                "stroke k+1 (observer.transport_delay must be 1)"
+            )
 
-    def on_timer(self, t_ns: int) -> list[tuple[can.Message, int]]:
+    @property
+    def received(self) -> Counter[str]:
+        """Frames received, by message name (unknown ids by their hex id)."""
+        return self.inputs.received
+
+    # -- inputs -----------------------------------------------------------------------
+    def on_message(self, msg: can.Message, t_ns: int) -> EcuStep:
+        """Handle one frame received at ``t_ns`` (ns, the runner's clock)."""
+        got = self.inputs.push(msg, t_ns)
+        if got.request is not None:
+            self._on_request(got.request)
+            return IDLE
+        if not got.records:
+            return IDLE
+        return self._process(got.records)
+
+    def on_timer(self, t_ns: int) -> EcuStep:
         """Process a stroke whose partner frame is overdue (wall-time pairing deadline)."""
-        t0 = self.assembler.oldest_open_t_ns()
+        t0 = self.inputs.oldest_open_t_ns()
         if t0 is None or t_ns - t0 < self.pair_timeout_ns:
-            return []
-        return self._process(self.assembler.flush())
+            return IDLE
+        return self._process(self.inputs.flush())
 
     def next_deadline_ns(self) -> int | None:
-        """When :meth:`on_timer` next has work, ``perf_counter_ns`` time."""
-        t0 = self.assembler.oldest_open_t_ns()
+        """When :meth:`on_timer` next has work, in the runner's clock (ns)."""
+        t0 = self.inputs.oldest_open_t_ns()
         return None if t0 is None else t0 + self.pair_timeout_ns
 
-    def _on_request(self, frame: DecodedFrame) -> None:
-        s = frame.signals
+    def _on_request(self, req: TorqueRequest) -> None:
         ref = self.assembler.next_stroke
-        raw = int(s["TargetStroke"])
+        raw = req.target_stroke
         target = unwrap(raw, ref) if ref is not None else raw
-        self.schedule.put(target, float(s["TorqueRequest"]))
-
-    def _assemble(self, frame: DecodedFrame, t_ns: int) -> list[StrokeRecord]:
-        s = frame.signals
-        raw = int(s["StrokeIndex"])
-        if frame.name == TORQUE:
-            return self.assembler.add_torque(
-                raw, float(s["IndicatedTorque"]), int(s["Cylinder"]), t_ns
-            )
-        return self.assembler.add_air(
-            raw, float(s["ThrottleAirMass"]), float(s["EngineSpeed"]), t_ns
-        )
+        self.schedule.put(target, req.torque_nm)
 
     # -- one stroke ---------------------------------------------------------------------
-    def _process(self, records: list[StrokeRecord]) -> list[tuple[can.Message, int]]:
-        out: list[tuple[can.Message, int]] = []
+    def _process(self, records: list[StrokeRecord]) -> EcuStep:
+        frames: list[Outgoing] = []
+        outputs: list[ControllerOutput] = []
         for rec in records:
-            out.extend(self._stroke(rec))
-        return out
+            result = self._stroke(rec)
+            if result is not None:
+                out, command, status = result
+                outputs.append(out)
+                frames += (command, status)
+        return EcuStep(tuple(frames), tuple(outputs)) if outputs else IDLE
 
-    def _stroke(self, rec: StrokeRecord) -> list[tuple[can.Message, int]]:
+    def _stroke(self, rec: StrokeRecord) -> tuple[ControllerOutput, Outgoing, Outgoing] | None:
         k = rec.k
         faults = self.supervisor.tick(k)
         torque_ok = rec.torque is not None and math.isfinite(rec.torque)
@@ -197,7 +183,7 @@ class EcuApplication:
             # No request yet: hold the torque the engine makes (or the last reference).
             reference = self._last_reference if self._last_reference is not None else rec.torque
         if reference is None:
-            return []  # nothing known at all yet: no command to make
+            return None  # nothing known at all yet: no command to make
         self._last_reference = reference
         health = Health(
             k=k,
@@ -205,12 +191,12 @@ class EcuApplication:
             air_valid=rec.air is not None,
             request_valid=exact,
             torque_missing_strokes=self._torque_missing,
-            request_age=self.supervisor.age(REQUEST, k),
+            request_age=self.supervisor.age(TorqueRequest.NAME, k),
             faults=faults,
         )
         if not self.initialised:
             if not torque_ok:
-                return []
+                return None
             # Start bumpless from the operating point the engine is in (with the nominal
             # air for its torque if the first stroke's air frame is missing).
             assert rec.torque is not None
@@ -222,9 +208,10 @@ class EcuApplication:
         self.last_output = result
         self.strokes += 1
         self.modes[mode.name] += 1
-        for flag in FaultFlag:
-            if flag and flag in faults and flag.name:
-                self.faults[flag.name.lower()] += 1
+        if faults:
+            for flag, name in _FLAG_NAMES:
+                if flag in faults:
+                    self.faults[name] += 1
         if self.keep_log:
             lg = self.log
             lg.k.append(k)
@@ -234,38 +221,27 @@ class EcuApplication:
             lg.disturbance.append(result.disturbance)
             lg.mode.append(int(mode))
         t_ref = rec.t_ns if rec.t_ns is not None else 0
-        command = self.codec.encode(
-            COMMAND,
-            {
-                "TargetStroke": result.target_stroke % 65536,
-                "AirMassCommand": result.air_command,
-                "Mode": int(mode),
-            },
+        command = self.codec.pack(
+            ThrottleAirCommand(result.target_stroke, result.air_command, int(mode))
         )
-        status = self.codec.encode(
-            STATUS,
-            {
-                "StrokeIndex": k % 65536,
-                "DisturbanceEstimate": max(-1000.0, min(1000.0, result.disturbance)),
-                "FaultFlags": int(faults),
-                "Mode": int(mode),
-            },
+        status = self.codec.pack(
+            EcuStatus(k, max(-1000.0, min(1000.0, result.disturbance)), int(faults), int(mode))
         )
-        self.sent[COMMAND] += 1
-        self.sent[STATUS] += 1
-        return [(command, t_ref), (status, t_ref)]
+        self.sent[ThrottleAirCommand.NAME] += 1
+        self.sent[EcuStatus.NAME] += 1
+        return result, Outgoing(command, t_ref), Outgoing(status, t_ref)
 
     # -- reporting ---------------------------------------------------------------------
-    def summary(self) -> dict[str, Any]:
+    def report(self) -> EcuReport:
         """Counts for the JSON report."""
-        return {
-            "strokes": self.strokes,
-            "modes": {m.name: self.modes.get(m.name, 0) for m in Mode},
-            "final_mode": self.controller.mode.name,
-            "faults": dict(self.faults),
-            "frames_received": dict(self.received),
-            "frames_sent": dict(self.sent),
-            "supervision": self.supervisor.stats(),
-            "assembly": self.assembler.stats.as_dict(),
-            "requests_missed": self.schedule.missed,
-        }
+        return EcuReport(
+            strokes=self.strokes,
+            modes={m.name: self.modes.get(m.name, 0) for m in Mode},
+            final_mode=self.controller.mode.name,
+            faults=dict(self.faults),
+            frames_received=dict(self.received),
+            frames_sent=dict(self.sent),
+            supervision=self.supervisor.stats(),
+            assembly=self.assembler.stats.as_dict(),
+            requests_missed=self.schedule.missed,
+        )

@@ -2,17 +2,12 @@
 
 from __future__ import annotations
 
-import contextlib
-import os
-import tempfile
 from pathlib import Path
 
 import can
 
 from ecu.errors import ConfigError
-from ecu.io import Outputs
-
-LOG_SUFFIXES = (".blf", ".asc", ".log", ".csv", ".trc")
+from ecu.io import check_output, discard, publish, stage, writable_log_suffixes
 
 
 class FrameRecorder:
@@ -29,21 +24,18 @@ class FrameRecorder:
         self._target: Path | None = None
         if path is None:
             return
-        target = Outputs.check(path)
-        if target.suffix.lower() not in LOG_SUFFIXES:
+        target = check_output(path)
+        suffixes = writable_log_suffixes()
+        if target.suffix.lower() not in suffixes:
             raise ConfigError(
                 f"--log {str(target)!r}: unsupported format {target.suffix!r} "
-                f"(use {', '.join(LOG_SUFFIXES)})"
+                f"(use {', '.join(suffixes)})"
             )
-        fd, tmp = tempfile.mkstemp(
-            prefix=f".{target.stem}.", suffix=target.suffix, dir=target.parent
-        )
-        os.close(fd)
-        self._tmp, self._target = Path(tmp), target
+        self._tmp, self._target = stage(target), target
         try:
             self._writer = can.Logger(str(self._tmp))
-        except (ValueError, OSError) as exc:
-            self._tmp.unlink()
+        except (ValueError, OSError, ImportError) as exc:
+            discard(self._tmp)
             raise ConfigError(f"--log {str(target)!r}: {exc}") from None
 
     def __call__(self, msg: can.Message) -> None:
@@ -59,11 +51,7 @@ class FrameRecorder:
         if self._tmp is None or self._target is None:
             return
         if ok:
-            umask = os.umask(0)
-            os.umask(umask)
-            os.chmod(self._tmp, 0o666 & ~umask)
-            os.replace(self._tmp, self._target)
+            publish(self._tmp, self._target)
         else:
-            with contextlib.suppress(FileNotFoundError):
-                self._tmp.unlink()
+            discard(self._tmp)
         self._tmp = None

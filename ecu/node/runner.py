@@ -8,20 +8,23 @@ moment the command is handed to ``send``.
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 import can
 import numpy as np
 
+from ecu.node.report import LatencySummary
+from ecu.node.step import Outgoing, Step
+
 
 class Application(Protocol):
     """What a node application offers its runner."""
 
-    def on_message(self, msg: can.Message, t_ns: int) -> list[tuple[can.Message, int]]: ...
+    def on_message(self, msg: can.Message, t_ns: int) -> Step: ...
 
-    def on_timer(self, t_ns: int) -> list[tuple[can.Message, int]]: ...
+    def on_timer(self, t_ns: int) -> Step: ...
 
     def next_deadline_ns(self) -> int | None: ...
 
@@ -34,16 +37,16 @@ class NodeStats:
     send_errors: int = 0
     received: int = 0
 
-    def latency_summary(self) -> dict[str, float | None]:
+    def latency_summary(self) -> LatencySummary:
         """p50, p99 and max latency, µs (None before the first command)."""
         if not self.latencies_ns:
-            return {"p50_us": None, "p99_us": None, "max_us": None}
+            return LatencySummary()
         a = np.asarray(self.latencies_ns, dtype=float) / 1000.0
-        return {
-            "p50_us": float(np.percentile(a, 50)),
-            "p99_us": float(np.percentile(a, 99)),
-            "max_us": float(a.max()),
-        }
+        return LatencySummary(
+            p50_us=float(np.percentile(a, 50)),
+            p99_us=float(np.percentile(a, 99)),
+            max_us=float(a.max()),
+        )
 
 
 SEND_TIMEOUT_S = 0.005
@@ -53,16 +56,17 @@ full" at once otherwise, and a loaded machine does fill it), s."""
 
 def send_all(
     bus: can.BusABC,
-    outputs: list[tuple[can.Message, int]],
+    frames: Iterable[Outgoing],
     stats: NodeStats,
     *,
     measured_id: int | None = None,
 ) -> None:
     """Send frames; the latency of frames with ``measured_id`` is recorded. Never raises:
     a frame that cannot be sent within :data:`SEND_TIMEOUT_S` is counted and dropped."""
-    for msg, t_ref in outputs:
-        if measured_id is not None and msg.arbitration_id == measured_id and t_ref:
-            stats.latencies_ns.append(time.perf_counter_ns() - t_ref)
+    for out in frames:
+        msg = out.msg
+        if measured_id is not None and msg.arbitration_id == measured_id and out.t_ref_ns:
+            stats.latencies_ns.append(time.perf_counter_ns() - out.t_ref_ns)
         try:
             bus.send(msg, timeout=SEND_TIMEOUT_S)
         except can.CanError:
@@ -100,9 +104,9 @@ def serve(
             stats.received += 1
             if on_receive is not None:
                 on_receive(msg)
-            send_all(bus, app.on_message(msg, t), stats, measured_id=measured_id)
+            send_all(bus, app.on_message(msg, t).frames, stats, measured_id=measured_id)
         else:
             # Only an idle bus proves a partner frame is missing: a node that was not
             # scheduled for a while first drains what queued up, then looks at the clock.
-            send_all(bus, app.on_timer(t), stats, measured_id=measured_id)
+            send_all(bus, app.on_timer(t).frames, stats, measured_id=measured_id)
     return stats

@@ -14,8 +14,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-WRAP = 1 << 16
-HALF = 1 << 15
+from ecu.bus.frames import STROKE_WRAP as WRAP
+
+HALF = WRAP // 2
 
 
 def unwrap(raw: int, reference: int) -> int:

@@ -19,6 +19,7 @@ from collections.abc import Iterable, Mapping
 from dataclasses import asdict, dataclass, field
 
 from ecu.bus.codec import P01_COUNTER_MAX, DecodedFrame, DecodeStatus
+from ecu.bus.frames import EngineAir, EngineTorque, TorqueRequest
 
 COUNTER_MODULUS = P01_COUNTER_MAX + 1
 
@@ -239,7 +240,7 @@ class FrameSupervisor:
 
 
 _TIMEOUT_FLAG = {
-    "EngineTorque": FaultFlag.TORQUE_TIMEOUT,
-    "EngineAir": FaultFlag.AIR_TIMEOUT,
-    "TorqueRequest": FaultFlag.REQUEST_TIMEOUT,
+    EngineTorque.NAME: FaultFlag.TORQUE_TIMEOUT,
+    EngineAir.NAME: FaultFlag.AIR_TIMEOUT,
+    TorqueRequest.NAME: FaultFlag.REQUEST_TIMEOUT,
 }

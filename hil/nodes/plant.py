@@ -9,16 +9,33 @@ late and is dropped.
 from __future__ import annotations
 
 from collections import Counter
-from typing import Any
+from dataclasses import dataclass, field
 
 import can
 
 from ecu.bus.codec import FrameCodec
-from hil.config import FaultConfig
+from ecu.bus.frames import EngineAir, EngineTorque, ThrottleAirCommand
+from ecu.node.step import Step
+from ecu.report import Report
 from ecu.supervision import unwrap
+from hil.config import FaultConfig
 from hil.plants import Plant
 
-TORQUE, AIR, COMMAND = "EngineTorque", "EngineAir", "ThrottleAirCommand"
+_IDLE = Step()
+
+
+@dataclass
+class PlantReport(Report):
+    """What the plant node counted (``hil plant --json``; part of the bench report)."""
+
+    strokes: int = 0
+    deadline_misses: int = 0
+    late_commands: int = 0
+    commands_rejected: dict[str, int] = field(default_factory=dict)
+    frames_sent: dict[str, int] = field(default_factory=dict)
+    frames_received: dict[str, int] = field(default_factory=dict)
+    faults_injected: dict[str, int] = field(default_factory=dict)
+    elapsed_s: float | None = None
 
 
 class PlantApplication:
@@ -72,26 +89,27 @@ class PlantApplication:
         """The command for segment k is in."""
         return k in self.commands
 
-    def on_message(self, msg: can.Message, t_ns: int = 0) -> list[tuple[can.Message, int]]:
+    def on_message(self, msg: can.Message, t_ns: int = 0) -> Step:
         """Take ``ThrottleAirCommand`` frames; everything else is ignored."""
         frame = self.codec.decode(msg)
-        if frame.name != COMMAND:
-            return []
-        self.received[COMMAND] += 1
-        if not frame.ok:
+        if frame.name != ThrottleAirCommand.NAME:
+            return _IDLE
+        self.received[frame.name] += 1
+        cmd = frame.value
+        if not frame.ok or not isinstance(cmd, ThrottleAirCommand):
             self.rejected[frame.status.value] += 1
-            return []
-        target = unwrap(int(frame.signals["TargetStroke"]), self.k)
+            return _IDLE
+        target = unwrap(cmd.target_stroke, self.k)
         if target < self.k:
             self.late_commands += 1
-            return []
-        self.commands[target] = float(frame.signals["AirMassCommand"])
-        self.modes[target] = int(frame.signals["Mode"])
-        return []
+            return _IDLE
+        self.commands[target] = float(cmd.air_mg)
+        self.modes[target] = cmd.mode
+        return _IDLE
 
-    def on_timer(self, t_ns: int) -> list[tuple[can.Message, int]]:
+    def on_timer(self, t_ns: int) -> Step:
         """The plant's events are driven by its pacing loop, not by a timer."""
-        return []
+        return _IDLE
 
     def next_deadline_ns(self) -> int | None:
         """See :meth:`on_timer`."""
@@ -109,18 +127,14 @@ class PlantApplication:
         sample = self.plant.step(self.last_command)
         self.torque.append(sample.torque)
         self.air.append(sample.air)
-        raw = k % 65536
         f = self.faults
         frames = []
-        for name, signals, drop, corrupt in (
-            (TORQUE,
-             {"StrokeIndex": raw, "IndicatedTorque": sample.torque, "Cylinder": sample.cylinder},
-             f.torque_drop, f.torque_corrupt),
-            (AIR,
-             {"StrokeIndex": raw, "ThrottleAirMass": sample.air, "EngineSpeed": sample.rpm},
-             f.air_drop, f.air_corrupt),
-        ):  # fmt: skip
-            msg = self.codec.encode(name, signals)
+        for frame, drop, corrupt in (
+            (EngineTorque(k, sample.torque, sample.cylinder), f.torque_drop, f.torque_corrupt),
+            (EngineAir(k, sample.air, sample.rpm), f.air_drop, f.air_corrupt),
+        ):
+            name = frame.NAME
+            msg = self.codec.pack(frame)
             if f.hits(drop, k):
                 self.injected[f"{name}_dropped"] += 1
                 continue
@@ -131,14 +145,14 @@ class PlantApplication:
             self.sent[name] += 1
         return frames
 
-    def summary(self) -> dict[str, Any]:
+    def report(self) -> PlantReport:
         """Counts for the JSON report."""
-        return {
-            "strokes": self.plant.k,
-            "deadline_misses": self.deadline_misses,
-            "late_commands": self.late_commands,
-            "commands_rejected": dict(self.rejected),
-            "frames_sent": dict(self.sent),
-            "frames_received": dict(self.received),
-            "faults_injected": dict(self.injected),
-        }
+        return PlantReport(
+            strokes=self.plant.k,
+            deadline_misses=self.deadline_misses,
+            late_commands=self.late_commands,
+            commands_rejected=dict(self.rejected),
+            frames_sent=dict(self.sent),
+            frames_received=dict(self.received),
+            faults_injected=dict(self.injected),
+        )

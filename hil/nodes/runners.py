@@ -1,4 +1,4 @@
-"""The plant's pacing loop on a bus: lockstep or real time (the shell around the app)."""
+"""The plant node on a bus: the shell around :class:`PlantApplication`."""
 
 from __future__ import annotations
 
@@ -8,6 +8,8 @@ from collections.abc import Callable
 import can
 
 from ecu.node.runner import NodeStats, send_all
+from ecu.node.step import Outgoing
+from hil.nodes.pacing import Pacing, run_events
 from hil.nodes.plant import PlantApplication
 
 
@@ -16,40 +18,34 @@ def run_plant(
     app: PlantApplication,
     strokes: int,
     *,
-    pacing: str,
+    pacing: Pacing,
     period_s: float,
     command_timeout_s: float,
     stop: Callable[[], bool] = lambda: False,
     on_receive: Callable[[can.Message], object] | None = None,
 ) -> float:
-    """Run ``strokes`` crank events; return the elapsed wall time, s.
-
-    ``lockstep``: after each event wait for the command of the next segment (at most
-    ``command_timeout_s``, then the plant holds and counts a miss). ``realtime``: events
-    every ``period_s``; whatever arrived by then is used.
-    """
+    """Run ``strokes`` crank events on ``bus`` (see :func:`hil.nodes.pacing.run_events`);
+    return the elapsed wall time, s."""
     stats = NodeStats()
 
-    def take(msg: can.Message) -> None:
-        if on_receive is not None:
-            on_receive(msg)
-        app.on_message(msg)
+    def serve(until: float, done: Callable[[], bool]) -> None:
+        while not done() and (now := time.perf_counter()) < until:
+            msg = bus.recv(timeout=until - now)
+            if msg is not None:
+                if on_receive is not None:
+                    on_receive(msg)
+                app.on_message(msg)
 
-    t0 = time.perf_counter()
-    for k in range(strokes):
-        if stop():
-            break
-        if pacing == "realtime":
-            t_event = t0 + k * period_s
-            while (now := time.perf_counter()) < t_event:
-                msg = bus.recv(timeout=t_event - now)
-                if msg is not None:
-                    take(msg)
-        send_all(bus, [(f, 0) for f in app.event()], stats)
-        if pacing == "lockstep":
-            t_end = time.perf_counter() + command_timeout_s
-            while not app.has_command(k + 1) and (now := time.perf_counter()) < t_end:
-                msg = bus.recv(timeout=t_end - now)
-                if msg is not None:
-                    take(msg)
-    return time.perf_counter() - t0
+    def event() -> None:
+        send_all(bus, [Outgoing(f) for f in app.event()], stats)
+
+    return run_events(
+        strokes,
+        pacing=pacing,
+        period_s=period_s,
+        command_timeout_s=command_timeout_s,
+        event=event,
+        serve=serve,
+        has_command=app.has_command,
+        stop=stop,
+    )

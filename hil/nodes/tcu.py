@@ -9,16 +9,28 @@ the first event it sends the requests for the first strokes.
 from __future__ import annotations
 
 from collections import Counter
-from typing import Any
+from dataclasses import dataclass, field
 
 import can
 import numpy as np
 from numpy.typing import NDArray
 
 from ecu.bus.codec import FrameCodec
+from ecu.bus.frames import EngineAir, EngineTorque, TorqueRequest
+from ecu.node.step import Outgoing, Step
+from ecu.report import Report
 from ecu.supervision import unwrap
 
-TORQUE, AIR, REQUEST = "EngineTorque", "EngineAir", "TorqueRequest"
+_IDLE = Step()
+
+
+@dataclass
+class TcuReport(Report):
+    """What the TCU node counted."""
+
+    events: int = 0
+    frames_sent: dict[str, int] = field(default_factory=dict)
+    send_errors: int | None = None
 
 
 class TcuApplication:
@@ -48,42 +60,43 @@ class TcuApplication:
         self._last_event: int | None = None
         self._sent_up_to = -1
 
-    def _request(self, target: int) -> can.Message:
+    def _request(self, target: int) -> Outgoing:
         r = float(self.reference[min(target, len(self.reference) - 1)])
-        self.sent[REQUEST] += 1
-        return self.codec.encode(REQUEST, {"TargetStroke": target % 65536, "TorqueRequest": r})
+        self.sent[TorqueRequest.NAME] += 1
+        return Outgoing(self.codec.pack(TorqueRequest(target, r)))
 
-    def _up_to(self, target: int) -> list[tuple[can.Message, int]]:
-        out = [(self._request(t), 0) for t in range(self._sent_up_to + 1, target + 1)]
+    def _up_to(self, target: int) -> Step:
+        out = tuple(self._request(t) for t in range(self._sent_up_to + 1, target + 1))
         self._sent_up_to = max(self._sent_up_to, target)
-        return out
+        return Step(out)
 
-    def prefill(self) -> list[tuple[can.Message, int]]:
+    def prefill(self) -> Step:
         """The requests for strokes 0 … ``lead + h − 1``, before the engine's first event."""
         return self._up_to(self.lead + self.horizon - 1)
 
-    def on_message(self, msg: can.Message, t_ns: int = 0) -> list[tuple[can.Message, int]]:
+    def on_message(self, msg: can.Message, t_ns: int = 0) -> Step:
         """On crank event j (``EngineTorque(j)`` or ``EngineAir(j)``, whichever comes first)
         request stroke ``j + lead + h``."""
         frame = self.codec.decode(msg)
-        if frame.name not in (TORQUE, AIR) or not frame.ok:
-            return []
+        event = frame.value
+        if not frame.ok or not isinstance(event, EngineTorque | EngineAir):
+            return _IDLE
         ref = self._last_event if self._last_event is not None else 0
-        j = unwrap(int(frame.signals["StrokeIndex"]), ref)
+        j = unwrap(event.stroke, ref)
         if self._last_event is not None and j <= self._last_event:
-            return []
+            return _IDLE
         self._last_event = j
         self.events += 1
         return self._up_to(j + self.lead + self.horizon)
 
-    def on_timer(self, t_ns: int) -> list[tuple[can.Message, int]]:
+    def on_timer(self, t_ns: int) -> Step:
         """Nothing is timed: the TCU follows the crank events."""
-        return []
+        return _IDLE
 
     def next_deadline_ns(self) -> int | None:
         """See :meth:`on_timer`."""
         return None
 
-    def summary(self) -> dict[str, Any]:
+    def report(self) -> TcuReport:
         """Counts for the JSON report."""
-        return {"events": self.events, "frames_sent": dict(self.sent)}
+        return TcuReport(events=self.events, frames_sent=dict(self.sent))

@@ -5,6 +5,23 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Protocol
 
+FIRING_ORDERS: dict[int, tuple[int, ...]] = {
+    3: (1, 2, 3),  # inline three
+    4: (1, 3, 4, 2),  # inline four (the paper's 2AZ-FE)
+    5: (1, 2, 4, 5, 3),  # inline five
+    6: (1, 5, 3, 6, 2, 4),  # inline six
+    8: (1, 8, 4, 3, 6, 5, 7, 2),  # cross-plane V8
+}
+"""Usual firing orders; other cylinder counts fire 1, 2, …, n."""
+
+FIRING_ORDER = FIRING_ORDERS[4]
+"""The four-cylinder firing order (the default engine)."""
+
+
+def firing_order(cylinders: int) -> tuple[int, ...]:
+    """The cylinder labels 1…n in firing order."""
+    return FIRING_ORDERS.get(cylinders, tuple(range(1, cylinders + 1)))
+
 
 @dataclass(frozen=True, slots=True)
 class PlantSample:
@@ -21,7 +38,7 @@ class PlantSample:
     rpm : float
         Engine speed, rev/min.
     cylinder : int
-        Cylinder (1…4) whose power stroke the segment is.
+        Cylinder (1…n) whose power stroke the segment is.
     """
 
     k: int

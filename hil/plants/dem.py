@@ -1,9 +1,9 @@
 """The paper's discrete event engine model as state equations (eq. 1–3), one stroke a call.
 
-The state is what the engine physically holds: the wall-film mass of each of the four
-intake ports, the air charge of the last segment, and the fuel charges still on their way
-to combustion (the d-stroke delay). Its transfer function is eq. 4; the tests prove that
-the two agree to round-off.
+The state is what the engine physically holds: the wall-film mass of each of the n intake
+ports (four in the paper), the air charge of the last segment, and the fuel charges still on
+their way to combustion (the d-stroke delay). Its transfer function is eq. 4 with z⁻ⁿ; the
+tests prove that the two agree to round-off.
 """
 
 from __future__ import annotations
@@ -11,10 +11,7 @@ from __future__ import annotations
 from collections import deque
 
 from ecu.model import DemParameters
-from hil.plants.base import PlantSample
-
-CYLINDERS = 4
-FIRING_ORDER = (1, 3, 4, 2)
+from hil.plants.base import PlantSample, firing_order
 
 
 class DemPlant:
@@ -23,7 +20,8 @@ class DemPlant:
     Parameters
     ----------
     params : DemParameters
-        The actual engine's parameters.
+        The actual engine's parameters; its ``cylinders`` n sets the number of intake-port
+        films and the cylinder labels 1…n reported in firing order.
     rpm : float
         Reported engine speed (the DEM has no crank dynamics), rev/min.
     """
@@ -31,6 +29,7 @@ class DemPlant:
     def __init__(self, params: DemParameters, rpm: float = 1500.0) -> None:
         self.params = params
         self.rpm = rpm
+        self._firing = firing_order(params.cylinders)
         self.reset_steady(0.0)
 
     @property
@@ -45,7 +44,7 @@ class DemPlant:
         self._k = 0
         self._m_a = air
         # Puddle fixed point of eq. 1: m_fp = F m_fp + K m_fi.
-        self._puddle = [p.K * m_fi / (1.0 - p.F)] * CYLINDERS
+        self._puddle = [p.K * m_fi / (1.0 - p.F)] * p.cylinders
         self._burning: deque[float] = deque([m_fi] * p.d, maxlen=p.d)
 
     def steady_air_for_torque(self, torque: float) -> float:
@@ -53,7 +52,7 @@ class DemPlant:
         return self.params.steady_state_air(torque)
 
     def peek_torque(self) -> float:
-        """T[k] = (H_u/π)·η·m_f[k−d]: already determined before segment k's air."""
+        """T[k] = H_u·η·m_f[k−d]/(4π/n): already determined before segment k's air."""
         return self.params.torque_per_fuel * self._burning[0]
 
     def step(self, air_command: float) -> PlantSample:
@@ -64,10 +63,10 @@ class DemPlant:
         # eq. 2: the manifold passes a share X/(1+X) of the new throttle air on at once.
         self._m_a = self._m_a / (1.0 + p.X) + p.X / (1.0 + p.X) * air_command
         m_fi = self._m_a / p.afr  # AFR regulator on the cylinder air
-        slot = k % CYLINDERS
+        slot = k % p.cylinders
         m_fp = self._puddle[slot]
         m_f = (1.0 - p.F) * m_fp + (1.0 - p.K) * m_fi  # eq. 1, into the cylinder
-        self._puddle[slot] = p.F * m_fp + p.K * m_fi  # the same port, 4 strokes on
+        self._puddle[slot] = p.F * m_fp + p.K * m_fi  # the same port, n strokes on
         self._burning.append(m_f)  # burns d strokes later (eq. 3)
         self._k = k + 1
         return PlantSample(
@@ -76,5 +75,5 @@ class DemPlant:
             air=air_command,
             rpm=self.rpm,
             # the power stroke of segment k burns the charge drawn d segments earlier
-            cylinder=FIRING_ORDER[(k - p.d) % CYLINDERS],
+            cylinder=self._firing[(k - p.d) % p.cylinders],
         )

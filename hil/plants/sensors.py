@@ -14,11 +14,15 @@ Every sensor draws from its own :class:`numpy.random.Generator`, spawned from
 ``numpy.random.default_rng(seed)``, so a run is reproducible from the seed and adding a
 sensor does not change the others' noise. A noise level of 0 draws nothing and returns the
 value exactly; τ = 0 means no lag.
+
+The plant reads its sensors through the :class:`Measurement` protocol: :class:`SensorSuite`
+(seeded noise and lag) or :class:`IdealSensors` (the true values, exactly).
 """
 
 from __future__ import annotations
 
 import math
+from typing import Protocol
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
@@ -195,3 +199,68 @@ class SensorSuite:
         self.torque = TorqueSensor(p.torque_noise_rel, p.torque_noise_abs_nm, r_torque)
         self.throttle_air = AirSensor(p.maf_tau_s, p.maf_noise_rel, r_maf, throttle_air_mg)
         self.cylinder_air = AirSensor(p.cyl_air_tau_s, p.cyl_air_noise_rel, r_cyl, cylinder_air_mg)
+
+    # -- Measurement --------------------------------------------------------------------
+    def peek_torque(self, true_nm: float) -> float:
+        """What :meth:`measure_torque` will return for ``true_nm`` (N·m)."""
+        return self.torque.peek(true_nm)
+
+    def measure_torque(self, true_nm: float) -> float:
+        """Measured indicated torque of a segment, N·m."""
+        return self.torque.measure(true_nm)
+
+    def measure_throttle_air(self, true_mg: float, segment_s: float) -> float:
+        """Air-mass meter reading of a segment of ``segment_s`` s, mg."""
+        return self.throttle_air.measure(true_mg, segment_s)
+
+    def measure_cylinder_air(self, true_mg: float, segment_s: float) -> float:
+        """Speed-density cylinder-air reading of a segment of ``segment_s`` s, mg."""
+        return self.cylinder_air.measure(true_mg, segment_s)
+
+
+class Measurement(Protocol):
+    """What a plant's sensors report of the true values (:class:`SensorSuite` is one)."""
+
+    def reset(self, throttle_air_mg: float, cylinder_air_mg: float) -> None:
+        """Re-seed and settle at the given steady readings (mg)."""
+        ...
+
+    def peek_torque(self, true_nm: float) -> float:
+        """What :meth:`measure_torque` will return for ``true_nm`` (N·m)."""
+        ...
+
+    def measure_torque(self, true_nm: float) -> float:
+        """Measured indicated torque of a segment, N·m."""
+        ...
+
+    def measure_throttle_air(self, true_mg: float, segment_s: float) -> float:
+        """Throttle-air reading of a segment of ``segment_s`` s, mg."""
+        ...
+
+    def measure_cylinder_air(self, true_mg: float, segment_s: float) -> float:
+        """Cylinder-air reading of a segment of ``segment_s`` s, mg."""
+        ...
+
+
+class IdealSensors:
+    """Perfect sensors: every reading is the true value (what a :class:`SensorSuite` with
+    :meth:`SensorParams.ideal` returns, without its generators)."""
+
+    def reset(self, throttle_air_mg: float, cylinder_air_mg: float) -> None:
+        """Nothing to settle."""
+
+    def peek_torque(self, true_nm: float) -> float:
+        """``true_nm``, N·m."""
+        return true_nm
+
+    def measure_torque(self, true_nm: float) -> float:
+        """``true_nm``, N·m."""
+        return true_nm
+
+    def measure_throttle_air(self, true_mg: float, segment_s: float) -> float:
+        """``true_mg``, mg."""
+        return true_mg
+
+    def measure_cylinder_air(self, true_mg: float, segment_s: float) -> float:
+        """``true_mg``, mg."""
+        return true_mg

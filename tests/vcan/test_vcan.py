@@ -17,9 +17,9 @@ import can
 import pytest
 
 from ecu.bus.codec import DEFAULT_DBC_PATH, FrameCodec
-from hil.config import load_config
 from ecu.node import EcuApplication
 from ecu.node.bus import set_receive_buffer
+from hil.config import load_config
 
 BIN = Path(sys.executable).parent
 VCAN = ["--set", "bus.interface=socketcan", "--set", "bus.channel=vcan0"]
@@ -343,7 +343,7 @@ def test_a_slow_receiver_drops_frames_and_the_supervisor_sees_it():
         for bus in (tx, small, big):
             bus.shutdown()
     n = 2 * bursts * per_burst
-    s_small, s_big = apps["small"].summary(), apps["big"].summary()
+    s_small, s_big = apps["small"].report().to_json(), apps["big"].report().to_json()
     print(
         f"receive buffer granted {granted} B; small buffer got {got['small']} of {n}, "
         f"ECU buffer {got['big']}; small: {s_small['supervision']['EngineTorque']}, "
