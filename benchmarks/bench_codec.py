@@ -8,7 +8,9 @@ one run.
 Measured (all on ``EngineAir``, the 3-signal plant frame):
 
 * ``codec_encode`` / ``codec_decode`` — :class:`ecu.bus.codec.FrameCodec` hot path, including
-  the E2E P01 CRC (autosar-e2e) and building / reading the ``can.Message``;
+  the E2E P01 CRC (autosar-e2e) and building / reading the ``can.Message``; the decoder is
+  cantools' ``Message.decode`` behind the E2E and range checks and the typed value, the
+  encoder the compiled packer (``codec_pack_typed``: the same from a typed frame);
 * ``cantools_encode_strict`` / ``cantools_encode_nonstrict`` — ``Message.encode`` with
   ``strict=True`` (range and signal-set validation) and ``strict=False``, payload only;
 * ``cantools_decode_choices`` / ``cantools_decode_raw_choices`` — ``Message.decode`` with
@@ -31,9 +33,11 @@ try:
 except ModuleNotFoundError:  # run as a plain script from a checkout without installing
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
     from ecu.bus.codec import FrameCodec
+from ecu.bus.frames import LAYOUTS, EngineAir, ThrottleAirCommand
 
-FRAME = "EngineAir"
-SIGNALS = {"StrokeIndex": 4321, "ThrottleAirMass": 456.78, "EngineSpeed": 1500.25}
+TYPED = EngineAir(4321, 456.78, 1500.25)
+FRAME = EngineAir.NAME
+SIGNALS = LAYOUTS[FRAME].to_signals(TYPED)
 
 
 def _per_call_us(fn: Callable[[], object], number: int, repeat: int) -> float:
@@ -70,16 +74,13 @@ def run(number: int = 5000, repeat: int = 7) -> dict[str, float]:
     full = {**SIGNALS, "Crc": payload[0], "Counter": 3}
     buf = bytearray(payload)
     # a frame with a value table, for decode_choices to have something to do
-    cmd = codec.database.get_message_by_name("ThrottleAirCommand")
-    cmd_payload = bytes(
-        codec.encode(
-            "ThrottleAirCommand", {"TargetStroke": 1, "AirMassCommand": 250, "Mode": 2}
-        ).data
-    )
+    cmd = codec.database.get_message_by_name(ThrottleAirCommand.NAME)
+    cmd_payload = bytes(codec.pack(ThrottleAirCommand(1, 250.0, 2)).data)
     assert codec.decode(frame).ok
 
     cases: dict[str, Callable[[], object]] = {
         "codec_encode": lambda: codec.encode(FRAME, SIGNALS),
+        "codec_pack_typed": lambda: codec.pack(TYPED),
         "codec_decode": lambda: codec.decode(frame),
         "cantools_encode_strict": lambda: message.encode(full, strict=True),
         "cantools_encode_nonstrict": lambda: message.encode(full, strict=False),

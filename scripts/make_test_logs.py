@@ -8,7 +8,10 @@ bus, not from an engine. See tests/data/README.md.
 
 from __future__ import annotations
 
+import shutil
 import sys
+import tempfile
+from collections.abc import Callable
 from pathlib import Path
 
 import can
@@ -47,7 +50,23 @@ def throttle_step_log(path: Path, strokes: int = 800, step_at: int = 300) -> Non
                     msg.timestamp = t
                     log.on_message_received(msg)
 
-    write_with(path, write)
+    write_unless_same(path, write)
+
+
+def write_unless_same(path: Path, write: Callable[[Path], None]) -> None:
+    """Write ``path``, but keep the old file when only the ASC ``date`` header (the wall
+    clock at writing) would change: a rerun leaves the tracked logs untouched."""
+    with tempfile.TemporaryDirectory() as tmpdir:
+        fresh = Path(tmpdir) / path.name
+        write(fresh)
+        if path.is_file() and _body(path) == _body(fresh):
+            return
+        write_with(path, lambda tmp: shutil.copyfile(fresh, tmp))
+
+
+def _body(path: Path) -> list[str]:
+    lines = path.read_text(encoding="utf-8", errors="replace").splitlines()
+    return [ln for ln in lines if not ln.startswith("date ")]
 
 
 def main() -> int:

@@ -223,3 +223,18 @@ def test_three_processes_on_a_real_socket_bus(tmp_path: Path):
     assert m["max_deviation_from_simulate"] <= m["deviation_bound"]
     assert math.isfinite(m["latency"]["p99_us"])
     assert sum(1 for _ in can.LogReader(str(log))) >= 4 * 300
+
+
+def test_lockstep_bench_is_the_same_on_any_machine():
+    """Virtual time: two runs with a lost stroke give the same series and the same report
+    (latency and rate aside), however the machine scheduled them."""
+    cfg = load_config(overrides=["faults.torque_drop=[[300,302]]", "faults.air_drop=[[301,303]]"])
+    a, b = run_bench(cfg, 500), run_bench(cfg, 500)
+    np.testing.assert_array_equal(a.torque, b.torque)
+    assert a.air_command is not None and b.air_command is not None
+    np.testing.assert_array_equal(a.air_command, b.air_command)
+    skip = {"latency", "strokes_per_s", "processes"}
+    ja = {k: v for k, v in a.metrics.items() if k not in skip}
+    jb = {k: v for k, v in b.metrics.items() if k not in skip}
+    assert ja == jb
+    assert a.report.modes["OBSERVER_HELD"] > 0  # the pairing deadline path was taken

@@ -11,6 +11,9 @@ import can
 import numpy as np
 import pytest
 
+from ecu.bus.codec import FrameCodec
+from ecu.bus.frames import EngineAir
+from ecu.errors import ConfigError
 from ecu.node import EcuApplication
 from hil import replay as rp
 from hil.bench import run_bench
@@ -191,3 +194,37 @@ def test_bad_logs_are_one_line_status_2(tmp_path: Path, name, content, needle, c
     assert hil_main(["replay", str(p)]) == 2
     err = capfd.readouterr().err.strip().splitlines()
     assert len(err) == 1 and needle in err[0], err
+
+
+def test_golden_replay_runs_the_timer_path_on_the_logs_clock(logs):
+    """A stroke whose partner frame never comes is closed by the ECU's pairing deadline on
+    the log's own clock — here the very last stroke, which no later frame forces out."""
+    cfg = load_config()
+    msgs = rp.read_log(logs["nominal.blf"])
+    air_id = FrameCodec().frame_id(EngineAir)
+    last_air = max(i for i, m in enumerate(msgs) if m.arbitration_id == air_id)
+    cut = msgs[:last_air] + msgs[last_air + 1 :]
+    full = rp.ecu_on_log(cfg, msgs)
+    short = rp.ecu_on_log(cfg, cut)
+    assert len(short.target) == len(full.target)  # the open stroke was still commanded
+    assert short.target[-1] == full.target[-1]
+    # the log's timestamps are the engine's stroke timing (lockstep bench, virtual time)
+    t = np.array([m.timestamp for m in msgs if m.arbitration_id == air_id])
+    np.testing.assert_allclose(np.diff(t), 0.02, atol=1e-6)  # BLF keeps µs at a 2023 epoch
+
+
+def test_golden_comparison_fails_safe(tmp_path: Path):
+    out = rp.EcuOutputs(target=[1.0, 2.0], air_command=[3.0, 4.0], mode=[0, 0], disturbance=[0, 0])
+    good = {k: list(map(float, v)) for k, v in out.to_json().items()}
+    assert rp.compare_golden(out, good, 1e-6).max_diff_air_command == 0.0
+    with pytest.raises(rp.GoldenMismatchError, match="not a finite number"):
+        rp.compare_golden(out, {**good, "air_command": [3.0, float("nan")]}, 1e-6)
+    with pytest.raises(ConfigError, match="tolerance"):
+        rp.compare_golden(out, good, float("nan"))
+    bad = tmp_path / "g.json"
+    bad.write_text(json.dumps({**good, "disturbance": [0.0, None]}))
+    with pytest.raises(rp.ReplayError, match="list of numbers"):
+        rp.load_golden(bad)
+    bad.write_text("[1, 2]")
+    with pytest.raises(rp.ReplayError, match="not a JSON object"):
+        rp.load_golden(bad)
