@@ -7,10 +7,17 @@ import json
 import sys
 from collections.abc import Sequence
 
-from ecu.commandline import OneLineParser, add_common, config_from, positive_int, run
+from ecu.commandline import (
+    OneLineParser,
+    add_common,
+    config_from,
+    positive_int,
+    run,
+    without_mdf_support,
+)
 from ecu.config import PAPER_PRESET, Config
+from ecu.errors import ConfigError
 from ecu.io import Outputs
-from ecu.node.recorder import FrameRecorder
 
 
 def _analyze(args: argparse.Namespace) -> int:
@@ -53,15 +60,24 @@ def _analyze(args: argparse.Namespace) -> int:
 
 
 def _run(args: argparse.Namespace) -> int:
+    without_mdf_support(args.log)  # before python-can is imported: a faster node start
     import can
 
     from ecu.bus.frames import ThrottleAirCommand
     from ecu.node import EcuApplication, serve
     from ecu.node.bus import open_node_bus, set_receive_buffer
     from ecu.node.process import StopFlag, announce_ready
+    from ecu.node.recorder import FrameRecorder
 
     cfg: Config = config_from(args)
-    app = EcuApplication(cfg, keep_log=False)
+    codec = None
+    if args.dbc or args.mapping:
+        from ecu.bus.matrix import MappedCodec, load_matrix_mapping
+
+        if not (args.dbc and args.mapping):
+            raise ConfigError("--dbc and --mapping go together (the user's DBC and its mapping)")
+        codec = MappedCodec(args.dbc, load_matrix_mapping(args.mapping))
+    app = EcuApplication(cfg, codec, keep_log=False)
     outputs = Outputs()
     if args.json:
         outputs.check(args.json)
@@ -127,6 +143,12 @@ def build(parser: OneLineParser) -> None:
         help="stop when the bus has been quiet for S seconds",
     )
     p.add_argument("--log", metavar="FILE", help="record every frame the ECU receives")
+    p.add_argument("--dbc", metavar="FILE.dbc", help="run on this CAN matrix (with --mapping)")
+    p.add_argument(
+        "--mapping",
+        metavar="FILE.toml",
+        help="which Message.Signal of --dbc carries torque, air, speed, request and command",
+    )
     p.set_defaults(func=_run)
 
 

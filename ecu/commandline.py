@@ -53,6 +53,21 @@ def add_common(p: argparse.ArgumentParser, *, json: bool = True, plot: bool = Tr
         p.add_argument("--plot", metavar="PATH", help="write the figure(s) (PNG)")
 
 
+def without_mdf_support(*outputs: str | None) -> None:
+    """Let python-can do without its MF4 support in this process.
+
+    python-can imports asammdf (and with it pandas) when it is imported, for its ``.mf4``
+    reader and writer: 0.3 s of every node's start on a PC, many seconds in the emulated
+    test VM. A node that writes no ``.mf4`` log does not need it; call this before ``can``
+    is first imported (afterwards it does nothing).
+    """
+    if "can" in sys.modules or "asammdf" in sys.modules:
+        return
+    if any(o is not None and str(o).lower().endswith(".mf4") for o in outputs):
+        return
+    sys.modules["asammdf"] = None  # type: ignore[assignment]  # import asammdf → ImportError
+
+
 C = TypeVar("C", bound=Config)
 
 

@@ -350,29 +350,34 @@ def _deep_merge(base: dict[str, Any], top: Mapping[str, Any]) -> dict[str, Any]:
     return out
 
 
-def _set_dotted(tree: dict[str, Any], parts: list[str], value: Any) -> None:
+def set_dotted(tree: dict[str, Any], parts: list[str], value: Any, *, prefix: str = "") -> None:
+    """Set ``tree[parts[0]][parts[1]]… = value``, making sections on the way; ``prefix``
+    (e.g. ``"mapping."``) is put before the key in the error."""
     node = tree
     for i, p in enumerate(parts[:-1]):
         nxt = node.setdefault(p, {})
         if not isinstance(nxt, dict):
-            raise ConfigError(f"--set: {'.'.join(parts[: i + 1])} is a value, not a section")
+            raise ConfigError(
+                f"--set: {prefix}{'.'.join(parts[: i + 1])} is a value, not a section"
+            )
         node = nxt
     node[parts[-1]] = value
 
 
-def _format_error(exc: ValidationError) -> str:
+def format_error(exc: ValidationError, *, what: str = "configuration", prefix: str = "") -> str:
+    """One line naming the first invalid key of a pydantic error (``prefix`` before it)."""
     err = exc.errors()[0]
-    loc = ".".join(str(p) for p in err["loc"])
+    loc = prefix + ".".join(str(p) for p in err["loc"])
     msg = str(err["msg"]).removeprefix("Value error, ")
     if err["type"] == "extra_forbidden":
-        return f"unknown configuration key {loc!r}"
+        return f"unknown {what} key {loc!r}"
     if err["type"] == "missing":
-        return f"missing configuration key {loc!r}"
+        return f"missing {what} key {loc!r}"
     more = f" (and {len(exc.errors()) - 1} more)" if len(exc.errors()) > 1 else ""
     given = err.get("input")
-    shown = "" if isinstance(given, dict) else f" (got {given!r})"
+    shown = "" if isinstance(given, dict) or given is None else f" (got {given!r})"
     where = f"{loc}: " if loc else ""
-    return f"invalid configuration: {where}{msg}{shown}{more}"
+    return f"invalid {what}: {where}{msg}{shown}{more}"
 
 
 C = TypeVar("C", bound=Config)
@@ -383,7 +388,7 @@ def build_config(tree: Mapping[str, Any], model: type[C] = Config) -> C:  # type
     try:
         return model.model_validate(tree)
     except ValidationError as exc:
-        raise ConfigError(_format_error(exc)) from None
+        raise ConfigError(format_error(exc)) from None
 
 
 def load_config(
@@ -427,7 +432,7 @@ def load_config(
             raise ConfigError(f"configuration file {str(p)!r} is not valid TOML: {exc}") from None
     for item in overrides:
         parts, value = parse_override(item)
-        _set_dotted(tree, parts, value)
+        set_dotted(tree, parts, value)
     return build_config(tree, model)
 
 

@@ -9,7 +9,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from ecu.commandline import OneLineParser, add_common, positive_int, run
+from ecu.commandline import OneLineParser, add_common, positive_int, run, without_mdf_support
 from ecu.commandline import config_from as _config_from
 from ecu.errors import ConfigError
 from ecu.io import Outputs, write_json
@@ -107,6 +107,7 @@ def _node_setup(args: argparse.Namespace):  # type: ignore[no-untyped-def]
 
 
 def _plant(args: argparse.Namespace) -> int:
+    without_mdf_support()  # before python-can is imported: a faster node start
     import numpy as np
 
     from ecu.bus.codec import FrameCodec
@@ -147,6 +148,7 @@ def _plant(args: argparse.Namespace) -> int:
 
 
 def _tcu(args: argparse.Namespace) -> int:
+    without_mdf_support()
     import can
 
     from ecu.bus.codec import FrameCodec
@@ -216,6 +218,22 @@ def _replay(args: argparse.Namespace) -> int:
     from hil import replay as rp
 
     cfg = config_from(args)
+    # What each way of replaying writes; a flag that cannot apply is refused, not ignored.
+    writes = {"to_bus": (), "golden": ("json",), "takeover": ("json",)}
+    modes = [m for m in writes if getattr(args, m) not in (None, False)]
+    if len(modes) > 1:
+        raise ConfigError(" and ".join(_flag(m) for m in modes) + " exclude each other")
+    if not modes:
+        return _observe(args, cfg)
+    mode = modes[0]
+    for f in ("series", "plot", "json", "intervention"):
+        if getattr(args, f) and f not in writes[mode]:
+            raise ConfigError(f"{_flag(f)} cannot apply with {_flag(mode)}")
+    if Path(args.log).suffix.lower() == ".parquet":
+        raise ConfigError(
+            f"{_flag(mode)} needs a CAN log; a stroke log (.parquet) is replayed through the "
+            "observer (or written as a CAN log by hil import --out FILE.blf)"
+        )
     msgs = rp.read_log(args.log)
     if args.to_bus:
         from ecu.node.bus import open_node_bus
@@ -254,26 +272,106 @@ def _replay(args: argparse.Namespace) -> int:
             f"max |Δair| {report.max_diff_air_command:.3g} mg)"
         )
         return 0
-    if args.takeover is not None:
-        result = rp.takeover(cfg, msgs, args.takeover, args.strokes)
-        if args.json:
-            write_json(args.json, result.to_json())
-        print(
-            f"plant takes over at stroke {result.takeover_stroke}: torque step "
-            f"{result.torque_step_at_takeover:+.3f} N·m, final mode {result.final_mode}"
-        )
-        return 0
-    outputs = _outputs(args)
-    series = rp.strokes_from_log(msgs, cfg)
+    result = rp.takeover(cfg, msgs, args.takeover, args.strokes)
+    if args.json:
+        write_json(args.json, result.to_json())
+    print(
+        f"plant takes over at stroke {result.takeover_stroke}: torque step "
+        f"{result.torque_step_at_takeover:+.3f} N·m, final mode {result.final_mode}"
+    )
+    return 0
+
+
+def _flag(dest: str) -> str:
+    return "--" + dest.replace("_", "-")
+
+
+def _observe(args: argparse.Namespace, cfg: HilConfig) -> int:
+    from hil import replay as rp
+
+    outputs = _outputs(args, args.series)
+    series = rp.read_series(args.log, cfg)
     observed = rp.observe_log(cfg, series)
     m = observed.report
+    if args.intervention:
+        m.intervention, observed.intervention_mg = rp.intervention(
+            cfg, observed, args.intervention, args.intervention_scale
+        )
+    if args.series:
+        outputs.add(args.series, lambda p: rp.write_series(p, observed))
     _commit(args, outputs, m.to_json(), "plot_replay", observed, title=Path(args.log).name)
     rms = "n/a" if m.rms_disturbance_mg is None else f"{m.rms_disturbance_mg:.2f}"
     peak = "n/a" if m.max_disturbance_mg is None else f"{m.max_disturbance_mg:.2f}"
     print(
-        f"{Path(args.log).name}: {m.strokes} strokes, {m.frames_rejected} frames rejected; "
+        f"{Path(args.log).name}: {m.strokes} strokes ({m.segments} segments, "
+        f"{m.strokes_invalid} invalid), {m.frames_rejected} frames rejected; "
         f"disturbance rms {rms} mg, max {peak} mg"
     )
+    iv = m.intervention
+    if iv is not None:
+        corr = "n/a" if iv.correlation is None else f"{iv.correlation:.3f}"
+        print(
+            f"  against the intervention −({iv.channel}·{iv.scale_nm:g} − torque) / "
+            f"{iv.torque_per_air_nm_per_mg:.3f} N·m/mg: correlation {corr}, rms "
+            f"{iv.rms_disturbance_mg or 0:.1f} mg (estimate) vs "
+            f"{iv.rms_intervention_mg or 0:.1f} mg (intervention), {iv.strokes_used} strokes"
+        )
+    return 0
+
+
+def _import(args: argparse.Namespace) -> int:
+    from hil.recording import detect_format, import_recording, load_mapping
+
+    config_from(args)  # the other keys of --config/--set are checked, though not used here
+    out = Path(args.out)
+    outputs = _outputs(args, args.out)
+    suffix = out.suffix.lower()
+    from ecu.io import writable_log_suffixes
+
+    if suffix != ".parquet" and suffix not in writable_log_suffixes():
+        raise ConfigError(
+            f"--out {str(out)!r}: a stroke log is .parquet or a CAN log "
+            f"({', '.join(writable_log_suffixes())})"
+        )
+    mapping_name = args.mapping
+    if mapping_name is None:
+        fmt = detect_format(args.log)
+        if fmt not in ("me7logger", "can"):
+            raise ConfigError(
+                f"{args.log!r} is a {fmt} file: give --mapping FILE.toml naming its channels "
+                "(see README, Replay your own engine logs)"
+            )
+        mapping_name = "me7logger" if fmt == "me7logger" else "ecu-dob"
+    mapping = load_mapping(mapping_name, args.overrides)
+    log, summary = import_recording(args.log, mapping, dbc=args.dbc)
+    warnings = list(summary.warnings)
+    if suffix == ".parquet":
+        outputs.add(out, lambda p: log.write_parquet(p))
+    else:
+        from hil.recording.canlog import write_strokelog_can
+
+        def write_can(p: Path) -> None:
+            warnings.extend(write_strokelog_can(log, p).warnings())
+
+        outputs.add(out, write_can)
+    data = summary.to_json()
+    data["warnings"] = warnings
+    outputs.add_json(args.json, data)
+    if args.plot:
+        from hil import plots
+
+        outputs.add_figure(args.plot, plots.plot_import(log, Path(args.log).name))
+    outputs.commit()
+    rate = summary.stroke_rate_hz
+    print(
+        f"{Path(args.log).name} ({summary.source_format}): {summary.strokes} strokes in "
+        f"{summary.segments} segments, {summary.strokes_invalid} invalid, "
+        f"{summary.duration_s:.1f} s at {summary.sample_rate_hz:.0f} Hz; strokes/s median "
+        f"{rate.median:.0f} ({rate.min:.0f}–{rate.max:.0f}); rpm {summary.rpm_min:.0f}–"
+        f"{summary.rpm_max:.0f}; {summary.cylinders} cylinders → {out}"
+    )
+    for w in warnings:
+        print(f"  warning: {w}", file=sys.stderr)
     return 0
 
 
@@ -302,7 +400,30 @@ def build(parser: OneLineParser) -> None:
         "against golden outputs, or handed over to the plant model",
     )
     add_common(p)
-    p.add_argument("log", metavar="LOG", help="python-can log (.blf .asc .log .csv .trc .mf4)")
+    p.add_argument(
+        "log",
+        metavar="LOG",
+        help="python-can log (.blf .asc .log .csv .trc .mf4 …) or a stroke log (.parquet)",
+    )
+    p.add_argument(
+        "--series",
+        metavar="FILE",
+        help="write one row per stroke (.parquet or .csv): k, t_s, segment, valid, rpm, "
+        "air_mg, torque_nm, equivalent_input_mg, disturbance_mg and the extra channels",
+    )
+    p.add_argument(
+        "--intervention",
+        metavar="CHANNEL",
+        help="compare the estimate with basic − actual torque, CHANNEL the log's basic torque "
+        "(ME7: mibas_w); the JSON gets 'intervention'",
+    )
+    p.add_argument(
+        "--intervention-scale",
+        type=float,
+        default=1.0,
+        metavar="NM",
+        help="N·m per unit of --intervention (ME7's %%: MDNORM/100, e.g. 6)",
+    )
     p.add_argument("--to-bus", action="store_true", help="send the log's input frames onto bus.*")
     p.add_argument(
         "--timing",
@@ -333,6 +454,27 @@ def build(parser: OneLineParser) -> None:
         help="with --takeover: strokes to run after N (default 200)",
     )
     p.set_defaults(func=_replay)
+
+    p = sub.add_parser(
+        "import",
+        help="a time-based recording (logger CSV, any CSV, MDF 4, a CAN log) onto crank events",
+    )
+    add_common(p)
+    p.add_argument("log", metavar="LOG", help="the recording")
+    p.add_argument(
+        "--out",
+        required=True,
+        metavar="STROKELOG",
+        help="the stroke log: .parquet, or a CAN log suffix (frames of dbc/engine.dbc)",
+    )
+    p.add_argument(
+        "--mapping",
+        metavar="FILE|PRESET",
+        help="channel mapping (TOML) or a preset (me7logger, ecu-dob); detected for ME7Logger "
+        "CSV and our own CAN logs; --set mapping.<key>=… overrides it",
+    )
+    p.add_argument("--dbc", metavar="FILE.dbc", help="the DBC of a CAN log")
+    p.set_defaults(func=_import)
 
     p = sub.add_parser("plant", help="the plant node on a python-can bus")
     add_common(p, plot=False)

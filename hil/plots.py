@@ -7,10 +7,12 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
+from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 
 from hil.bench import BenchRun
 from hil.experiments import ThrottleStep
+from hil.recording.strokelog import StrokeLog
 from hil.replay import ObserverReplay
 from hil.simulate import SimulationResult
 
@@ -110,15 +112,35 @@ def plot_bench(run: BenchRun) -> Figure:
     return fig
 
 
+def _shade_invalid(ax: Axes, x: np.ndarray, valid: np.ndarray) -> None:
+    """Grey bands where strokes are invalid (dropouts, engine stopped): segment borders."""
+    if valid.size != x.size or valid.all():
+        return
+    bad = ~valid
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], bad.astype(int), [0]])))
+    for i0, i1 in zip(edges[::2], edges[1::2], strict=True):
+        ax.axvspan(x[i0], x[min(i1, x.size - 1)], color="0.85", lw=0, zorder=-1)
+
+
 def plot_replay(result: ObserverReplay, title: str = "") -> Figure:
-    """Equivalent input against the actual throttle air, and the disturbance (Fig. 11)."""
+    """Equivalent input against the actual throttle air, and the disturbance (Fig. 11).
+
+    Against time in seconds when the log has a clock (an imported recording), else against
+    the stroke index; invalid strokes (segment borders) are shaded.
+    """
     s = result.series
+    timed = s.t_s.size == s.k.size and bool(np.isfinite(s.t_s).any()) and np.nanmax(s.t_s) > 0
+    x = s.t_s if timed else s.k
     fig, (a1, a2, a3) = plt.subplots(3, 1, figsize=(9, 7.5), sharex=True)
-    a1.plot(s.k, s.torque, color="tab:blue", lw=1.0)
-    a1.set_ylabel("indicated torque [N·m]")
-    a1.set_title(f"hil replay {title} — Fig. 11: equivalent input and disturbance", fontsize=10)
+    a1.plot(x, s.torque, color="tab:blue", lw=1.0)
+    a1.set_ylabel("torque T [N·m]")
+    a1.set_title(
+        f"hil replay {title} — Fig. 11: equivalent input and disturbance"
+        + (f" ({s.segments} segments, {s.strokes_invalid} invalid strokes)" if timed else ""),
+        fontsize=10,
+    )
     a2.plot(
-        s.k,
+        x,
         result.equivalent_input,
         color="tab:orange",
         lw=0.6,
@@ -126,21 +148,58 @@ def plot_replay(result: ObserverReplay, title: str = "") -> Figure:
         label="equivalent input G̃_nom⁻¹·T",
     )
     a2.plot(
-        s.k,
+        x,
         result.equivalent_input_filtered,
         color="tab:orange",
         lw=1.4,
         label="… through Q (what the observer compares)",
     )
-    a2.plot(s.k, result.applied_delayed, color="k", lw=1.2, label="throttle air u[k−d]")
-    a2.set_ylabel("[mg/stroke]")
+    a2.plot(x, result.applied_delayed, color="k", lw=1.2, label="throttle air u[k−d]")
+    a2.set_ylabel("air per stroke [mg]")
     a2.legend(fontsize=8, loc="upper left")
-    a3.plot(s.k, result.disturbance, color="tab:red", lw=1.0, label="disturbance d̂ (Q-filtered)")
-    a3.set_ylabel("d̂ [mg]")
-    a3.set_xlabel("stroke k")
+    a3.plot(x, result.disturbance, color="tab:red", lw=1.0, label="disturbance d̂ (Q-filtered)")
+    iv = result.report.intervention
+    if result.intervention_mg is not None and iv is not None:
+        corr = "" if iv.correlation is None else f", correlation {iv.correlation:.2f}"
+        a3.plot(
+            x,
+            result.intervention_mg,
+            color="k",
+            lw=0.8,
+            alpha=0.7,
+            label=f"intervention −({iv.channel} − torque)/gain [mg]{corr}",
+        )
+    a3.set_ylabel("disturbance d̂ [mg]")
+    a3.set_xlabel("time [s]" if timed else "stroke k")
     a3.legend(fontsize=8, loc="upper left")
     for ax in (a1, a2, a3):
         ax.grid(True, alpha=0.3)
+        if s.valid.size == x.size:
+            _shade_invalid(ax, x, s.valid)
+    fig.tight_layout()
+    return fig
+
+
+def plot_import(log: StrokeLog, title: str = "") -> Figure:
+    """An imported recording on crank events: speed, air and torque per stroke against time,
+    invalid strokes shaded."""
+    fig, (a1, a2, a3) = plt.subplots(3, 1, figsize=(9, 7), sharex=True)
+    t = log.t_s
+    a1.plot(t, log.rpm, color="k", lw=0.8)
+    a1.set_ylabel("engine speed [rpm]")
+    a1.set_title(
+        f"hil import {title}: {len(log)} strokes, {log.segments} segments, "
+        f"{log.strokes_invalid} invalid ({log.cylinders} cylinders)",
+        fontsize=10,
+    )
+    a2.plot(t, log.air_mg, color="tab:green", lw=0.8)
+    a2.set_ylabel("air per stroke [mg]")
+    a3.plot(t, log.torque_nm, color="tab:blue", lw=0.8)
+    a3.set_ylabel("torque [N·m]")
+    a3.set_xlabel("time [s]")
+    for ax in (a1, a2, a3):
+        ax.grid(True, alpha=0.3)
+        _shade_invalid(ax, t, log.valid)
     fig.tight_layout()
     return fig
 

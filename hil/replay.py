@@ -34,11 +34,12 @@ from ecu.io import readable_log_suffixes
 from ecu.lti import LinearFilter
 from ecu.model import stroke_period_s
 from ecu.node import EcuApplication
-from ecu.report import Report
+from ecu.report import Report, optional
 from ecu.supervision import unwrap
 from ecu.supervision.pipeline import ReceivePipeline
 from hil.config import HilConfig
 from hil.nodes import PlantApplication
+from hil.recording.strokelog import StrokeLog
 from hil.simulate import make_plant
 
 Array = NDArray[np.float64]
@@ -77,7 +78,27 @@ def read_log(path: str | Path) -> list[can.Message]:
 
 @dataclass
 class StrokeSeries:
-    """The engine's per-stroke measurements in a log (NaN where a frame was missing)."""
+    """The engine's per-stroke measurements in a log (NaN where a frame was missing).
+
+    Attributes
+    ----------
+    k : ndarray of int
+        Stroke index.
+    torque, air, rpm : ndarray
+        N·m, mg per stroke, rev/min.
+    frames_rejected : int
+        Frames the supervisor refused (CAN logs).
+    supervision, assembly : dict
+        The receive pipeline's counts (CAN logs; empty for a stroke log).
+    t_s : ndarray
+        Time of each crank event, s (the log's clock).
+    segment : ndarray of int
+        Run of valid strokes (−1: invalid).
+    valid : ndarray of bool
+        Torque and air present and finite.
+    extra : dict of str to ndarray
+        Channels carried through from an imported log.
+    """
 
     k: NDArray[np.int_]
     torque: Array
@@ -86,6 +107,62 @@ class StrokeSeries:
     frames_rejected: int
     supervision: dict[str, dict[str, int]]
     assembly: dict[str, int]
+    t_s: Array = field(default_factory=lambda: np.zeros(0))
+    segment: NDArray[np.int_] = field(default_factory=lambda: np.zeros(0, dtype=int))
+    valid: NDArray[np.bool_] = field(default_factory=lambda: np.zeros(0, dtype=bool))
+    extra: dict[str, Array] = field(default_factory=dict)
+
+    @property
+    def strokes_invalid(self) -> int:
+        """Strokes without a valid torque and air."""
+        return int(self.valid.size - np.count_nonzero(self.valid))
+
+    @property
+    def segments(self) -> int:
+        """Runs of consecutive valid strokes."""
+        return int(self.segment.max()) + 1 if self.segment.size and self.segment.max() >= 0 else 0
+
+
+def _segments(valid: NDArray[np.bool_]) -> NDArray[np.int_]:
+    """Number the runs of consecutive valid strokes 0, 1, …; −1 where invalid."""
+    starts = valid & ~np.concatenate([[False], valid[:-1]])
+    seg = np.cumsum(starts) - 1
+    return np.where(valid, seg, -1).astype(int)
+
+
+def strokes_from_strokelog(log: StrokeLog) -> StrokeSeries:
+    """The stroke log of ``hil import`` as a series (invalid strokes: NaN, as missing frames)."""
+    nan = math.nan
+    torque = np.where(log.valid, log.torque_nm, nan)
+    air = np.where(log.valid, log.air_mg, nan)
+    return StrokeSeries(
+        k=log.k.astype(int),
+        torque=torque,
+        air=air,
+        rpm=log.rpm.astype(float),
+        frames_rejected=0,
+        supervision={},
+        assembly={},
+        t_s=log.t_s.astype(float),
+        segment=log.segment.astype(int),
+        valid=log.valid.astype(bool),
+        extra={**log.optional(), **log.extra},
+    )
+
+
+def read_series(path: str | Path, cfg: HilConfig) -> StrokeSeries:
+    """A CAN log (through the ECU's receive pipeline) or a stroke log (``.parquet``)."""
+    if Path(path).suffix.lower() == ".parquet":
+        from hil.recording import read_strokelog
+
+        log = read_strokelog(path)
+        if log.cylinders != cfg.nominal.cylinders:
+            raise ConfigError(
+                f"{str(path)!r} is a {log.cylinders}-cylinder engine: set "
+                f"nominal.cylinders = {log.cylinders} (and a nominal model for it)"
+            )
+        return strokes_from_strokelog(log)
+    return strokes_from_log(read_log(path), cfg)
 
 
 def strokes_from_log(msgs: Iterable[can.Message], cfg: HilConfig) -> StrokeSeries:
@@ -94,19 +171,27 @@ def strokes_from_log(msgs: Iterable[can.Message], cfg: HilConfig) -> StrokeSerie
     inputs = ReceivePipeline(cfg.ecu, FrameCodec(), requests=False)
     records = []
     for msg in msgs:
-        records += inputs.push(msg, 0).records
+        t = msg.timestamp
+        records += inputs.push(msg, round(t * 1e9) if math.isfinite(t) else 0).records
     records += inputs.drain()
     if not records:
         raise ReplayError("the log holds no EngineTorque/EngineAir frames")
     nan = math.nan
+    torque = np.array([nan if r.torque is None else r.torque for r in records])
+    air = np.array([nan if r.air is None else r.air for r in records])
+    valid = np.isfinite(torque) & np.isfinite(air)
+    t_s = np.array([nan if r.t_ns is None else r.t_ns / 1e9 for r in records])
     return StrokeSeries(
         k=np.array([r.k for r in records]),
-        torque=np.array([nan if r.torque is None else r.torque for r in records]),
-        air=np.array([nan if r.air is None else r.air for r in records]),
+        torque=torque,
+        air=air,
         rpm=np.array([nan if r.rpm is None else r.rpm for r in records]),
         frames_rejected=inputs.rejected,
         supervision=inputs.supervisor.stats(),
         assembly=inputs.assembler.stats.as_dict(),
+        t_s=t_s - (t_s[np.isfinite(t_s)][0] if np.isfinite(t_s).any() else 0.0),
+        segment=_segments(valid),
+        valid=valid,
     )
 
 
@@ -139,6 +224,10 @@ class ReplayReport(Report):
     supervision: dict[str, dict[str, int]]
     assembly: dict[str, int]
     series: ReplaySeries
+    segments: int = 0
+    strokes_invalid: int = 0
+    observer_restarts: int = 0
+    intervention: InterventionReport | None = optional()
 
 
 @dataclass
@@ -151,6 +240,7 @@ class ObserverReplay:
     disturbance: Array
     report: ReplayReport
     _q_applied: Array = field(default_factory=lambda: np.zeros(0))
+    intervention_mg: Array | None = None
 
     @property
     def metrics(self) -> dict[str, Any]:
@@ -166,9 +256,12 @@ class ObserverReplay:
 def observe_log(cfg: HilConfig, series: StrokeSeries) -> ObserverReplay:
     """Run the log open loop through the observer: G̃_nom⁻¹·T against the throttle air.
 
-    The observer starts in steady state at the first stroke with both values. A missing
-    torque is bridged by the observer's model prediction (estimate frozen); a missing air
-    value repeats the previous one.
+    The observer starts in steady state at the first stroke with both values. Invalid
+    strokes are handled as the ECU handles missing frames: a missing torque is bridged by
+    the observer's model prediction (estimate frozen), a missing air value repeats the
+    previous one, and when the torque returns after ``observer.restart_after_strokes`` or
+    more missing strokes (a logger dropout, the engine stopped) the observer restarts from
+    the operating point instead of carrying its state across the gap.
     """
     nominal = cfg.nominal.dem()
     obs = DisturbanceObserver(nominal, cfg.observer.q())
@@ -183,8 +276,15 @@ def observe_log(cfg: HilConfig, series: StrokeSeries) -> ObserverReplay:
     est = np.full(n, math.nan)
     u_delayed = np.full(n, math.nan)
     last_u = float(u[first])
+    restart_after = cfg.observer.restart_after_strokes
+    missing = 0
+    restarts = 0
     for i in range(first, n):
         torque = float(y[i]) if math.isfinite(y[i]) else None
+        if torque is not None and missing >= restart_after:
+            obs.reset(float(u[i]) if math.isfinite(u[i]) else last_u, torque)
+            restarts += 1
+        missing = 0 if torque is not None else missing + 1
         u_delayed[i] = obs.applied.peek()
         est[i] = obs.observe(torque, freeze=torque is None)
         v[i] = obs.equivalent_input
@@ -213,12 +313,109 @@ def observe_log(cfg: HilConfig, series: StrokeSeries) -> ObserverReplay:
             air_delayed=u_delayed.tolist(),
             disturbance=est.tolist(),
         ),
+        segments=series.segments,
+        strokes_invalid=series.strokes_invalid,
+        observer_restarts=restarts,
     )
     q_applied = np.full(n, math.nan)
     q = LinearFilter(cfg.observer.q())
     q.reset_steady(float(u[first]))
     q_applied[first:], _ = q.filter(u_delayed[first:])
     return ObserverReplay(series, v, u_delayed, est, report, q_applied)
+
+
+@dataclass
+class InterventionReport(Report):
+    """The observer's estimate against an intervention the log records but the observer is
+    not told about (e.g. an ECU's spark retard: basic minus actual torque).
+
+    Attributes
+    ----------
+    channel : str
+        The log's channel of the basic torque (optimum spark, from the air charge).
+    scale_nm : float
+        N·m per unit of that channel (e.g. MDNORM/100 for ME7's % torque).
+    torque_per_air_nm_per_mg : float
+        The nominal model's DC gain, N·m per mg: the intervention in air is
+        −(basic − actual) / this.
+    correlation : float or None
+        Pearson correlation of the disturbance estimate with the intervention in air.
+    rms_disturbance_mg, rms_intervention_mg : float or None
+        The rms of each over the strokes compared, mg per stroke.
+    strokes_used : int
+        Valid strokes with both values (strokes where the basic torque is at its limit are
+        left out: there the intervention is not known).
+    """
+
+    channel: str
+    scale_nm: float
+    torque_per_air_nm_per_mg: float
+    correlation: float | None
+    rms_disturbance_mg: float | None
+    rms_intervention_mg: float | None
+    strokes_used: int
+
+
+def intervention(
+    cfg: HilConfig, observed: ObserverReplay, channel: str, scale_nm: float
+) -> tuple[InterventionReport, Array]:
+    """Compare the disturbance estimate with the torque intervention ``basic − actual``
+    converted to air through the nominal model's gain; return the report and the
+    intervention series (mg, NaN where unknown)."""
+    s = observed.series
+    if channel not in s.extra:
+        have = ", ".join(s.extra) or "none"
+        raise ConfigError(f"--intervention {channel!r}: the log has no such channel ({have})")
+    if not (math.isfinite(scale_nm) and scale_nm > 0):
+        raise ConfigError(f"--intervention-scale must be a positive number, got {scale_nm}")
+    gain = float(cfg.nominal.dem().tf().dc_gain())
+    basic = s.extra[channel] * scale_nm
+    interv = -(basic - s.torque) / gain
+    top = np.nanmax(basic) if np.isfinite(basic).any() else math.inf
+    ok = np.isfinite(interv) & np.isfinite(observed.disturbance) & (basic < 0.99 * top)
+    d, v = observed.disturbance[ok], interv[ok]
+    corr = float(np.corrcoef(d, v)[0, 1]) if d.size > 2 and d.std() > 0 and v.std() > 0 else None
+    report = InterventionReport(
+        channel=channel,
+        scale_nm=scale_nm,
+        torque_per_air_nm_per_mg=gain,
+        correlation=corr,
+        rms_disturbance_mg=float(np.sqrt(np.mean(d**2))) if d.size else None,
+        rms_intervention_mg=float(np.sqrt(np.mean(v**2))) if v.size else None,
+        strokes_used=int(d.size),
+    )
+    return report, np.where(ok, interv, math.nan)
+
+
+def series_columns(observed: ObserverReplay) -> dict[str, NDArray[Any]]:
+    """One row per stroke: the columns of ``hil replay --series`` (DESIGN §5)."""
+    s = observed.series
+    cols: dict[str, NDArray[Any]] = {
+        "k": s.k,
+        "t_s": s.t_s if s.t_s.size == s.k.size else np.full(s.k.size, math.nan),
+        "segment": s.segment if s.segment.size == s.k.size else np.zeros(s.k.size, dtype=int),
+        "valid": s.valid if s.valid.size == s.k.size else np.isfinite(s.torque + s.air),
+        "rpm": s.rpm,
+        "air_mg": s.air,
+        "torque_nm": s.torque,
+        "equivalent_input_mg": observed.equivalent_input,
+        "disturbance_mg": observed.disturbance,
+    }
+    for name, col in s.extra.items():
+        cols.setdefault(name, col)
+    return cols
+
+
+def write_series(path: Path, observed: ObserverReplay) -> None:
+    """Write the per-stroke series to ``path`` (Parquet or CSV by suffix; the caller makes it
+    atomic)."""
+    import pandas as pd
+
+    df = pd.DataFrame(series_columns(observed))
+    if path.suffix.lower() == ".parquet":
+        df.to_parquet(path, index=False)
+    else:
+        df.to_csv(path, index=False)
 
 
 # -- the ECU on a log: regression against goldens ---------------------------------------------

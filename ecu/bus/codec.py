@@ -147,6 +147,10 @@ class DecodedFrame:
     value : Frame or None
         The typed frame (:mod:`ecu.bus.frames`) when the message is bound to a frame type
         and ``status`` is ``OK`` or ``OUT_OF_RANGE``.
+    protected : bool
+        The message carries E2E profile 1 (CRC and alive counter). An unprotected frame of
+        someone else's CAN matrix has no counter to check: its receiver falls back to
+        timeouts and range checks.
     """
 
     name: str
@@ -157,6 +161,7 @@ class DecodedFrame:
     timestamp: float
     out_of_range: tuple[str, ...] = ()
     value: Frame | None = None
+    protected: bool = True
 
     @property
     def ok(self) -> bool:
@@ -631,6 +636,11 @@ class FrameCodec:
             raise EncodeError(f"{spec.name}: missing signals {missing}, unknown signals {unknown}")
 
     # ------------------------------------------------------------------ decode
+    def decode_inputs(self, msg: can.Message) -> tuple[DecodedFrame, ...]:
+        """The frames one received message carries: itself, on the project's own matrix
+        (see :class:`ecu.bus.matrix.MappedCodec` for a user's). Never raises."""
+        return (self.decode(msg),)
+
     def decode(self, msg: can.Message) -> DecodedFrame:
         """Check and decode one received frame. Never raises.
 
@@ -665,7 +675,9 @@ class FrameCodec:
         data = msg.data
         n = spec.length
         if len(data) != n or msg.dlc != n:
-            return DecodedFrame(spec.name, arb, DecodeStatus.BAD_LENGTH, _EMPTY, None, ts)
+            return DecodedFrame(
+                spec.name, arb, DecodeStatus.BAD_LENGTH, _EMPTY, None, ts, (), None, spec.e2e
+            )
         ctr: int | None = None
         if spec.e2e:
             if type(data) is not bytearray:
@@ -695,10 +707,11 @@ class FrameCodec:
                     bad = []
                 bad.append(sig)
         typed = spec.layout.from_signals(values) if spec.layout is not None else None
+        e2e = spec.e2e
         if bad is None:
-            return DecodedFrame(spec.name, arb, DecodeStatus.OK, values, ctr, ts, (), typed)
+            return DecodedFrame(spec.name, arb, DecodeStatus.OK, values, ctr, ts, (), typed, e2e)
         return DecodedFrame(
-            spec.name, arb, DecodeStatus.OUT_OF_RANGE, values, ctr, ts, tuple(bad), typed
+            spec.name, arb, DecodeStatus.OUT_OF_RANGE, values, ctr, ts, tuple(bad), typed, e2e
         )
 
 

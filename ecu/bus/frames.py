@@ -22,6 +22,10 @@ from typing import Any, ClassVar, Final, TypeAlias
 STROKE_WRAP: Final[int] = 1 << 16
 """Stroke indices (``StrokeIndex``, ``TargetStroke``) are sent modulo this (16-bit signals)."""
 
+UNTARGETED: Final[int] = -1
+"""``TorqueRequest.target_stroke`` of a request that names no stroke (a user's CAN matrix
+without a target signal): it is for the stroke the feed-forward needs next."""
+
 
 def _sig(name: str, *, stroke: bool = False) -> Any:
     """A dataclass field mapped to DBC signal ``name`` (a stroke index if ``stroke``)."""

@@ -20,7 +20,8 @@ from dataclasses import dataclass, field
 import can
 
 from ecu.bus.codec import FrameCodec
-from ecu.bus.frames import EcuStatus, ThrottleAirCommand, TorqueRequest
+from ecu.bus.frames import UNTARGETED, EcuStatus, ThrottleAirCommand, TorqueRequest
+from ecu.bus.matrix import MappedCodec
 from ecu.config import Config
 from ecu.control import ControllerOutput, Mode, TorqueController
 from ecu.errors import ConfigError
@@ -93,11 +94,15 @@ class EcuApplication:
     """
 
     def __init__(
-        self, cfg: Config, codec: FrameCodec | None = None, *, keep_log: bool = True
+        self,
+        cfg: Config,
+        codec: FrameCodec | MappedCodec | None = None,
+        *,
+        keep_log: bool = True,
     ) -> None:
         self.check_config(cfg)
         self.cfg = cfg
-        self.codec = codec or FrameCodec()
+        self.codec: FrameCodec | MappedCodec = codec or FrameCodec()
         self.inputs = ReceivePipeline(cfg.ecu, self.codec)
         self.supervisor = self.inputs.supervisor
         self.assembler = self.inputs.assembler
@@ -158,7 +163,10 @@ class EcuApplication:
     def _on_request(self, req: TorqueRequest) -> None:
         ref = self.assembler.next_stroke
         raw = req.target_stroke
-        target = unwrap(raw, ref) if ref is not None else raw
+        if raw == UNTARGETED:  # a user's matrix without a target: for what is needed next
+            target = (ref if ref is not None else 0) + self.horizon
+        else:
+            target = unwrap(raw, ref) if ref is not None else raw
         self.schedule.put(target, req.torque_nm)
 
     # -- one stroke ---------------------------------------------------------------------
@@ -168,12 +176,11 @@ class EcuApplication:
         for rec in records:
             result = self._stroke(rec)
             if result is not None:
-                out, command, status = result
-                outputs.append(out)
-                frames += (command, status)
+                outputs.append(result[0])
+                frames += result[1]
         return EcuStep(tuple(frames), tuple(outputs)) if outputs else IDLE
 
-    def _stroke(self, rec: StrokeRecord) -> tuple[ControllerOutput, Outgoing, Outgoing] | None:
+    def _stroke(self, rec: StrokeRecord) -> tuple[ControllerOutput, list[Outgoing]] | None:
         k = rec.k
         faults = self.supervisor.tick(k)
         torque_ok = rec.torque is not None and math.isfinite(rec.torque)
@@ -227,9 +234,12 @@ class EcuApplication:
         status = self.codec.pack(
             EcuStatus(k, max(-1000.0, min(1000.0, result.disturbance)), int(faults), int(mode))
         )
-        self.sent[ThrottleAirCommand.NAME] += 1
-        self.sent[EcuStatus.NAME] += 1
-        return result, Outgoing(command, t_ref), Outgoing(status, t_ref)
+        sent = []
+        for msg, name in ((command, ThrottleAirCommand.NAME), (status, EcuStatus.NAME)):
+            if msg is not None:  # a user's matrix may have no place for the status
+                sent.append(Outgoing(msg, t_ref))
+                self.sent[name] += 1
+        return result, sent
 
     # -- reporting ---------------------------------------------------------------------
     def report(self) -> EcuReport:

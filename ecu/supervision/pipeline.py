@@ -9,16 +9,24 @@ from __future__ import annotations
 
 from collections import Counter
 from dataclasses import dataclass
+from typing import Protocol
 
 import can
 
-from ecu.bus.codec import DecodedFrame, FrameCodec
+from ecu.bus.codec import DecodedFrame
 from ecu.bus.frames import EngineAir, EngineTorque, TorqueRequest
 from ecu.config import EcuConfig
 from ecu.supervision.assembler import StrokeAssembler, StrokeRecord
 from ecu.supervision.supervisor import FrameSupervisor
 
 _NO_RECORDS: list[StrokeRecord] = []
+
+
+class InputCodec(Protocol):
+    """What the pipeline needs of a codec: :class:`~ecu.bus.codec.FrameCodec` on the
+    project's matrix, :class:`~ecu.bus.matrix.MappedCodec` on a user's."""
+
+    def decode_inputs(self, msg: can.Message) -> tuple[DecodedFrame, ...]: ...
 
 
 @dataclass(frozen=True, slots=True)
@@ -28,9 +36,9 @@ class Received:
     Attributes
     ----------
     frame : DecodedFrame
-        The decoded frame (its status tells what was wrong, if anything).
+        The (last) decoded frame; its status tells what was wrong, if anything.
     accepted : bool
-        The frame passed decoding and supervision.
+        The frame passed decoding and supervision (every input it carried).
     records : list of StrokeRecord
         Strokes this frame completed (or forced out), in order.
     request : TorqueRequest or None
@@ -56,7 +64,7 @@ class ReceivePipeline:
         Supervise ``TorqueRequest`` too (the ECU does; an engine log's replay does not).
     """
 
-    def __init__(self, cfg: EcuConfig, codec: FrameCodec, *, requests: bool = True) -> None:
+    def __init__(self, cfg: EcuConfig, codec: InputCodec, *, requests: bool = True) -> None:
         timeouts = {
             EngineTorque.NAME: cfg.torque_timeout_strokes,
             EngineAir.NAME: cfg.air_timeout_strokes,
@@ -72,7 +80,20 @@ class ReceivePipeline:
 
     def push(self, msg: can.Message, t_ns: int) -> Received:
         """Decode, supervise and assemble one frame received at ``t_ns``."""
-        frame = self.codec.decode(msg)
+        frames = self.codec.decode_inputs(msg)
+        if len(frames) == 1:
+            return self._one(frames[0], t_ns)
+        records: list[StrokeRecord] = []
+        request = None
+        accepted = True
+        for f in frames:  # a user's message may carry torque, air and speed at once
+            got = self._one(f, t_ns)
+            records += got.records
+            request = got.request or request
+            accepted = accepted and got.accepted
+        return Received(frames[-1], accepted, records, request)
+
+    def _one(self, frame: DecodedFrame, t_ns: int) -> Received:
         self.received[frame.name or f"0x{frame.arbitration_id:x}"] += 1
         if frame.name not in self._watched:
             return Received(frame, False, _NO_RECORDS)  # not an input (e.g. our own frames)
@@ -84,9 +105,8 @@ class ReceivePipeline:
             recs = self.assembler.add_torque(value.stroke, value.torque_nm, value.cylinder, t_ns)
             return Received(frame, True, recs)
         if isinstance(value, EngineAir):
-            return Received(
-                frame, True, self.assembler.add_air(value.stroke, value.air_mg, value.rpm, t_ns)
-            )
+            recs = self.assembler.add_air(value.stroke, value.air_mg, value.rpm, t_ns)
+            return Received(frame, True, recs)
         if isinstance(value, TorqueRequest):
             return Received(frame, True, _NO_RECORDS, value)
         return Received(frame, False, _NO_RECORDS)

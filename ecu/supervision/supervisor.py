@@ -163,7 +163,9 @@ class FrameSupervisor:
         s.received += 1
         verdict = _STATUS_VERDICT.get(frame.status)
         if verdict is None:
-            verdict = self._sequence(track, frame.counter)
+            # An unprotected frame (someone else's CAN matrix without E2E) has no counter:
+            # only its range was checked, and its timeout is watched at every stroke.
+            verdict = self._sequence(track, frame.counter) if frame.protected else Verdict.ACCEPT
         match verdict:
             case Verdict.CRC_ERROR:
                 s.crc_errors += 1

@@ -358,3 +358,33 @@ def test_a_slow_receiver_drops_frames_and_the_supervisor_sees_it():
     # each burst after the first starts with a counter jump and a stroke jump
     assert seen["lost"] + seen["out_of_sequence"] >= bursts - 1
     assert s_small["assembly"]["missing"] + s_small["assembly"]["resyncs"] >= bursts - 1
+
+
+def test_ecu_run_on_a_foreign_matrix_on_vcan0(tmp_path: Path):
+    """``ecu run --dbc --mapping`` as its own process on vcan0: a Motorola DBC without E2E,
+    the bench side (DEM plant and gearbox on the user's frames) in this process."""
+    from tests.test_foreign_matrix import DBC, MAPPING, bench_side
+
+    dbc, mapping = tmp_path / "bench.dbc", tmp_path / "bench.toml"
+    dbc.write_text(DBC)
+    mapping.write_text(MAPPING)
+    out = tmp_path / "ecu.json"
+    strokes = 200
+    ecu = subprocess.Popen(
+        [str(BIN / "ecu"), "run", "--dbc", str(dbc), "--mapping", str(mapping), *VCAN,
+         "--strokes", str(strokes), "--idle-timeout", "60", "--json", str(out)],
+        stdout=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    assert ecu.stdout is not None and ecu.stdout.readline().strip() == "ready"
+    log: dict[str, list[float]] = {"torque": [], "request": [], "target": []}
+    bus = can.Bus(interface="socketcan", channel="vcan0")
+    try:
+        bench_side(dbc, bus, strokes, log)
+    finally:
+        ecu.wait(timeout=120)
+    assert ecu.returncode == 0
+    r = json.loads(out.read_text())
+    print(f"foreign matrix on vcan0: {r['strokes']} strokes, modes {r['modes']}")
+    assert r["strokes"] == strokes and r["final_mode"] == "OBSERVER_ACTIVE"
+    assert len(log["target"]) >= strokes - 1
+    assert log["target"] == [(k + 1) % 256 for k in range(len(log["target"]))]

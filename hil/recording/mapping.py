@@ -1,0 +1,505 @@
+"""The import mapping: which channel of a recording is which engine quantity, in which unit.
+
+A mapping is a TOML file or a preset name (:data:`PRESETS`), with ``mapping.<key>=value``
+overrides on top (DESIGN §5, "The import mapping"). Every section is a frozen pydantic
+model that forbids unknown keys; a bad mapping fails at load time with one line naming the
+key (:class:`~ecu.errors.ConfigError`).
+
+Beyond the design's example the schema has, per quantity, ``sample`` (``"interpolate"``: the
+value at the crank event; ``"mean"``: the mean over the stroke's segment), the optional
+quantities ``throttle``, ``pedal``, ``gear`` and ``spark`` (carried with their unit, not
+converted), the resampling settings ``[resample] stop_rpm`` and ``max_gap_samples``, and
+``[can] dbc`` (the DBC of a CAN log; ``--dbc`` overrides it).
+"""
+
+from __future__ import annotations
+
+import codecs
+import copy
+import dataclasses
+import tomllib
+from collections.abc import Iterable, Mapping
+from pathlib import Path
+from typing import Any, Final, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from ecu.bus.codec import DEFAULT_DBC_PATH
+from ecu.bus.frames import EcuStatus, EngineAir, EngineTorque, Frame, ThrottleAirCommand
+from ecu.bus.frames import TorqueRequest as TorqueRequestFrame
+from ecu.config import format_error, parse_override, set_dotted
+from ecu.errors import ConfigError
+
+__all__ = [
+    "CORE_COLUMNS",
+    "OPTIONAL_QUANTITIES",
+    "PRESETS",
+    "AirQuantity",
+    "CanSection",
+    "CarrySample",
+    "CsvSection",
+    "EngineSection",
+    "ExtraSection",
+    "ImportMapping",
+    "LabelledQuantity",
+    "ResampleSection",
+    "SpeedQuantity",
+    "TimeSection",
+    "TorqueQuantity",
+    "build_mapping",
+    "load_mapping",
+    "normalise_unit",
+]
+
+Sample = Literal["interpolate", "mean"]
+"""How speed, air and torque are sampled: at the crank event, or the mean over the segment."""
+CarrySample = Literal["interpolate", "mean", "hold"]
+"""Also ``"hold"`` (the last logged value at or before the event: the values stay the
+log's own) for the optional quantities and the extra channels."""
+Format = Literal["me7logger", "csv", "mdf", "can"]
+
+CORE_COLUMNS: Final[tuple[str, ...]] = (
+    "k",
+    "t_s",
+    "segment",
+    "valid",
+    "rpm",
+    "air_mg",
+    "torque_nm",
+)
+"""The columns every stroke log has, in order."""
+
+OPTIONAL_QUANTITIES: Final[tuple[str, ...]] = ("throttle", "pedal", "gear", "spark")
+"""Quantities a mapping may name besides speed, air and torque (their column names)."""
+
+# Unit spellings met in logs and mappings → the canonical unit. A unit that normalises to
+# something outside a quantity's set is "not convertible" for that quantity.
+_UNIT_ALIASES: Final[dict[str, str]] = {
+    "rpm": "rpm",
+    "1/min": "rpm",
+    "min-1": "rpm",
+    "min^-1": "rpm",
+    "u/min": "rpm",
+    "r/min": "rpm",
+    "upm": "rpm",
+    "rad/s": "rad/s",
+    "1/s": "1/s",
+    "rev/s": "1/s",
+    "rps": "1/s",
+    "hz": "1/s",
+    "g/s": "g/s",
+    "kg/h": "kg/h",
+    "mg/stroke": "mg/stroke",
+    "mg/str": "mg/stroke",
+    "mg/hub": "mg/stroke",
+    "mg/cyl": "mg/stroke",
+    "mg": "mg/stroke",
+    "%": "%",
+    "n·m": "N·m",
+    "nm": "N·m",
+    "n.m": "N·m",
+    "n*m": "N·m",
+    "n m": "N·m",
+    "n-m": "N·m",
+    # units of other quantities: recognised, so that a wrong channel is refused
+    "km/h": "km/h",
+    "mph": "mph",
+    "mbar": "mbar",
+    "hpa": "hPa",
+    "kpa": "kPa",
+    "bar": "bar",
+    "pa": "Pa",
+    "°c": "°C",
+    "degc": "°C",
+    "k": "K",
+    "v": "V",
+    "a": "A",
+    "s": "s",
+    "ms": "ms",
+    "sec.ms": "s",
+    "°": "°",
+    "deg": "°",
+    "°kw": "°",
+    "°ca": "°",
+    "lambda": "lambda",
+}
+
+
+def normalise_unit(unit: str) -> str | None:
+    """The canonical spelling of a unit, or None when the unit is not recognised.
+
+    Parameters
+    ----------
+    unit : str
+        As written in a log or a mapping (case and spaces do not matter; ``Nm``, ``N m``,
+        ``N·m`` are the same).
+    """
+    u = " ".join(unit.strip().split()).lower()
+    if u in _UNIT_ALIASES:
+        return _UNIT_ALIASES[u]
+    return _UNIT_ALIASES.get(u.replace(" ", ""))
+
+
+class _Section(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+def _canonical(v: Any) -> Any:
+    if isinstance(v, str):
+        return normalise_unit(v) or v
+    return v
+
+
+class EngineSection(_Section):
+    """The engine the recording comes from.
+
+    Attributes
+    ----------
+    cylinders : int
+        1 … 12.
+    strokes_per_cycle : {4, 2}
+        Four-stroke (a crank event every 720°/cylinders) or two-stroke (360°/cylinders).
+    """
+
+    cylinders: int = Field(4, ge=1, le=12)
+    strokes_per_cycle: Literal[2, 4] = 4
+
+    @property
+    def event_angle_deg(self) -> float:
+        """Crank angle between two crank events (one stroke), degrees."""
+        return 360.0 * (self.strokes_per_cycle / 2) / self.cylinders
+
+    def strokes_per_s(self, rpm: Any) -> Any:
+        """Strokes (crank events) per second at ``rpm`` rev/min (scalar or array)."""
+        return rpm / 60.0 * self.cylinders / (self.strokes_per_cycle / 2)
+
+
+class TimeSection(_Section):
+    """The time axis.
+
+    Attributes
+    ----------
+    source : str, optional
+        Column with the time in seconds; for a CSV the first column when left out. An MDF
+        file's master channel and a CAN log's frame timestamps are used as they are.
+    """
+
+    source: str | None = None
+
+
+class CsvSection(_Section):
+    """How a CSV is laid out (only for ``format = "csv"``; every key optional).
+
+    Attributes
+    ----------
+    header_row : int
+        1-based line number of the row of column names; 0 finds it after any banner lines.
+    encoding : str
+        Text encoding; ``"auto"`` tries UTF-8, then ISO-8859-1.
+    delimiter : str
+        One character; ``"auto"`` picks among ``,`` ``;`` tab.
+    """
+
+    header_row: int = Field(0, ge=0)
+    encoding: str = "auto"
+    delimiter: str = "auto"
+
+    @field_validator("encoding")
+    @classmethod
+    def _known_encoding(cls, v: str) -> str:
+        if v != "auto":
+            try:
+                codecs.lookup(v)
+            except LookupError:
+                raise ValueError(f"unknown text encoding {v!r}") from None
+        return v
+
+    @field_validator("delimiter")
+    @classmethod
+    def _one_char(cls, v: str) -> str:
+        if v == "\\t":
+            return "\t"
+        if v != "auto" and len(v) != 1:
+            raise ValueError("the delimiter is one character (or 'auto')")
+        return v
+
+
+class CanSection(_Section):
+    """A CAN log's matrix.
+
+    Attributes
+    ----------
+    dbc : str, optional
+        DBC (or any database cantools reads) that decodes the log; ``--dbc`` overrides it.
+        Relative to the mapping file's directory when given in a file.
+    """
+
+    dbc: str | None = None
+
+
+class _Quantity(_Section):
+    source: str = Field(min_length=1)
+    sample: Sample = "interpolate"
+
+    @field_validator("unit", mode="before", check_fields=False)
+    @classmethod
+    def _canonical_unit(cls, v: Any) -> Any:
+        return _canonical(v)
+
+
+class SpeedQuantity(_Quantity):
+    """Engine speed: ``unit`` rpm | rad/s | 1/s; sampled at the event by default."""
+
+    unit: Literal["rpm", "rad/s", "1/s"] = "rpm"
+    sample: Sample = "interpolate"
+
+
+class AirQuantity(_Quantity):
+    """Air: a mass flow (g/s, kg/h), a mass per stroke (mg/stroke) or a relative charge (%).
+
+    ``%`` needs ``full_charge_mg`` (the air of a full charge, mg per cylinder and cycle).
+    Sampled as the mean over the segment by default (for a mass flow: the air that flowed
+    during the stroke).
+    """
+
+    unit: Literal["g/s", "kg/h", "mg/stroke", "%"] = "g/s"
+    sample: Sample = "mean"
+    full_charge_mg: float | None = Field(None, gt=0.0)
+
+    @model_validator(mode="after")
+    def _charge_reference(self) -> AirQuantity:
+        if self.unit == "%" and self.full_charge_mg is None:
+            raise ValueError("full_charge_mg (air of a full charge, mg) is needed with unit '%'")
+        return self
+
+
+class TorqueQuantity(_Quantity):
+    """Torque: N·m, or % of ``reference_nm``; the mean over the segment by default."""
+
+    unit: Literal["N·m", "%"] = "N·m"
+    sample: Sample = "mean"
+    reference_nm: float | None = Field(None, gt=0.0)
+
+    @model_validator(mode="after")
+    def _torque_reference(self) -> TorqueQuantity:
+        if self.unit == "%" and self.reference_nm is None:
+            raise ValueError("reference_nm (torque of 100 %, N·m) is needed with unit '%'")
+        return self
+
+
+class LabelledQuantity(_Section):
+    """An optional quantity (throttle, pedal, gear, spark), carried in its own unit.
+
+    ``sample`` may also be ``"hold"`` (the last logged value at or before the event);
+    ``gear`` is rounded to whole gears after sampling.
+    """
+
+    source: str = Field(min_length=1)
+    unit: str = ""
+    sample: CarrySample = "interpolate"
+
+
+class ExtraSection(_Section):
+    """Channels carried through unchanged (own unit), one column each, named as in the log.
+
+    By default each stroke takes the last logged value at or before its event (``sample =
+    "hold"``), so the values are the log's own (a gear stays a whole gear); ``"interpolate"``
+    and ``"mean"`` smooth them instead. A listed channel the log lacks is left out with a
+    warning (presets name channels that only some logs have).
+    """
+
+    channels: list[str] = Field(default_factory=list)
+    sample: CarrySample = "hold"
+
+    @field_validator("channels")
+    @classmethod
+    def _distinct_columns(cls, v: list[str]) -> list[str]:
+        taken = set(CORE_COLUMNS) | set(OPTIONAL_QUANTITIES)
+        seen: set[str] = set()
+        for name in v:
+            if not name:
+                raise ValueError("an extra channel name is empty")
+            if name in taken:
+                raise ValueError(f"{name!r} would overwrite the stroke log column of that name")
+            if name in seen:
+                raise ValueError(f"{name!r} is listed twice")
+            seen.add(name)
+        return v
+
+
+class ResampleSection(_Section):
+    """Resampling onto crank events.
+
+    Attributes
+    ----------
+    stop_rpm : float
+        Below this speed the engine counts as stopped: its strokes are invalid and split
+        the log into segments, rev/min.
+    max_gap_samples : float
+        A logger dropout is a time step longer than this many nominal sample periods
+        (median step); nothing is interpolated across it.
+    """
+
+    stop_rpm: float = Field(400.0, ge=0.0)
+    max_gap_samples: float = Field(2.0, ge=1.0)
+
+
+class ImportMapping(_Section):
+    """The whole mapping (DESIGN §5)."""
+
+    format: Format | None = None
+    engine: EngineSection = EngineSection()
+    time: TimeSection = TimeSection()
+    csv: CsvSection = CsvSection()
+    can: CanSection = CanSection()
+    speed: SpeedQuantity
+    air: AirQuantity
+    torque: TorqueQuantity
+    throttle: LabelledQuantity | None = None
+    pedal: LabelledQuantity | None = None
+    gear: LabelledQuantity | None = None
+    spark: LabelledQuantity | None = None
+    extra: ExtraSection = ExtraSection()
+    resample: ResampleSection = ResampleSection()
+
+    def optional(self) -> dict[str, LabelledQuantity]:
+        """The optional quantities this mapping names, by column name."""
+        out: dict[str, LabelledQuantity] = {}
+        for name in OPTIONAL_QUANTITIES:
+            q = getattr(self, name)
+            if q is not None:
+                out[name] = q
+        return out
+
+    def sources(self) -> dict[str, str]:
+        """Channels the mapping needs (speed, air, torque and the optional quantities),
+        by mapping key (``speed.source`` …)."""
+        out = {
+            "speed.source": self.speed.source,
+            "air.source": self.air.source,
+            "torque.source": self.torque.source,
+        }
+        for name, q in self.optional().items():
+            out[f"{name}.source"] = q.source
+        return out
+
+
+def _signal(frame: type[Frame], attr: str) -> str:
+    """``Message.Signal`` of a frame type's field (names come from ``ecu.bus.frames``)."""
+    for f in dataclasses.fields(frame):
+        if f.name == attr:
+            return f"{frame.NAME}.{f.metadata['signal']}"
+    raise AssertionError(f"{frame.NAME} has no field {attr}")  # pragma: no cover
+
+
+MDNORM_ME7_27T_NM: Final[float] = 600.0
+"""MDNORM (torque of 100 %) of the ME7.1 calibration 8D0907551M (Audi 2.7 L biturbo V6), N·m.
+
+Read from the calibration binary next to the logs in TracqiTechnology/ME7Tuner (see
+``tests/data/real/NOTICE``); ME7Logger does not write it into the log."""
+
+PRESETS: Final[Mapping[str, Mapping[str, Any]]] = {
+    "me7logger": {
+        "format": "me7logger",
+        "engine": {"cylinders": 6, "strokes_per_cycle": 4},
+        "time": {"source": "TimeStamp"},
+        "csv": {"encoding": "latin-1"},
+        "speed": {"source": "nmot", "unit": "rpm"},
+        "air": {"source": "mshfm_w", "unit": "g/s"},
+        "torque": {"source": "mifa_w", "unit": "%", "reference_nm": MDNORM_ME7_27T_NM},
+        "extra": {"channels": ["mibas_w", "zwout", "wdkba", "wped_w", "gangi"]},
+    },
+    "ecu-dob": {
+        "format": "can",
+        "engine": {"cylinders": 4, "strokes_per_cycle": 4},
+        "can": {"dbc": str(DEFAULT_DBC_PATH)},
+        "speed": {"source": _signal(EngineAir, "rpm"), "unit": "rpm"},
+        "air": {"source": _signal(EngineAir, "air_mg"), "unit": "mg/stroke"},
+        "torque": {"source": _signal(EngineTorque, "torque_nm"), "unit": "N·m"},
+        "extra": {
+            "channels": [
+                _signal(ThrottleAirCommand, "air_mg"),
+                _signal(EcuStatus, "disturbance_mg"),
+                _signal(TorqueRequestFrame, "torque_nm"),
+            ]
+        },
+    },
+}
+"""Named mappings: ``me7logger`` (DESIGN §5 exactly) and ``ecu-dob`` (our own CAN logs)."""
+
+
+def build_mapping(tree: Mapping[str, Any]) -> ImportMapping:
+    """Validate a mapping tree (the TOML's top level); raise ConfigError naming the key."""
+    try:
+        return ImportMapping.model_validate(dict(tree))
+    except ValidationError as exc:
+        raise ConfigError(format_error(exc, what="mapping", prefix="mapping.")) from None
+
+
+def _read_file(path: Path) -> dict[str, Any]:
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ConfigError(f"cannot read mapping file {str(path)!r}: {exc.strerror}") from None
+    except UnicodeDecodeError:
+        raise ConfigError(f"mapping file {str(path)!r} is not UTF-8 text") from None
+    try:
+        tree = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"mapping file {str(path)!r} is not valid TOML: {exc}") from None
+    # a file may hold the mapping at its top level (DESIGN §5) or under [mapping]
+    if set(tree) == {"mapping"} and isinstance(tree["mapping"], dict):
+        tree = tree["mapping"]
+    can = tree.get("can")
+    if isinstance(can, dict) and isinstance(can.get("dbc"), str):
+        dbc = Path(can["dbc"]).expanduser()
+        if not dbc.is_absolute():
+            can["dbc"] = str(path.parent / dbc)
+    return tree
+
+
+def load_mapping(
+    path_or_preset: str | Path | None = None,
+    overrides: Iterable[str] = (),
+    *,
+    default_preset: str = "me7logger",
+) -> ImportMapping:
+    """Load an import mapping.
+
+    Parameters
+    ----------
+    path_or_preset : str or path, optional
+        A preset name (:data:`PRESETS`: ``"me7logger"``, ``"ecu-dob"``) or a TOML file;
+        None takes ``default_preset``.
+    overrides : iterable of str
+        ``mapping.<key>=value`` items (``--set``), applied in order; the value is read as a
+        TOML value, else as a string (:func:`ecu.config.parse_override`). Items whose key
+        does not start with ``mapping.`` belong to other sections and are skipped.
+    default_preset : str
+        Preset used when ``path_or_preset`` is None (``"ecu-dob"`` suits a CAN log).
+
+    Raises
+    ------
+    ConfigError
+        One line naming the key (``mapping.air.unit`` …) or the file.
+    """
+    name = default_preset if path_or_preset is None else path_or_preset
+    tree: dict[str, Any]
+    if isinstance(name, str) and name in PRESETS:
+        tree = copy.deepcopy(dict(PRESETS[name]))
+    else:
+        p = Path(name)
+        if not p.is_file():
+            raise ConfigError(
+                f"mapping {str(name)!r} is neither a file nor a preset "
+                f"(presets: {', '.join(PRESETS)})"
+            )
+        tree = _read_file(p)
+    for item in overrides:
+        parts, value = parse_override(item)
+        if parts[0] != "mapping":
+            continue
+        if len(parts) < 2:
+            raise ConfigError(f"--set: {item!r} names no mapping key (mapping.<key>=value)")
+        set_dotted(tree, parts[1:], value, prefix="mapping.")
+    return build_mapping(tree)

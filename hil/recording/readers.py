@@ -1,0 +1,1040 @@
+"""Readers of time-based engine recordings: one function per source, one table out.
+
+Every reader returns a :class:`TimeSeriesTable` (time in seconds, float64 channels by name,
+their units). Sources:
+
+- :func:`read_me7logger` — ME7Logger CSV: banner lines (``Logfile created by ME7-Logger``,
+  ``SWNumber = …``, ``Logging with: 20 samples/second``), then the variable names, their
+  units and their quoted descriptions, then data rows padded with spaces (ISO-8859-1).
+- :func:`read_csv` — any CSV with a header row (found after banner lines, or given), an
+  optional units row, a time column in seconds. Slow channels that a logger repeats between
+  updates are taken as they are.
+- :func:`read_mdf` — ASAM MDF 3/4 (``.mf4``, ``.mdf``) through asammdf, channels by name,
+  resampled onto the speed channel's time base.
+- :func:`read_can` — a CAN log in any format python-can reads, decoded with a user DBC by
+  cantools (any byte order, multiplexing, scaling); channels are named ``Message.Signal``,
+  each on its own time base, resampled onto the speed signal's.
+
+:func:`detect_format` picks the reader from the suffix and checks the content (a file that
+is not what its suffix says is refused). Bad input raises :class:`RecordingError` with one
+line, never a traceback.
+"""
+
+from __future__ import annotations
+
+import csv as _csv
+import gc
+import io
+import math
+import re
+import sys
+from collections.abc import Collection, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Final
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ecu.errors import EcuDobError
+from hil.recording.mapping import CsvSection, Format, ImportMapping
+
+__all__ = [
+    "CAN_SUFFIXES",
+    "MDF_SUFFIXES",
+    "RecordingError",
+    "TimeSeriesTable",
+    "detect_format",
+    "read_can",
+    "read_csv",
+    "read_mdf",
+    "read_me7logger",
+    "read_recording",
+    "resample_onto",
+]
+
+FloatArray = NDArray[np.float64]
+
+
+class RecordingError(EcuDobError):
+    """A recording that cannot be imported: unreadable, truncated, not what its suffix says,
+    lacking a channel the mapping names, in a unit that does not convert, or a DBC that does
+    not parse. The message is one line."""
+
+
+def _one_line(exc: BaseException) -> str:
+    text = str(exc).strip() or type(exc).__name__
+    return " ".join(text.split())[:300]
+
+
+@dataclass
+class TimeSeriesTable:
+    """A time-based recording, whatever its source.
+
+    Attributes
+    ----------
+    time : ndarray of float64
+        Sample times, s, strictly increasing.
+    channels : dict of str to ndarray of float64
+        Values by channel name, one per sample (NaN where a value is missing).
+    units : dict of str to str
+        Unit of each channel as the source states it ("" when it states none).
+    source_format : str
+        ``me7logger``, ``csv``, ``mdf`` or ``can``.
+    header : dict of str to str
+        Metadata of the source (ME7Logger banner entries, MDF start time, CAN log start …).
+    descriptions : dict of str to str
+        Descriptive channel names where the source has them (ME7Logger's quoted row).
+    warnings : list of str
+        What the reader met and handled (a dropped truncated last line …).
+    path : str
+        The file read.
+    """
+
+    time: FloatArray
+    channels: dict[str, FloatArray]
+    units: dict[str, str]
+    source_format: str
+    header: dict[str, str] = field(default_factory=dict)
+    descriptions: dict[str, str] = field(default_factory=dict)
+    warnings: list[str] = field(default_factory=list)
+    path: str = ""
+
+    def __len__(self) -> int:
+        return int(self.time.size)
+
+    def find(self, name: str) -> str | None:
+        """The channel name that ``name`` refers to: exact, else ``name [unit]`` / ``name
+        (unit)`` columns, else a unique case-insensitive match; None when there is none."""
+        if name in self.channels:
+            return name
+        bare = [c for c in self.channels if _strip_unit(c)[0] == name]
+        if len(bare) == 1:
+            return bare[0]
+        folded = [c for c in self.channels if c.casefold() == name.casefold()]
+        if len(folded) == 1:
+            return folded[0]
+        return None
+
+    def channel(self, name: str, key: str = "") -> FloatArray:
+        """The values of channel ``name``; a missing one raises, listing what the log has.
+
+        Parameters
+        ----------
+        name : str
+            Channel name.
+        key : str
+            Mapping key that named it (for the message), e.g. ``mapping.speed.source``.
+        """
+        found = self.find(name)
+        if found is None:
+            raise RecordingError(_missing_message(self.path, name, key, list(self.channels)))
+        return self.channels[found]
+
+    def unit(self, name: str) -> str:
+        """The unit the source states for ``name`` ("" when none)."""
+        found = self.find(name)
+        if found is None:
+            return ""
+        return self.units.get(found, "")
+
+    @property
+    def sample_period_s(self) -> float:
+        """Nominal sample period: the median time step, s (NaN with fewer than 2 samples)."""
+        if self.time.size < 2:
+            return math.nan
+        return float(np.median(np.diff(self.time)))
+
+
+def _missing_message(path: str, name: str, key: str, have: Sequence[str]) -> str:
+    shown = ", ".join(have[:40]) + (f", … ({len(have) - 40} more)" if len(have) > 40 else "")
+    by = f" ({key})" if key else ""
+    where = f"{path!r}" if path else "the log"
+    return f"{where} has no channel {name!r}{by}; it has: {shown or 'no channels'}"
+
+
+_UNIT_IN_NAME = re.compile(r"^(.*?)\s*[\[(]([^\[\]()]*)[\])]\s*$")
+
+
+def _strip_unit(name: str) -> tuple[str, str]:
+    """``"nmot [rpm]"`` → ``("nmot", "rpm")``; a name without a bracketed unit → (name, "")."""
+    m = _UNIT_IN_NAME.match(name)
+    if m and m.group(1):
+        return m.group(1), m.group(2).strip()
+    return name, ""
+
+
+# --------------------------------------------------------------------------- detection
+
+MDF_SUFFIXES: Final[frozenset[str]] = frozenset({".mf4", ".mdf", ".dat"})
+"""Suffixes of ASAM MDF files."""
+
+TEXT_SUFFIXES: Final[frozenset[str]] = frozenset({".csv", ".txt", ".tsv"})
+
+
+def _can_suffixes() -> frozenset[str]:
+    try:
+        from can.io.player import MESSAGE_READERS
+
+        return frozenset(MESSAGE_READERS)
+    except ImportError:  # pragma: no cover - python-can without its player module
+        return frozenset({".asc", ".blf", ".csv", ".db", ".log", ".mf4", ".trc"})
+
+
+CAN_SUFFIXES: Final[frozenset[str]] = _can_suffixes()
+"""Suffixes python-can reads (also compressed: ``.asc.gz`` …)."""
+
+_CANDUMP_LINE = re.compile(rb"^\(\s*\d+(\.\d+)?\)\s+\S+\s+[0-9A-Fa-f]+#")
+_MDF_MAGIC = (b"MDF     ", b"UnFinMF ")
+_ME7_BANNER = re.compile(r"ME7[- ]?Logger", re.IGNORECASE)
+
+
+def _head(path: Path, n: int = 65536) -> bytes:
+    try:
+        with path.open("rb") as f:
+            return f.read(n)
+    except OSError as exc:
+        raise RecordingError(f"cannot read {str(path)!r}: {exc.strerror}") from None
+
+
+def _is_text(head: bytes) -> bool:
+    return b"\x00" not in head
+
+
+def _first_lines(head: bytes, n: int = 5) -> list[bytes]:
+    return [ln.strip() for ln in head.splitlines() if ln.strip()][:n]
+
+
+def _is_python_can_csv(head: bytes) -> bool:
+    lines = _first_lines(head, 1)
+    return bool(lines) and lines[0].replace(b" ", b"").lower().startswith(
+        b"timestamp,arbitration_id"
+    )
+
+
+def _open_mdf(path: Path) -> Any:
+    """``asammdf.MDF(path)``; a file it cannot read raises a one-line RecordingError.
+
+    A half-built MDF object whose constructor failed raises again in its ``__del__``; it is
+    released here, with that second error silenced, so that nothing prints a traceback
+    later (at garbage collection or interpreter exit).
+    """
+    from asammdf import MDF
+
+    error = ""
+    hook = sys.unraisablehook
+    sys.unraisablehook = lambda _: None
+    try:
+        try:
+            return MDF(str(path))
+        except Exception as exc:
+            error = _one_line(exc)
+        gc.collect()
+    finally:
+        sys.unraisablehook = hook
+    raise RecordingError(f"cannot read MDF file {str(path)!r}: {error}")
+
+
+def _is_mdf_bus_log(path: Path) -> bool:
+    """An MDF file written by a bus logger (ASAM bus logging: ``CAN_DataFrame`` channels)."""
+    mdf = _open_mdf(path)
+    try:
+        return any(str(n).startswith("CAN_DataFrame") for n in mdf.channels_db)
+    finally:
+        mdf.close()
+
+
+_DESCRIBE: Final[dict[str, str]] = {
+    "me7logger": "ME7Logger CSV",
+    "csv": "CSV",
+    "mdf": "MDF file",
+    "can": "CAN log",
+}
+
+
+def _sniff_text_kind(head: bytes) -> Format:
+    if _is_python_can_csv(head):
+        return "can"
+    if _ME7_BANNER.search(head[:8192].decode("latin-1")):
+        return "me7logger"
+    return "csv"
+
+
+def _check_can_text(path: Path, suffix: str, head: bytes) -> None:
+    lines = _first_lines(head, 20)
+    ok = True
+    if suffix == ".log":
+        ok = any(_CANDUMP_LINE.match(ln) for ln in lines)
+    elif suffix == ".asc":
+        low = b"\n".join(lines).lower()
+        ok = (b"base" in low and b"timestamps" in low) or low.startswith(b"date")
+    elif suffix == ".trc":
+        ok = bool(lines) and lines[0].startswith(b";")
+    if not ok:
+        raise RecordingError(
+            f"{str(path)!r} is not a {suffix} CAN log (its content does not match)"
+        )
+
+
+def detect_format(path: str | Path, declared: Format | None = None) -> Format:
+    """The format of a recording, from its suffix and checked against its content.
+
+    Parameters
+    ----------
+    path : path
+        The recording.
+    declared : {"me7logger", "csv", "mdf", "can"}, optional
+        ``mapping.format``; when given it must fit the file (``csv`` also reads an
+        ME7Logger file).
+
+    Raises
+    ------
+    RecordingError
+        Missing or empty file, content that is not what the suffix says, or a declared
+        format the file is not.
+    """
+    p = Path(path)
+    if not p.is_file():
+        raise RecordingError(f"recording {str(p)!r} does not exist")
+    head = _head(p)
+    if not head.strip():
+        raise RecordingError(f"recording {str(p)!r} is empty")
+    suffixes = [s.lower() for s in p.suffixes]
+    suffix = suffixes[-1] if suffixes else ""
+    detected: Format
+    if suffix == ".gz":
+        inner = suffixes[-2] if len(suffixes) >= 2 else ""
+        if inner not in CAN_SUFFIXES:
+            raise RecordingError(f"{str(p)!r}: only CAN logs can be read compressed (.asc.gz …)")
+        if not head.startswith(b"\x1f\x8b"):
+            raise RecordingError(f"{str(p)!r} is not gzip-compressed")
+        detected = "can"
+    elif suffix in MDF_SUFFIXES:
+        if not head.startswith(_MDF_MAGIC):
+            raise RecordingError(f"{str(p)!r} is not an MDF file (no MDF identification block)")
+        if declared in ("mdf", "can"):
+            detected = declared
+        else:
+            detected = "can" if _is_mdf_bus_log(p) else "mdf"
+    elif suffix == ".blf":
+        if not head.startswith(b"LOGG"):
+            raise RecordingError(f"{str(p)!r} is not a BLF file (no LOGG signature)")
+        detected = "can"
+    elif suffix == ".db":
+        if not head.startswith(b"SQLite format 3\x00"):
+            raise RecordingError(f"{str(p)!r} is not an SQLite CAN log")
+        detected = "can"
+    elif suffix in TEXT_SUFFIXES:
+        if not _is_text(head):
+            raise RecordingError(f"{str(p)!r} is not a text file (binary content)")
+        detected = _sniff_text_kind(head)
+    elif suffix in CAN_SUFFIXES:
+        if not _is_text(head):
+            raise RecordingError(f"{str(p)!r} is not a {suffix} CAN log (binary content)")
+        _check_can_text(p, suffix, head)
+        detected = "can"
+    elif head.startswith(_MDF_MAGIC):
+        detected = "mdf"
+    elif _is_text(head):
+        detected = _sniff_text_kind(head)
+        if detected == "can":
+            raise RecordingError(f"{str(p)!r}: a python-can CSV log needs the suffix .csv")
+    else:
+        raise RecordingError(
+            f"{str(p)!r}: unknown recording format {suffix or '(no suffix)'!r} "
+            "(CSV, ME7Logger, MDF .mf4/.mdf, or a python-can CAN log)"
+        )
+    if declared is None or declared == detected:
+        return detected
+    if declared == "csv" and detected == "me7logger":
+        return "csv"
+    if declared == "can" and suffix in CAN_SUFFIXES:
+        return "can"
+    raise RecordingError(
+        f"mapping.format is {declared!r} but {str(p)!r} is a {_DESCRIBE[detected]}"
+    )
+
+
+# --------------------------------------------------------------------------- CSV
+
+_ENCODINGS_AUTO: Final[tuple[str, ...]] = ("utf-8-sig", "latin-1")
+_BANNER_KEY = re.compile(r"^\s*([^=:#]{1,40}?)\s*[=:]\s*(.*?)\s*$")
+
+
+def _read_text(path: Path, encoding: str) -> str:
+    try:
+        raw = path.read_bytes()
+    except OSError as exc:
+        raise RecordingError(f"cannot read {str(path)!r}: {exc.strerror}") from None
+    if not raw.strip():
+        raise RecordingError(f"recording {str(path)!r} is empty")
+    if b"\x00" in raw[:65536]:
+        raise RecordingError(f"{str(path)!r} is not a text file (binary content)")
+    for enc in _ENCODINGS_AUTO if encoding == "auto" else (encoding,):
+        try:
+            return raw.decode(enc)
+        except UnicodeDecodeError:
+            continue
+    raise RecordingError(f"{str(path)!r} is not {encoding} text (mapping.csv.encoding)")
+
+
+def _decimal_for(lines: Sequence[str], delim: str) -> str:
+    """``","`` when a non-comma delimiter separates numbers written with decimal commas."""
+    if delim == ",":
+        return "."
+    sample = [ln for ln in lines if ln.strip()][-5:]
+    return "," if any(re.search(r"\d,\d", ln) for ln in sample) else "."
+
+
+def _guess_delimiter(lines: Sequence[str]) -> str:
+    """The delimiter that splits the last lines (data) into the most numeric fields."""
+    tail = [ln for ln in lines if ln.strip()][-25:]
+    best, best_score = "", (0.0, 0)
+    for cand in (",", ";", "\t"):
+        counts = sorted(ln.count(cand) for ln in tail)
+        n = counts[len(counts) // 2] if counts else 0
+        if n == 0:
+            continue
+        dec = _decimal_for(tail, cand)
+        numeric = sum(_numeric(_split(ln, cand), dec) for ln in tail) / len(tail)
+        if (numeric, n) > best_score:
+            best, best_score = cand, (numeric, n)
+    if not best:
+        raise RecordingError("no column delimiter found (set mapping.csv.delimiter)")
+    return best
+
+
+def _split(line: str, delim: str) -> list[str]:
+    return [f.strip() for f in next(_csv.reader([line], delimiter=delim, skipinitialspace=True))]
+
+
+def _is_number(s: str) -> bool:
+    try:
+        float(s)
+    except ValueError:
+        return False
+    return True
+
+
+def _numeric(fields: Sequence[str], decimal: str) -> bool:
+    """A data row: most of its fields are numbers (a status word or marker may be text)."""
+    if decimal != ".":
+        fields = [f.replace(decimal, ".") for f in fields]
+    numbers = sum(1 for f in fields if f and _is_number(f))
+    return numbers >= 1 and numbers * 2 > len(fields)
+
+
+@dataclass
+class _Layout:
+    delim: str
+    decimal: str
+    names_at: int  # 0-based line index of the names row
+    meta_rows: list[int]  # units/description rows
+    data_at: int  # first data line
+
+
+def _layout(lines: Sequence[str], header_row: int, delimiter: str) -> _Layout:
+    delim = _guess_delimiter(lines) if delimiter == "auto" else delimiter
+    decimal = _decimal_for(lines, delim)
+    n = len(lines)
+
+    def fields(i: int) -> list[str]:
+        return _split(lines[i], delim) if lines[i].strip() else []
+
+    if header_row:
+        names_at = header_row - 1
+        if names_at >= n or not lines[names_at].strip():
+            raise RecordingError(
+                f"mapping.csv.header_row = {header_row}: there is no header on that line"
+            )
+        ncol = len(fields(names_at))
+        meta: list[int] = []
+        i = names_at + 1
+        while i < n and not _numeric(fields(i), decimal):
+            if lines[i].strip():
+                if len(fields(i)) != ncol or len(meta) >= 3:
+                    raise RecordingError(
+                        f"line {i + 1} is neither a units row nor data "
+                        f"(mapping.csv.header_row = {header_row})"
+                    )
+                meta.append(i)
+            i += 1
+        if i >= n:
+            raise RecordingError("no data rows after the header")
+        return _Layout(delim, decimal, names_at, meta, i)
+    # automatic: the first data row (two numeric rows in a row), then walk up through the
+    # rows with the same number of fields: names, units, descriptions
+    d = -1
+    for i in range(n):
+        f = fields(i)
+        if len(f) >= 2 and _numeric(f, decimal):
+            nxt = next((j for j in range(i + 1, n) if lines[j].strip()), -1)
+            if nxt < 0 or _numeric(fields(nxt), decimal):
+                d = i
+                break
+    if d < 0:
+        raise RecordingError("no data rows found (a CSV with a header and numeric rows)")
+    ncol = len(fields(d))
+    rows: list[int] = []
+    i = d - 1
+    while (
+        i >= 0 and lines[i].strip() and len(fields(i)) == ncol and not _numeric(fields(i), decimal)
+    ):
+        rows.append(i)
+        i -= 1
+    if not rows:
+        raise RecordingError(
+            f"no header row above the first data row (line {d + 1}); set mapping.csv.header_row"
+        )
+    rows.reverse()
+    return _Layout(delim, decimal, rows[0], rows[1:], d)
+
+
+def _banner(lines: Sequence[str]) -> dict[str, str]:
+    header: dict[str, str] = {}
+    free: list[str] = []
+    for ln in lines:
+        s = ln.strip()
+        if not s or set(s) <= {"#", "-", "=", "*"}:
+            continue
+        m = _BANNER_KEY.match(s)
+        if m and m.group(1).strip():
+            header[m.group(1).strip()] = m.group(2)
+        else:
+            free.append(s.strip("# "))
+    if free:
+        header["banner"] = " | ".join(free)
+    return header
+
+
+def _to_float_columns(
+    data_lines: Sequence[str], ncol: int, delim: str, decimal: str
+) -> list[FloatArray]:
+    import pandas as pd
+
+    frame = pd.read_csv(
+        io.StringIO("\n".join(data_lines)),
+        sep=delim,
+        header=None,
+        names=list(range(ncol)),
+        skipinitialspace=True,
+        decimal=decimal,
+        na_values=["", "nan", "NaN", "-nan", "inf", "-inf"],
+        keep_default_na=False,
+        engine="c",
+        low_memory=False,
+    )
+    cols: list[FloatArray] = []
+    for j in range(ncol):
+        c = frame[j]
+        if c.dtype.kind not in "biuf":
+            # text among the numbers (a status word, a marker): those cells become NaN
+            s = c.astype(str).str.strip()
+            if decimal != ".":
+                s = s.str.replace(decimal, ".", regex=False)
+            c = pd.to_numeric(s, errors="coerce")
+        cols.append(np.asarray(c, dtype=np.float64))
+    return cols
+
+
+def _parse_delimited(
+    text: str, path: Path, csv: CsvSection, time_source: str | None, source_format: str
+) -> tuple[TimeSeriesTable, _Layout, list[str]]:
+    lines = text.splitlines()
+    try:
+        lay = _layout(lines, csv.header_row, csv.delimiter)
+    except RecordingError as exc:
+        raise RecordingError(f"{str(path)!r}: {exc}") from None
+    names = _split(lines[lay.names_at], lay.delim)
+    ncol = len(names)
+    meta = [(_split(lines[i], lay.delim), lines[i]) for i in lay.meta_rows]
+    units_row: list[str] | None = None
+    desc_row: list[str] | None = None
+    for fields_, raw in meta:
+        quoted = raw.count('"') >= 2 * sum(1 for f in fields_ if f)
+        if quoted and desc_row is None:
+            desc_row = fields_
+        elif units_row is None:
+            units_row = fields_
+    # column names: unique, none empty
+    seen: dict[str, int] = {}
+    cols: list[str] = []
+    for j, nm in enumerate(names):
+        nm = nm or f"column{j + 1}"
+        if nm in seen:
+            seen[nm] += 1
+            nm = f"{nm}.{seen[nm]}"
+        else:
+            seen[nm] = 0
+        cols.append(nm)
+    warnings: list[str] = []
+    body = [(i, ln) for i, ln in enumerate(lines[lay.data_at :], start=lay.data_at) if ln.strip()]
+    counts = [
+        len(_split(ln, lay.delim)) if '"' in ln else ln.count(lay.delim) + 1 for _, ln in body
+    ]
+    if body and counts[-1] < ncol:
+        warnings.append(
+            f"the last line ({body[-1][0] + 1}) is incomplete ({counts[-1]} of {ncol} "
+            "fields): dropped"
+        )
+        body, counts = body[:-1], counts[:-1]
+    bad = next((k for k, c in enumerate(counts) if c != ncol), None)
+    if bad is not None:
+        raise RecordingError(
+            f"{str(path)!r} line {body[bad][0] + 1} has {counts[bad]} fields, the header {ncol}"
+            " (truncated or corrupt)"
+        )
+    if len(body) < 2:
+        raise RecordingError(f"{str(path)!r} has fewer than two data rows")
+    values = _to_float_columns([ln for _, ln in body], ncol, lay.delim, lay.decimal)
+    channels = dict(zip(cols, values, strict=True))
+    units: dict[str, str] = {}
+    for j, nm in enumerate(cols):
+        u = units_row[j] if units_row is not None and j < len(units_row) else ""
+        units[nm] = u or _strip_unit(nm)[1]
+    descriptions = {}
+    if desc_row is not None:
+        descriptions = {nm: d for nm, d in zip(cols, desc_row, strict=False) if d}
+    table = TimeSeriesTable(
+        time=np.empty(0),
+        channels=channels,
+        units=units,
+        source_format=source_format,
+        header=_banner(lines[: lay.names_at]),
+        descriptions=descriptions,
+        warnings=warnings,
+        path=str(path),
+    )
+    tname = cols[0] if time_source is None else table.find(time_source)
+    if tname is None:
+        assert time_source is not None
+        raise RecordingError(_missing_message(str(path), time_source, "mapping.time.source", cols))
+    t = channels.pop(tname)
+    units.pop(tname, None)
+    _set_time(table, t, tname)
+    return table, lay, cols
+
+
+def _set_time(table: TimeSeriesTable, t: FloatArray, tname: str) -> None:
+    """Install the time axis: drop rows whose time is missing or does not increase."""
+    finite = np.isfinite(t)
+    if not finite.any():
+        raise RecordingError(f"time column {tname!r} holds no numbers (mapping.time.source)")
+    prev = np.maximum.accumulate(np.where(finite, t, -np.inf))
+    keep = finite.copy()
+    keep[1:] &= t[1:] > prev[:-1]
+    dropped = int(finite.size - keep.sum())
+    if dropped:
+        table.warnings.append(
+            f"{dropped} samples whose time ({tname!r}) is missing or does not increase: dropped"
+        )
+    if keep.sum() < 2:
+        raise RecordingError(f"fewer than two samples with increasing time in {tname!r}")
+    table.time = np.ascontiguousarray(t[keep], dtype=np.float64)
+    for k, v in table.channels.items():
+        table.channels[k] = np.ascontiguousarray(v[keep])
+
+
+def read_csv(
+    path: str | Path,
+    csv: CsvSection | None = None,
+    time_source: str | None = None,
+) -> TimeSeriesTable:
+    """Read any CSV with a header row.
+
+    Parameters
+    ----------
+    path : path
+        The file.
+    csv : CsvSection, optional
+        Header row (0: found after banner lines), encoding, delimiter.
+    time_source : str, optional
+        Time column, s; the first column when None.
+
+    Returns
+    -------
+    TimeSeriesTable
+        ``source_format = "csv"``; a row of units under the names (if any) gives the units,
+        else a unit in brackets in the name (``rpm [1/min]``).
+    """
+    p = Path(path)
+    cfg = csv or CsvSection()
+    text = _read_text(p, cfg.encoding)
+    table, _, _ = _parse_delimited(text, p, cfg, time_source, "csv")
+    return table
+
+
+def read_me7logger(
+    path: str | Path,
+    csv: CsvSection | None = None,
+    time_source: str | None = "TimeStamp",
+) -> TimeSeriesTable:
+    """Read an ME7Logger CSV (ISO-8859-1; banner, names, units, quoted descriptions, data).
+
+    The banner's ``key = value`` and ``key: value`` lines become :attr:`TimeSeriesTable.header`
+    (``SWNumber``, ``Logging with``, ``Log started at`` …); the quoted row becomes
+    :attr:`TimeSeriesTable.descriptions`. An incomplete last line (the logger stopped while
+    writing it) is dropped with a warning.
+
+    Raises
+    ------
+    RecordingError
+        Not an ME7Logger log (no banner, or no units and descriptions rows under the names).
+    """
+    p = Path(path)
+    cfg = csv or CsvSection(encoding="latin-1")
+    encoding = "latin-1" if cfg.encoding == "auto" else cfg.encoding
+    text = _read_text(p, encoding)
+    if not _ME7_BANNER.search(text[:8192]):
+        raise RecordingError(f"{str(p)!r} is not an ME7Logger log (no 'ME7-Logger' banner)")
+    table, lay, _ = _parse_delimited(
+        text, p, cfg.model_copy(update={"encoding": encoding}), time_source, "me7logger"
+    )
+    if len(lay.meta_rows) < 2:
+        raise RecordingError(
+            f"{str(p)!r} is not an ME7Logger log (no units and descriptions rows under the names)"
+        )
+    return table
+
+
+# --------------------------------------------------------------------------- resampling
+
+
+def resample_onto(
+    ts: FloatArray,
+    ys: FloatArray,
+    tb: FloatArray,
+    max_gap_samples: float,
+    *,
+    hold: bool = False,
+) -> FloatArray:
+    """A signal on its own time base, linearly interpolated onto the base ``tb``.
+
+    With ``hold`` the last value at or before each base time is taken instead (the values
+    stay the signal's own: a gear stays a whole gear). Outside the signal's span and inside
+    its gaps (a step longer than ``max_gap_samples`` of its median period) the result is
+    NaN: nothing is interpolated across a gap.
+    """
+    order = np.argsort(ts, kind="stable")
+    ts, ys = ts[order], ys[order]
+    keep = np.ones(ts.size, dtype=bool)
+    keep[1:] = np.diff(ts) > 0
+    ts, ys = ts[keep], ys[keep]
+    if ts.size == 0:
+        return np.full(tb.shape, np.nan)
+    if ts.size == 1:
+        return np.where(tb == ts[0], ys[0], np.nan)
+    if hold:
+        i = np.searchsorted(ts, tb, side="right") - 1
+        y = np.where((i >= 0) & (tb <= ts[-1]), ys[np.clip(i, 0, ts.size - 1)], np.nan)
+    else:
+        y = np.interp(tb, ts, ys, left=np.nan, right=np.nan)
+    steps = np.diff(ts)
+    limit = max_gap_samples * float(np.median(steps)) * (1.0 + 1e-9)
+    j = np.searchsorted(ts, tb, side="right")
+    inside = (j > 0) & (j < ts.size)
+    jj = np.clip(j, 1, ts.size - 1)
+    in_gap = inside & (steps[jj - 1] > limit) & (tb != ts[jj - 1])
+    y[in_gap] = np.nan
+    return y
+
+
+# --------------------------------------------------------------------------- MDF
+
+
+def read_mdf(
+    path: str | Path,
+    required: Sequence[str],
+    optional: Sequence[str] = (),
+    *,
+    base: str | None = None,
+    max_gap_samples: float = 2.0,
+    held: Collection[str] = (),
+) -> TimeSeriesTable:
+    """Read channels of an ASAM MDF file by name, resampled onto one time base.
+
+    Parameters
+    ----------
+    path : path
+        ``.mf4`` / ``.mdf``.
+    required : sequence of str
+        Channels that must be there (a missing one raises, listing the file's channels).
+    optional : sequence of str
+        Channels taken when present.
+    base : str, optional
+        Channel whose time stamps are the base (default the first required one, the speed).
+    max_gap_samples : float
+        Gap rule of :func:`resample_onto`.
+    held : collection of str
+        Channels taken onto the base by zero-order hold instead of interpolation.
+    """
+    from asammdf import Signal
+
+    p = Path(path)
+    if not p.is_file():
+        raise RecordingError(f"recording {str(p)!r} does not exist")
+    mdf = _open_mdf(p)
+    try:
+        names = list(mdf.channels_db)
+        missing = [n for n in required if n not in mdf.channels_db]
+        if missing:
+            raise RecordingError(_missing_message(str(p), missing[0], "", names))
+        signals: dict[str, Signal] = {}
+        for n in [*required, *(o for o in optional if o in mdf.channels_db)]:
+            if n in signals:
+                continue
+            group, index = mdf.channels_db[n][0]
+            try:
+                sig = mdf.get(n, group=group, index=index)
+            except Exception as exc:
+                raise RecordingError(
+                    f"cannot read channel {n!r} of {str(p)!r}: {_one_line(exc)}"
+                ) from None
+            assert isinstance(sig, Signal)
+            signals[n] = sig
+        header = {"mdf_version": str(mdf.version)}
+        start = getattr(mdf.header, "start_time", None)
+        if start is not None:
+            header["start_time"] = str(start)
+    finally:
+        mdf.close()
+    base_name = base or (required[0] if required else None)
+    if base_name is None or base_name not in signals:
+        raise RecordingError(f"no base channel to resample {str(p)!r} onto")
+    series = {n: _signal_arrays(n, s, p) for n, s in signals.items()}
+    tb = series[base_name][0]
+    if tb.size < 2:
+        raise RecordingError(f"channel {base_name!r} of {str(p)!r} has fewer than two samples")
+    table = TimeSeriesTable(
+        time=np.empty(0),
+        channels={
+            n: (y if n == base_name else resample_onto(t, y, tb, max_gap_samples, hold=n in held))
+            for n, (t, y) in series.items()
+        },
+        units={n: str(s.unit or "") for n, s in signals.items()},
+        source_format="mdf",
+        header=header,
+        descriptions={n: str(s.comment) for n, s in signals.items() if s.comment},
+        path=str(p),
+    )
+    _set_time(table, tb, base_name)
+    return table
+
+
+def _signal_arrays(name: str, sig: Any, path: Path) -> tuple[FloatArray, FloatArray]:
+    samples = np.asarray(sig.samples)
+    if samples.ndim != 1 or samples.dtype.kind not in "biuf":
+        raise RecordingError(
+            f"channel {name!r} of {str(path)!r} is not a numeric scalar ({samples.dtype})"
+        )
+    y = samples.astype(np.float64)
+    bits = getattr(sig, "invalidation_bits", None)
+    if bits is not None:
+        y[np.asarray(bits, dtype=bool)] = np.nan
+    t = np.asarray(sig.timestamps, dtype=np.float64)
+    return t, y
+
+
+# --------------------------------------------------------------------------- CAN
+
+
+def _load_dbc(dbc: str | Path) -> Any:
+    import cantools
+
+    p = Path(dbc)
+    if not p.is_file():
+        raise RecordingError(f"DBC {str(p)!r} does not exist")
+    try:
+        db = cantools.database.load_file(str(p))
+    except Exception as exc:
+        raise RecordingError(f"DBC {str(p)!r} does not parse: {_one_line(exc)}") from None
+    if not hasattr(db, "messages") or not db.messages:
+        raise RecordingError(f"DBC {str(p)!r} defines no CAN messages")
+    return db
+
+
+def _dbc_signals(db: Any) -> list[str]:
+    return [f"{m.name}.{s.name}" for m in db.messages for s in m.signals]
+
+
+def read_can(
+    path: str | Path,
+    dbc: str | Path,
+    required: Sequence[str],
+    optional: Sequence[str] = (),
+    *,
+    base: str | None = None,
+    max_gap_samples: float = 2.0,
+    held: Collection[str] = (),
+) -> TimeSeriesTable:
+    """Decode a CAN log (any python-can format) with a DBC; channels ``Message.Signal``.
+
+    Each signal keeps its own time base (a multiplexed signal only has the frames of its
+    multiplexer value) and is resampled onto the base signal's time stamps (default the
+    first required one, the speed) by :func:`resample_onto` (by zero-order hold for the
+    channels in ``held``). Time starts at the base signal's first frame (the absolute
+    start is ``header["start_timestamp"]``).
+
+    Raises
+    ------
+    RecordingError
+        DBC that does not parse, a channel the DBC lacks (listing its ``Message.Signal``
+        names), a log that python-can cannot read, or no frames of a required message.
+    """
+    import can
+
+    p = Path(path)
+    if not p.is_file():
+        raise RecordingError(f"recording {str(p)!r} does not exist")
+    db = _load_dbc(dbc)
+    wanted: dict[tuple[int, bool], tuple[Any, list[str]]] = {}
+    taken: list[str] = []
+    for name in [*required, *optional]:
+        msg_name, _, sig_name = name.partition(".")
+        try:
+            msg = db.get_message_by_name(msg_name)
+            msg.get_signal_by_name(sig_name)
+        except KeyError:
+            if name in required:
+                raise RecordingError(
+                    _missing_message(f"DBC {dbc!s}", name, "", _dbc_signals(db))
+                ) from None
+            continue
+        key = (int(msg.frame_id), bool(msg.is_extended_frame))
+        wanted.setdefault(key, (msg, []))[1].append(sig_name)
+        taken.append(name)
+    times: dict[str, list[float]] = {n: [] for n in taken}
+    values: dict[str, list[float]] = {n: [] for n in taken}
+    frames = undecodable = 0
+    seen_ids: set[tuple[int, bool]] = set()
+    try:
+        with can.LogReader(str(p)) as reader:
+            for m in reader:
+                if m.is_error_frame or m.is_remote_frame:
+                    continue
+                frames += 1
+                key = (int(m.arbitration_id), bool(m.is_extended_id))
+                seen_ids.add(key)
+                hit = wanted.get(key)
+                if hit is None:
+                    continue
+                msg, sigs = hit
+                try:
+                    decoded = db.decode_message(
+                        key[0],
+                        bytes(m.data),
+                        decode_choices=False,
+                        scaling=True,
+                        force_extended_id=key[1],
+                    )
+                except Exception:
+                    undecodable += 1
+                    continue
+                for s in sigs:
+                    if s in decoded:
+                        n = f"{msg.name}.{s}"
+                        times[n].append(float(m.timestamp))
+                        values[n].append(float(decoded[s]))
+    except RecordingError:
+        raise
+    except Exception as exc:
+        raise RecordingError(f"cannot read CAN log {str(p)!r}: {_one_line(exc)}") from None
+    if frames == 0:
+        raise RecordingError(f"CAN log {str(p)!r} holds no frames (empty or not a CAN log)")
+    for n in required:
+        if not times[n]:
+            msg = db.get_message_by_name(n.partition(".")[0])
+            ids = ", ".join(f"0x{i:X}" for i, _ in sorted(seen_ids)[:30])
+            raise RecordingError(
+                f"CAN log {str(p)!r} has no frame with {n} (message {msg.name}, id "
+                f"0x{msg.frame_id:X}); the ids in the log: {ids}"
+            )
+    base_name = base or required[0]
+    tb_abs = np.asarray(times[base_name], dtype=np.float64)
+    t0 = float(tb_abs.min())
+    channels: dict[str, FloatArray] = {}
+    for n in taken:
+        if not times[n]:
+            continue
+        ts = np.asarray(times[n], dtype=np.float64)
+        ys = np.asarray(values[n], dtype=np.float64)
+        channels[n] = (
+            ys if n == base_name else resample_onto(ts, ys, tb_abs, max_gap_samples, hold=n in held)
+        )
+    units: dict[str, str] = {}
+    for n in channels:
+        msg_name, _, sig_name = n.partition(".")
+        unit = db.get_message_by_name(msg_name).get_signal_by_name(sig_name).unit
+        units[n] = str(unit or "")
+    table = TimeSeriesTable(
+        time=np.empty(0),
+        channels=channels,
+        units=units,
+        source_format="can",
+        header={"start_timestamp": repr(t0), "frames": str(frames), "dbc": str(dbc)},
+        path=str(p),
+    )
+    if undecodable:
+        table.warnings.append(f"{undecodable} frames did not decode with the DBC: skipped")
+    order = np.argsort(tb_abs, kind="stable")
+    if not np.all(order == np.arange(order.size)):
+        tb_abs = tb_abs[order]
+        table.channels = {k: v[order] for k, v in table.channels.items()}
+    _set_time(table, tb_abs - t0, base_name)
+    return table
+
+
+# --------------------------------------------------------------------------- dispatch
+
+
+def read_recording(
+    path: str | Path,
+    mapping: ImportMapping,
+    dbc: str | Path | None = None,
+    *,
+    fmt: Format | None = None,
+) -> TimeSeriesTable:
+    """Read a recording with the reader its (detected) format needs.
+
+    Parameters
+    ----------
+    path : path
+        The recording.
+    mapping : ImportMapping
+        Names the channels (MDF and CAN read only those) and the CSV layout.
+    dbc : path, optional
+        DBC of a CAN log; default ``mapping.can.dbc``.
+    fmt : str, optional
+        The format, if already detected.
+    """
+    kind = fmt or detect_format(path, mapping.format)
+    required = list(dict.fromkeys(mapping.sources().values()))
+    optional = [c for c in mapping.extra.channels if c not in required]
+    held = {q.source for q in mapping.optional().values() if q.sample == "hold"}
+    if mapping.extra.sample == "hold":
+        held |= set(optional)
+    if kind == "me7logger":
+        return read_me7logger(path, mapping.csv, mapping.time.source or "TimeStamp")
+    if kind == "csv":
+        return read_csv(path, mapping.csv, mapping.time.source)
+    if kind == "mdf":
+        return read_mdf(
+            path,
+            required,
+            optional,
+            base=mapping.speed.source,
+            max_gap_samples=mapping.resample.max_gap_samples,
+            held=held,
+        )
+    db = dbc if dbc is not None else mapping.can.dbc
+    if db is None:
+        raise RecordingError(f"{str(path)!r} is a CAN log: it needs a DBC (--dbc FILE)")
+    return read_can(
+        path,
+        db,
+        required,
+        optional,
+        base=mapping.speed.source,
+        max_gap_samples=mapping.resample.max_gap_samples,
+        held=held,
+    )
