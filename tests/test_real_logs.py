@@ -186,3 +186,35 @@ def test_the_readme_mapping_examples_are_valid():
     m = build_mapping(tomllib.loads(import_example))
     assert m.engine.cylinders == 6 and m.torque.reference_nm == 600
     assert MatrixMapping.model_validate(tomllib.loads(matrix_example)).command.mode is not None
+
+
+def test_import_bad_input_is_one_line_and_leaves_nothing(tmp_path: Path, capfd):
+    out = tmp_path / "out.parquet"
+    js = tmp_path / "out.json"
+    text = TRIMMED[0].read_text(encoding="latin-1")
+    cases: dict[str, tuple[str, list[str]]] = {
+        "fake.blf": ("not a binary log at all\n", []),
+        "empty.csv": ("", ["--mapping", "me7logger"]),
+        "me7.csv": (text, ["--set", "mapping.torque.source=nope_w"]),
+        "units.csv": (text, ["--set", "mapping.air.unit=N·m"]),
+        "stopped.csv": (text, ["--set", "mapping.resample.stop_rpm=9000"]),
+        "bus.asc": ("date Mon Jan 1 00:00:00 2024\nbase hex timestamps absolute\n", []),
+    }
+    bad_dbc = tmp_path / "bad.dbc"
+    bad_dbc.write_text("BO_ 1 Broken: 8\n SG_ x : nonsense\n")
+    for name, (content, extra) in cases.items():
+        src = tmp_path / name
+        src.write_text(content, encoding="latin-1")
+        if name == "bus.asc":
+            extra = ["--dbc", str(bad_dbc)]
+        capfd.readouterr()
+        argv = ["import", str(src), "--out", str(out), "--json", str(js), *extra]
+        assert hil_main(argv) == 2, name
+        err = capfd.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and err[0].startswith("hil: error:"), (name, err)
+        assert not out.exists() and not js.exists(), name
+        assert not list(tmp_path.glob(".out*")), name  # no temporary file left either
+    capfd.readouterr()
+    hil_main(["import", str(tmp_path / "me7.csv"), "--out", str(out),
+              "--set", "mapping.torque.source=nope_w"])  # fmt: skip
+    assert "mifa_w" in capfd.readouterr().err  # the channels the log has are listed

@@ -171,4 +171,12 @@ def import_recording(
         if table.find(c) is None:
             warnings.append(f"extra channel {c!r} is not in the log: left out")
     log, stats = resample(table, mapping)
+    if not log.valid.any():
+        speed = table.channel(mapping.speed.source, "mapping.speed.source")
+        top = float(np.nanmax(speed)) if np.isfinite(speed).any() else float("nan")
+        raise RecordingError(
+            f"{str(path)!r}: no valid stroke: the speed {mapping.speed.source!r} never rises "
+            f"above mapping.resample.stop_rpm = {mapping.resample.stop_rpm:g} (its maximum is "
+            f"{top:.0f}), or no sample has speed, air and torque together"
+        )
     return log, summarise(log, table, mapping, stats, warnings)
