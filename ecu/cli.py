@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from pathlib import Path
 from collections.abc import Sequence
 
 from ecu.commandline import (
@@ -28,7 +29,7 @@ def _analyze(args: argparse.Namespace) -> int:
     if args.json:
         outputs.check(args.json)
     if args.plot:
-        outputs.check(args.plot)  # a .png file, or a directory whose parent exists
+        outputs.directory(args.plot) if Path(args.plot).suffix == "" else outputs.check(args.plot)
     report = analyze(cfg)
     outputs.add_json(args.json, report.to_json())
     if args.plot:

@@ -12,7 +12,7 @@ import warnings
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any, NoReturn, TypeVar
 
-from ecu.config import Config, load_config
+from ecu.config import MAX_STROKES, Config, load_config
 from ecu.errors import EcuDobError
 
 EXIT_USAGE = 2
@@ -33,6 +33,10 @@ def positive_int(text: str) -> int:
         raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
     if n <= 0:
         raise argparse.ArgumentTypeError(f"expected a positive number, got {n}")
+    if n > MAX_STROKES:
+        raise argparse.ArgumentTypeError(
+            f"{n} is more than {MAX_STROKES:.0e} strokes (55 h at 1500 rpm): split the run"
+        )
     return n
 
 

@@ -16,7 +16,15 @@ from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any, TypeVar
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationError,
+    ValidationInfo,
+    field_validator,
+    model_validator,
+)
 
 from ecu.errors import ConfigError, EcuDobError
 from ecu.lti import TransferFunction
@@ -24,7 +32,16 @@ from ecu.model import DemParameters
 
 
 class _Section(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    # Every number is finite: an inf timeout or a NaN gain is refused at load time.
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+
+MAX_STROKES = 10_000_000
+"""Largest stroke count of a run or a stroke setting (10⁷ strokes: 55 h at 1500 rpm; the
+per-stroke series of a run that long take about a gigabyte)."""
+
+MAX_COEFFICIENT = 1e6
+"""Largest magnitude of a filter coefficient (a realisable Q has coefficients of order 1)."""
 
 
 class NominalConfig(DemParameters):
@@ -93,14 +110,20 @@ class ObserverConfig(_Section):
     """
 
     enabled: bool = True
-    q_num: list[float] = Field(default_factory=lambda: [0.3], min_length=1)
-    q_den: list[float] = Field(default_factory=lambda: [1.0, -0.7], min_length=1)
+    q_num: list[float] = Field(default_factory=lambda: [0.3], min_length=1, max_length=16)
+    q_den: list[float] = Field(default_factory=lambda: [1.0, -0.7], min_length=1, max_length=16)
     transport_delay: int = Field(1, ge=0, le=1)
     reengage_strokes: int = Field(10, ge=0, le=1000)
     restart_after_strokes: int = Field(5, ge=1, le=10_000)
 
     @model_validator(mode="after")
     def _q_realisable(self) -> ObserverConfig:
+        for key, coeffs in (("q_num", self.q_num), ("q_den", self.q_den)):
+            if any(abs(c) > MAX_COEFFICIENT for c in coeffs):
+                raise ValueError(
+                    f"observer.{key}: coefficients beyond ±{MAX_COEFFICIENT:g} (scale Q's "
+                    "numerator and denominator to order 1)"
+                )
         try:
             q = TransferFunction(self.q_num, self.q_den)
         except EcuDobError as exc:
@@ -152,10 +175,10 @@ class ActuatorConfig(_Section):
         Fixed safe air mass of the limp mode.
     """
 
-    air_min_mg: float = Field(20.0, ge=0.0)
+    air_min_mg: float = Field(20.0, ge=0.0, le=1000.0)
     air_max_mg: float = Field(900.0, gt=0.0, le=1000.0)  # the DBC's AirMassCommand range
-    rate_max_mg: float = Field(400.0, gt=0.0)
-    limp_air_mg: float = Field(120.0, ge=0.0)
+    rate_max_mg: float = Field(400.0, gt=0.0, le=1e6)  # ≥ the range: no rate limit
+    limp_air_mg: float = Field(120.0, ge=0.0, le=1000.0)
 
     @model_validator(mode="after")
     def _ordered(self) -> ActuatorConfig:
@@ -183,11 +206,11 @@ class LadderConfig(_Section):
         Consecutive good strokes before a better mode is entered.
     """
 
-    held_after: int = Field(1, ge=1)
-    feedforward_after: int = Field(5, ge=1)
-    limp_after: int = Field(50, ge=1)
-    request_limp_after: int = Field(25, ge=1)
-    recover_strokes: int = Field(10, ge=0)
+    held_after: int = Field(1, ge=1, le=100_000)
+    feedforward_after: int = Field(5, ge=1, le=100_000)
+    limp_after: int = Field(50, ge=1, le=100_000)
+    request_limp_after: int = Field(25, ge=1, le=100_000)
+    recover_strokes: int = Field(10, ge=0, le=100_000)
 
     @model_validator(mode="after")
     def _ordered(self) -> LadderConfig:
@@ -217,11 +240,11 @@ class EcuConfig(_Section):
         Debounce thresholds of the mode ladder.
     """
 
-    pair_timeout_ms: float = Field(5.0, gt=0.0)
+    pair_timeout_ms: float = Field(5.0, gt=0.0, le=1000.0)
     reorder_window: int = Field(2, ge=1, le=16)
-    torque_timeout_strokes: int = Field(2, ge=1)
-    air_timeout_strokes: int = Field(2, ge=1)
-    request_timeout_strokes: int = Field(5, ge=1)
+    torque_timeout_strokes: int = Field(2, ge=1, le=100_000)
+    air_timeout_strokes: int = Field(2, ge=1, le=100_000)
+    request_timeout_strokes: int = Field(5, ge=1, le=100_000)
     max_counter_delta: int = Field(3, ge=1, le=14)
     receive_buffer_bytes: int = Field(1 << 20, ge=4096, le=1 << 28)
     ladder: LadderConfig = Field(default_factory=LadderConfig)
@@ -232,8 +255,16 @@ class BusConfig(_Section):
 
     interface: str = "virtual"
     channel: str = "ecu-dob"
-    bitrate: int = Field(500_000, gt=0)
+    bitrate: int = Field(500_000, gt=0, le=10_000_000)
     options: dict[str, Any] = Field(default_factory=dict)
+
+
+_BOX_DOMAIN = {"K": ("[", 0.0, 1.0, "]"), "F": ("[", 0.0, 1.0, ")"),
+               "X": ("(", 0.0, 100.0, "]"), "eta": ("(", 0.0, 1.0, "]")}  # fmt: skip
+"""Where the DEM is defined, as intervals."""
+
+MAX_BOX_EVALUATIONS = 2e7
+"""Box points⁴ × frequencies the analysis may take (the default is 1.3·10⁶, a second)."""
 
 
 class RangeBox(_Section):
@@ -247,14 +278,30 @@ class RangeBox(_Section):
 
     @field_validator("K", "F", "X", "eta")
     @classmethod
-    def _ordered(cls, v: tuple[float, float]) -> tuple[float, float]:
+    def _ordered(cls, v: tuple[float, float], info: ValidationInfo) -> tuple[float, float]:
         if v[0] > v[1]:
             raise ValueError("range must be (low, high)")
+        left, lo, hi, right = _BOX_DOMAIN[str(info.field_name)]
+        below = v[0] < lo if left == "[" else v[0] <= lo
+        above = v[1] > hi if right == "]" else v[1] >= hi
+        if below or above:
+            raise ValueError(f"range must lie in the model's domain {left}{lo:g}, {hi:g}{right}")
         return v
 
 
 class AnalysisConfig(_Section):
     """``ecu analyze``: the frequency grid, the K_act sweep and the robust box."""
+
+    @model_validator(mode="after")
+    def _affordable(self) -> AnalysisConfig:
+        work = self.box.points**4 * self.frequencies
+        if work > MAX_BOX_EVALUATIONS:
+            raise ValueError(
+                f"analysis.box.points = {self.box.points} with analysis.frequencies = "
+                f"{self.frequencies} is {work:.3g} evaluations of the loop, more than "
+                f"{MAX_BOX_EVALUATIONS:.0e} (minutes of work): take fewer points or frequencies"
+            )
+        return self
 
     bandwidth: float = Field(0.05 * math.pi, gt=0.0, le=math.pi)
     frequencies: int = Field(2048, ge=64, le=200_000)
@@ -425,6 +472,10 @@ def load_config(
         except OSError as exc:
             raise ConfigError(
                 f"cannot read configuration file {str(p)!r}: {exc.strerror}"
+            ) from None
+        except UnicodeDecodeError as exc:
+            raise ConfigError(
+                f"configuration file {str(p)!r} is not UTF-8 text (byte {exc.start})"
             ) from None
         try:
             tree = _deep_merge(tree, tomllib.loads(text))

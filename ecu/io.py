@@ -7,23 +7,33 @@ import json
 import math
 import os
 import tempfile
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 from ecu.errors import EcuDobError
 
 
-class OutputError(EcuDobError):
-    """An output file cannot be written (missing directory, permissions)."""
+class OutputError(EcuDobError, OSError):
+    """An output file cannot be written (missing or read-only directory, a directory where a
+    file is asked for, a full disk). An :class:`OSError` too."""
 
 
 def check_output(path: str | Path) -> Path:
-    """The target, after checking that its directory exists (one-line :class:`OutputError`)."""
+    """The target, after checking that it can be written (one-line :class:`OutputError`):
+    a file name, not a directory, in an existing directory this process may write."""
+    if not str(path).strip():
+        raise OutputError("an output path is empty")
     target = Path(path)
     parent = target.parent if str(target.parent) else Path(".")
+    if target.is_dir():
+        raise OutputError(f"cannot write {str(target)!r}: it is a directory (give a file name)")
+    if target.exists() and not target.is_file():
+        raise OutputError(f"cannot write {str(target)!r}: it exists and is not a regular file")
     if not parent.is_dir():
         raise OutputError(f"cannot write {str(target)!r}: directory {str(parent)!r} does not exist")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise OutputError(f"cannot write {str(target)!r}: directory {str(parent)!r} is read-only")
     return target
 
 
@@ -51,19 +61,6 @@ def discard(tmp: Path) -> None:
         tmp.unlink()
 
 
-@contextlib.contextmanager
-def atomic_path(path: str | Path) -> Iterator[Path]:
-    """Yield a temporary path beside ``path``; move it into place only on success."""
-    target = check_output(path)
-    tmp_path = stage(target)
-    try:
-        yield tmp_path
-        publish(tmp_path, target)
-    except BaseException:
-        discard(tmp_path)
-        raise
-
-
 def _jsonable(x: Any) -> Any:
     """Plain JSON types; NaN and inf become null (JSON has neither)."""
     if isinstance(x, dict):
@@ -80,39 +77,68 @@ def _jsonable(x: Any) -> Any:
 
 
 def write_json(path: str | Path, data: Any) -> None:
-    """Write ``data`` as indented JSON, atomically."""
-    text = json.dumps(_jsonable(data), indent=2, sort_keys=False) + "\n"
-    with atomic_path(path) as tmp:
-        tmp.write_text(text, encoding="utf-8")
+    """Write ``data`` as indented JSON, atomically (one :class:`Outputs`)."""
+    out = Outputs()
+    out.add_json(path, data)
+    out.commit()
 
 
 def write_with(path: str | Path, writer: Callable[[Path], None]) -> None:
     """Let ``writer`` fill a temporary file beside ``path``, then move it into place."""
-    with atomic_path(path) as tmp:
-        writer(tmp)
+    out = Outputs()
+    out.add(path, writer)
+    out.commit()
 
 
 class Outputs:
     """The files a command writes, all or none.
 
-    Each output is checked when added (its directory must exist), written to a temporary
-    file beside its target on :meth:`commit`, and only when every one has been written are
-    they all moved into place. A failure leaves none of them behind.
+    Each output is checked when added (its directory must exist and be writable, or be one
+    this command creates: :meth:`directory`), written to a temporary file beside its target
+    on :meth:`commit`, and only when every one has been written are they all moved into
+    place. A failure at any point leaves nothing behind: no temporary file, no output, no
+    directory this command created, and a file it would have replaced is restored.
     """
 
     def __init__(self) -> None:
         self._items: list[tuple[Path, Callable[[Path], None]]] = []
         self._figures: list[Any] = []
+        self._dirs: list[Path] = []
 
     @staticmethod
     def check(path: str | Path) -> Path:
-        """The target, after checking that its directory exists."""
+        """The target, after checking that it can be written (:func:`check_output`)."""
         return check_output(path)
+
+    def directory(self, path: str | Path) -> Path:
+        """A directory for outputs: an existing one, or one created on commit (and removed
+        again if the commit fails)."""
+        d = Path(path)
+        if d.is_dir():
+            if not os.access(d, os.W_OK | os.X_OK):
+                raise OutputError(f"cannot write into {str(d)!r}: it is read-only")
+            return d
+        if d.exists():
+            raise OutputError(f"cannot make directory {str(d)!r}: a file of that name exists")
+        check_output(d)  # its parent exists and is writable
+        if d not in self._dirs:
+            self._dirs.append(d)
+        return d
+
+    def _check(self, path: str | Path) -> Path:
+        if not str(path).strip():
+            raise OutputError("an output path is empty")
+        target = Path(path)
+        if target.parent in self._dirs:
+            if not str(target.name).strip():
+                raise OutputError("an output path is empty")
+            return target
+        return check_output(target)
 
     def add(self, path: str | Path | None, writer: Callable[[Path], None]) -> None:
         """Write ``path`` with ``writer(tmp_path)`` on commit (None: nothing)."""
         if path is not None:
-            self._items.append((self.check(path), writer))
+            self._items.append((self._check(path), writer))
 
     def add_json(self, path: str | Path | None, data: Any) -> None:
         """Write ``data`` as JSON on commit."""
@@ -125,34 +151,77 @@ class Outputs:
             self.add(path, write)
 
     def add_figure(self, path: str | Path | None, fig: Any) -> None:
-        """Save a matplotlib figure as PNG on commit; the figure is closed either way."""
+        """Save a matplotlib figure on commit, in the format its suffix names (png, pdf,
+        svg, …); the figure is closed either way."""
         import matplotlib.pyplot as plt
 
         if path is None:
             plt.close(fig)
             return
-        self.check(path)
+        target = self._check(path)
+        fmt = target.suffix.lower().lstrip(".") or "png"
+        supported = fig.canvas.get_supported_filetypes()
+        if fmt not in supported:
+            plt.close(fig)
+            raise OutputError(
+                f"cannot write {str(target)!r}: figures are {', '.join(sorted(supported))}"
+            )
         self._figures.append(fig)
 
         def save(p: Path) -> None:
-            fig.savefig(p, dpi=110, format="png")
+            fig.savefig(p, dpi=110, format=fmt)
 
-        self.add(path, save)
+        self.add(target, save)
 
     def commit(self) -> None:
-        """Write everything; move it into place only if all succeeded."""
+        """Write everything; move it into place only if all succeeded.
+
+        A failure (a full disk, a writer that fails) is a one-line :class:`OutputError`,
+        and nothing of this command is left.
+        """
+        made: list[Path] = []
         temps: list[tuple[Path, Path]] = []
+        placed: list[tuple[Path, Path | None]] = []  # target, the file it replaced (moved)
         try:
+            for d in self._dirs:
+                if not d.is_dir():
+                    d.mkdir()
+                    made.append(d)
             for target, writer in self._items:
                 temps.append((stage(target), target))
                 writer(temps[-1][0])
             for tmp_path, target in temps:
+                old = None
+                if target.exists():
+                    old = stage(target)
+                    os.replace(target, old)
+                placed.append((target, old))
                 publish(tmp_path, target)
-        finally:
+        except BaseException as exc:
+            for target, old in reversed(placed):  # undo: restore what was there before
+                if old is not None:
+                    os.replace(old, target)
+                else:
+                    discard(target)
             for tmp_path, _ in temps:
                 discard(tmp_path)
+            for d in reversed(made):
+                with contextlib.suppress(OSError):
+                    d.rmdir()
+            if isinstance(exc, OSError):
+                what = exc.strerror or str(exc)
+                name = f" {str(exc.filename)!r}" if exc.filename else ""
+                raise OutputError(
+                    f"cannot write the outputs{name}: {what}; nothing written"
+                ) from None
+            raise
+        finally:
             self.close_figures()
+        for _, old in placed:
+            if old is not None:
+                discard(old)
         self._items.clear()
+        self._dirs.clear()
 
     def close_figures(self) -> None:
         """Release the queued figures (also when a command fails before commit)."""

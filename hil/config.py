@@ -14,9 +14,9 @@ from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
-from ecu.config import Config, PlantModel
+from ecu.config import MAX_STROKES, Config, PlantModel
 from ecu.config import load_config as _load
 from ecu.errors import EcuDobError
 from ecu.model import require_same_cylinders
@@ -27,7 +27,7 @@ if TYPE_CHECKING:
 
 
 class _Section(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
 
 class PlantConfig(PlantModel):
@@ -43,8 +43,8 @@ class PlantConfig(PlantModel):
 
     kind: Literal["dem", "mvem"] = "dem"
     pacing: Literal["lockstep", "realtime"] = "lockstep"
-    rpm: float = Field(1500.0, gt=0.0, le=8000.0)
-    command_timeout_ms: float = Field(500.0, gt=0.0)
+    rpm: float = Field(1500.0, ge=50.0, le=8000.0)
+    command_timeout_ms: float = Field(500.0, gt=0.0, le=60_000.0)
     params: str | None = None
     mvem: dict[str, Any] = Field(default_factory=dict)
 
@@ -85,11 +85,11 @@ class GearshiftConfig(_Section):
     ``torque·recovery_ratio`` over ``recovery_strokes``.
     """
 
-    torque_phase_strokes: int = Field(6, ge=1)
+    torque_phase_strokes: int = Field(6, ge=1, le=100_000)
     torque_phase_ratio: float = Field(0.8, gt=0.0, le=2.0)
-    inertia_phase_strokes: int = Field(20, ge=1)
+    inertia_phase_strokes: int = Field(20, ge=1, le=100_000)
     inertia_phase_ratio: float = Field(0.6, gt=0.0, le=2.0)
-    recovery_strokes: int = Field(40, ge=1)
+    recovery_strokes: int = Field(40, ge=1, le=100_000)
     recovery_ratio: float = Field(0.9, gt=0.0, le=2.0)
 
 
@@ -122,9 +122,9 @@ class ScenarioConfig(_Section):
     torque: float = Field(100.0, ge=-100.0, le=400.0)
     amplitude: float = Field(20.0, ge=-300.0, le=300.0)
     omega: float = Field(0.05 * math.pi, gt=0.0, le=math.pi)
-    start_stroke: int = Field(250, ge=0)
-    period_strokes: int = Field(300, ge=0)
-    settle_strokes: int = Field(200, ge=0)
+    start_stroke: int = Field(250, ge=0, le=MAX_STROKES)
+    period_strokes: int = Field(300, ge=0, le=MAX_STROKES)
+    settle_strokes: int = Field(200, ge=0, le=MAX_STROKES)
     throttle_from_deg: float = Field(5.0, ge=0.0, le=90.0)
     throttle_to_deg: float = Field(7.5, ge=0.0, le=90.0)
     gearshift: GearshiftConfig = Field(default_factory=GearshiftConfig)
@@ -157,6 +157,16 @@ class FaultConfig(_Section):
     air_drop: list[tuple[int, int]] = Field(default_factory=list)
     torque_corrupt: list[tuple[int, int]] = Field(default_factory=list)
     air_corrupt: list[tuple[int, int]] = Field(default_factory=list)
+
+    @field_validator("torque_drop", "air_drop", "torque_corrupt", "air_corrupt")
+    @classmethod
+    def _windows(cls, v: list[tuple[int, int]]) -> list[tuple[int, int]]:
+        if len(v) > 1000:
+            raise ValueError("at most 1000 stroke windows")
+        for a, b in v:
+            if not 0 <= a <= b <= MAX_STROKES:
+                raise ValueError(f"window [{a}, {b}) must satisfy 0 ≤ first ≤ last ≤ {MAX_STROKES}")
+        return v
 
     def hits(self, ranges: list[tuple[int, int]], k: int) -> bool:
         """Stroke ``k`` lies in one of ``ranges``."""

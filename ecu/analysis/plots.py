@@ -97,14 +97,12 @@ _SPECS = (
 
 
 def add_figures(outputs: Outputs, cfg: Config, target: str | Path) -> None:
-    """Queue the figures: one PNG if ``target`` ends in .png, else three in that directory
-    (created if its parent exists)."""
+    """Queue the figures: one file if ``target`` has a figure suffix (.png, .pdf, .svg),
+    else three PNGs in that directory (created on commit if its parent exists)."""
     t = Path(target)
-    if t.suffix.lower() == ".png":
+    if t.suffix.lower() in (".png", ".pdf", ".svg"):
         outputs.add_figure(t, combined_figure(cfg))
         return
-    if not t.is_dir():
-        Outputs.check(t)  # its parent must exist
-        t.mkdir()
+    t = outputs.directory(t)  # made on commit, removed again if the command fails
     for name, fig in figures(cfg).items():
         outputs.add_figure(t / f"{name}.png", fig)

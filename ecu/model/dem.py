@@ -130,15 +130,15 @@ class DemParameters(BaseModel):
         4π/n rad of crank and each cylinder's wall film recurs every n strokes.
     """
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
     K: float = Field(0.5, ge=0.0, le=1.0)
     F: float = Field(0.7, ge=0.0, lt=1.0)
     X: float = Field(0.07, gt=0.0, le=100.0)
     eta: float = Field(0.4, gt=0.0, le=1.0)
-    Hu: float = Field(HU_GASOLINE_MJ_PER_KG, gt=0.0)
+    Hu: float = Field(HU_GASOLINE_MJ_PER_KG, gt=0.0, le=1000.0)
     d: int = Field(2, ge=1, le=16)
-    afr: float = Field(AFR_STOICH, gt=0.0)
+    afr: float = Field(AFR_STOICH, gt=0.0, le=100.0)
     cylinders: int = Field(DEFAULT_CYLINDERS, ge=1, le=MAX_CYLINDERS)
 
     # -- derived quantities -----------------------------------------------------------
@@ -266,9 +266,9 @@ class PhysicalOperatingPoint(BaseModel):
     manifold_volume_l: float = Field(6.75, gt=0.0)
     K: float = Field(0.8, ge=0.0, le=1.0)
     eta: float = Field(0.4, gt=0.0, le=1.0)
-    Hu: float = Field(HU_GASOLINE_MJ_PER_KG, gt=0.0)
+    Hu: float = Field(HU_GASOLINE_MJ_PER_KG, gt=0.0, le=1000.0)
     d: int = Field(2, ge=1, le=16)
-    afr: float = Field(AFR_STOICH, gt=0.0)
+    afr: float = Field(AFR_STOICH, gt=0.0, le=100.0)
     cylinders: int = Field(DEFAULT_CYLINDERS, ge=1, le=MAX_CYLINDERS)
 
     @property

@@ -49,7 +49,7 @@ class SensorParams(BaseModel):
         rms noise of the cylinder-air measurement, fraction of the value, –.
     """
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
     seed: int = Field(0, ge=0, description="seed of numpy.random.default_rng")
     torque_noise_rel: float = Field(0.01, ge=0.0, le=1.0, description="torque noise, rel. rms")

@@ -154,7 +154,7 @@ class ThrottleParams(BaseModel):
         Largest angular speed of the plate, deg/s.
     """
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
     bore_mm: float = Field(60.0, gt=0.0, le=200.0, description="throttle bore D, mm")
     shaft_mm: float = Field(10.0, ge=0.0, le=50.0, description="shaft diameter d, mm")

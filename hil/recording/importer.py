@@ -174,9 +174,10 @@ def import_recording(
     if not log.valid.any():
         speed = table.channel(mapping.speed.source, "mapping.speed.source")
         top = float(np.nanmax(speed)) if np.isfinite(speed).any() else float("nan")
-        raise RecordingError(
-            f"{str(path)!r}: no valid stroke: the speed {mapping.speed.source!r} never rises "
-            f"above mapping.resample.stop_rpm = {mapping.resample.stop_rpm:g} (its maximum is "
-            f"{top:.0f}), or no sample has speed, air and torque together"
-        )
+        if not top >= mapping.resample.stop_rpm:
+            raise RecordingError(
+                f"{str(path)!r}: the speed {mapping.speed.source!r} never rises above "
+                f"mapping.resample.stop_rpm = {mapping.resample.stop_rpm:g} (its maximum is "
+                f"{top:.0f}): the engine never ran, or the speed unit is wrong"
+            )
     return log, summarise(log, table, mapping, stats, warnings)

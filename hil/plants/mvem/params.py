@@ -34,7 +34,7 @@ DEFAULT_PARAMETER_FILE = Path(__file__).parent.with_name("params") / "2az_fe.tom
 
 
 class _Section(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
 
 class GeometryParams(_Section):
