@@ -7,9 +7,12 @@ input prints one line on stderr and exits with status 2; nothing half-written is
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
+import threading
 import warnings
 from collections.abc import Callable, Mapping, Sequence
+from types import FrameType
 from typing import Any, NoReturn, TypeVar
 
 from ecu.config import MAX_STROKES, Config, load_config
@@ -95,21 +98,53 @@ def _one_line_warning(
     print(f"warning: {message}", file=sys.stderr)
 
 
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+"""The signals that stop a command the way Ctrl-C does (an orderly stop, nothing left)."""
+
+
+class Interrupted(KeyboardInterrupt):
+    """A stop signal arrived (SIGINT, SIGTERM or SIGHUP): unwinds like Ctrl-C, so every
+    ``finally`` runs — temporary files are removed and child processes are stopped."""
+
+    def __init__(self, signum: int) -> None:
+        super().__init__(signal.Signals(signum).name)
+        self.signum = signum
+
+
+def _raise_interrupted(signum: int, frame: FrameType | None) -> None:
+    raise Interrupted(signum)
+
+
 def run(
     prog: str,
     build: Callable[[OneLineParser], None],
     argv: Sequence[str] | None,
 ) -> int:
-    """Parse ``argv``, dispatch to the chosen sub-command, map errors to status 2."""
+    """Parse ``argv``, dispatch to the chosen sub-command, map errors to status 2.
+
+    SIGTERM and SIGHUP are handled as SIGINT: the command unwinds, its outputs are not
+    written, its temporary files are removed; the status is 128 + the signal's number.
+    (A node's own :class:`~ecu.node.process.StopFlag` turns them into an orderly stop
+    instead, with its report written.)
+    """
     parser = OneLineParser(prog=prog)
     build(parser)
     args = parser.parse_args(argv)
     warnings.showwarning = _one_line_warning
+    previous = {}
+    if threading.current_thread() is threading.main_thread():
+        previous = {sig: signal.signal(sig, _raise_interrupted) for sig in STOP_SIGNALS}
     try:
         status: int = args.func(args)
     except EcuDobError as exc:
         print(f"{prog}: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
+    except Interrupted as exc:
+        print(f"{prog}: stopped by {signal.Signals(exc.signum).name}", file=sys.stderr)
+        return 128 + exc.signum
     except KeyboardInterrupt:
-        return 130
+        return 128 + signal.SIGINT
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
     return status

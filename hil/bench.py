@@ -30,6 +30,7 @@ from ecu.errors import EcuDobError
 from ecu.model import stroke_period_s
 from ecu.node import EcuApplication, NodeStats
 from ecu.node.bus import open_node_bus as open_bus
+from ecu.node.process import stop_with_parent
 from ecu.node.recorder import FrameRecorder
 from ecu.node.report import EcuReport, LatencySummary
 from ecu.node.runner import send_all
@@ -335,7 +336,14 @@ def _merge(*counts: dict[str, int]) -> dict[str, int]:
 def _spawn(argv: list[str], env: dict[str, str], stderr: Path) -> subprocess.Popen[str]:
     # stderr goes to a file: a pipe nobody reads while the node runs could fill and block it.
     with stderr.open("w") as err:
-        return subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=err, text=True, env=env)
+        return subprocess.Popen(
+            argv,
+            stdout=subprocess.PIPE,
+            stderr=err,
+            text=True,
+            env=env,
+            preexec_fn=stop_with_parent,  # orphans are stopped by the kernel
+        )
 
 
 def _last_line(path: Path) -> str:
@@ -443,10 +451,14 @@ def run_processes(
             elapsed = plant_report.elapsed_s  # the plant's own run, not its start
             ok = True
         finally:
-            for proc in procs.values():
+            for proc in procs.values():  # also on a signal: the children stop with the bench
                 if proc.poll() is None:
-                    proc.kill()
-                    proc.wait()
+                    proc.terminate()
+                    try:
+                        proc.wait(timeout=5.0)
+                    except subprocess.TimeoutExpired:
+                        proc.kill()
+                        proc.wait()
             recorder.close(ok)
             if log_bus is not None:
                 log_bus.shutdown()

@@ -211,6 +211,13 @@ def _bench(args: argparse.Namespace) -> int:
         f"max {num(lat.max_us)} µs; deadline misses {m.deadline_misses}; "
         f"modes {m.modes}; final {m.final_mode}"
     )
+    if not any(m.modes.values()):
+        print(
+            "hil bench: the ECU never commanded (no stroke had a valid engine torque): "
+            "the figures are the open-loop plant's, not a result",
+            file=sys.stderr,
+        )
+        return 1
     return 0
 
 

@@ -5,8 +5,10 @@ from __future__ import annotations
 import json
 import math
 import shutil
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import can
@@ -238,3 +240,67 @@ def test_lockstep_bench_is_the_same_on_any_machine():
     jb = {k: v for k, v in b.metrics.items() if k not in skip}
     assert ja == jb
     assert a.report.modes["OBSERVER_HELD"] > 0  # the pairing deadline path was taken
+
+
+def test_a_fully_lost_stroke_costs_one_deadline_not_two():
+    """Both frames of stroke 300 lost: its command can never be made in time (one miss);
+    the next stroke, complete, is closed at the pairing deadline, not a stroke later."""
+    cfg = load_config(overrides=["faults.torque_drop=[[300,301]]", "faults.air_drop=[[300,301]]"])
+    m = run_bench(cfg, 400).report
+    assert m.deadline_misses == 1
+    assert m.assembly["missing"] == 1
+
+
+def test_a_bench_whose_ecu_never_commanded_fails(tmp_path: Path, capfd):
+    out = tmp_path / "b.json"
+    argv = [
+        "bench",
+        "--strokes",
+        "300",
+        "--set",
+        "faults.torque_drop=[[0,300]]",
+        "--json",
+        str(out),
+    ]
+    assert hil_main(argv) == 1
+    assert "never commanded" in capfd.readouterr().err
+    m = json.loads(out.read_text())
+    assert m["final_mode"] == "NONE" and sum(m["modes"].values()) == 0
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGHUP, signal.SIGINT])
+def test_a_signal_stops_the_bench_and_leaves_nothing(tmp_path: Path, sig: signal.Signals):
+    log, out = tmp_path / "run.blf", tmp_path / "run.json"
+    hil = Path(sys.executable).parent / "hil"
+    p = subprocess.Popen(
+        [str(hil), "bench", "--strokes", "2000000", "--log", str(log), "--json", str(out)],
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    deadline = time.monotonic() + 60
+    while not list(tmp_path.glob(".run.*")) and time.monotonic() < deadline:
+        time.sleep(0.05)  # the temporary log exists: the run is under way
+    assert list(tmp_path.glob(".run.*"))
+    p.send_signal(sig)
+    _, err = p.communicate(timeout=60)
+    assert p.returncode == 128 + sig
+    assert list(tmp_path.iterdir()) == []  # no log, no JSON, no temporary file
+    assert err.strip().splitlines()[-1].endswith(f"stopped by {sig.name}")
+
+
+@pytest.mark.skipif(not _netns_available(), reason="needs `unshare -n` (root) for a private netns")
+def test_sigterm_to_a_three_process_bench_stops_its_children(tmp_path: Path):
+    hil = Path(sys.executable).parent / "hil"
+    script = (
+        "ip link set lo up; ip route add 224.0.0.0/4 dev lo; "
+        f"{hil} bench --strokes 1000000 --set bus.interface=udp_multicast "
+        f"--set bus.channel=239.74.163.3 --log {tmp_path}/x.blf & B=$!; "
+        "for i in $(seq 120); do pgrep -f 'hil plant' >/dev/null && break; sleep 0.5; done; "
+        "sleep 1; kill -TERM $B; wait $B; echo status=$?; sleep 2; "
+        "pgrep -f '(ecu run|hil tcu|hil plant) --config' || echo children=none"
+    )
+    r = subprocess.run(["unshare", "-n", "bash", "-c", script], capture_output=True, text=True,
+                       timeout=240, check=False)  # fmt: skip
+    assert "status=143" in r.stdout, r.stdout + r.stderr
+    assert "children=none" in r.stdout, r.stdout
+    assert list(tmp_path.iterdir()) == []

@@ -247,7 +247,8 @@ class EcuApplication:
         return EcuReport(
             strokes=self.strokes,
             modes={m.name: self.modes.get(m.name, 0) for m in Mode},
-            final_mode=self.controller.mode.name,
+            # NONE: the ECU never commanded (no stroke with a valid torque yet)
+            final_mode=self.controller.mode.name if self.strokes else "NONE",
             faults=dict(self.faults),
             frames_received=dict(self.received),
             frames_sent=dict(self.sent),

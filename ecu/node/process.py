@@ -9,7 +9,8 @@ from types import FrameType
 
 
 class StopFlag:
-    """Set by SIGINT/SIGTERM, by a stroke budget, or by an idle bus.
+    """Set by SIGINT, SIGTERM or SIGHUP, by a stroke budget, or by an idle bus: the node
+    stops in order and writes its report.
 
     Parameters
     ----------
@@ -22,7 +23,7 @@ class StopFlag:
         self.reason = ""
         self.idle_timeout_s = idle_timeout_s
         self._last_rx: float | None = None
-        for sig in (signal.SIGINT, signal.SIGTERM):
+        for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
             signal.signal(sig, self._handler)
 
     def _handler(self, signum: int, frame: FrameType | None) -> None:
@@ -41,6 +42,18 @@ class StopFlag:
             self.reason = "idle"
             return True
         return False
+
+
+def stop_with_parent() -> None:
+    """``preexec_fn`` of a child node: the kernel sends it SIGTERM when its parent dies
+    (Linux ``PR_SET_PDEATHSIG``), so a bench killed outright leaves no orphans."""
+    if sys.platform != "linux":
+        return
+    import ctypes
+
+    pr_set_pdeathsig = 1
+    libc = ctypes.CDLL(None, use_errno=True)
+    libc.prctl(pr_set_pdeathsig, signal.SIGTERM, 0, 0, 0)
 
 
 def announce_ready() -> None:

@@ -13,8 +13,8 @@ from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 import can
-import numpy as np
 
+from ecu.node.latency import LatencyHistogram
 from ecu.node.report import LatencySummary
 from ecu.node.step import Outgoing, Step
 
@@ -33,20 +33,18 @@ class Application(Protocol):
 class NodeStats:
     """What the runner measured."""
 
-    latencies_ns: list[int] = field(default_factory=list)
+    latency: LatencyHistogram = field(default_factory=LatencyHistogram)
     send_errors: int = 0
     received: int = 0
 
     def latency_summary(self) -> LatencySummary:
         """p50, p99 and max latency, µs (None before the first command)."""
-        if not self.latencies_ns:
+        h = self.latency
+        if not h.count or h.max_ns is None:
             return LatencySummary()
-        a = np.asarray(self.latencies_ns, dtype=float) / 1000.0
-        return LatencySummary(
-            p50_us=float(np.percentile(a, 50)),
-            p99_us=float(np.percentile(a, 99)),
-            max_us=float(a.max()),
-        )
+        p50, p99 = h.percentile(50), h.percentile(99)
+        assert p50 is not None and p99 is not None
+        return LatencySummary(p50_us=p50 / 1e3, p99_us=p99 / 1e3, max_us=h.max_ns / 1e3)
 
 
 SEND_TIMEOUT_S = 0.005
@@ -66,7 +64,7 @@ def send_all(
     for out in frames:
         msg = out.msg
         if measured_id is not None and msg.arbitration_id == measured_id and out.t_ref_ns:
-            stats.latencies_ns.append(time.perf_counter_ns() - out.t_ref_ns)
+            stats.latency.add(time.perf_counter_ns() - out.t_ref_ns)
         try:
             bus.send(msg, timeout=SEND_TIMEOUT_S)
         except can.CanError:

@@ -125,17 +125,28 @@ class StrokeAssembler:
         return self._add(raw_index, t_ns, air=air, rpm=rpm)
 
     def flush(self) -> list[StrokeRecord]:
-        """Emit the oldest open stroke as it is (its pairing deadline has passed)."""
+        """Emit the oldest open stroke as it is (its pairing deadline has passed), and every
+        stroke after it that is complete: a stroke whose frames were all lost costs only the
+        pairing deadline, not a second stroke waiting behind it."""
         if self._next is None or not self._pending:
             return []
-        return [self._emit()]
+        out = [self._emit()]
+        while (head := self._pending.get(self._next)) is not None and (
+            head.torque is not None and head.air is not None
+        ):
+            out.append(self._emit())
+        return out
 
     def oldest_open_t_ns(self) -> int | None:
-        """Receipt time of the first frame of the oldest open stroke."""
-        if self._next is None:
+        """Receipt time of the first frame of the oldest stroke waiting (the stroke expected
+        next, or — when none of its frames came — the earliest one behind it)."""
+        if self._next is None or not self._pending:
             return None
         p = self._pending.get(self._next)
-        return p.t_ns if p is not None else None
+        if p is not None:
+            return p.t_ns
+        times = [q.t_ns for q in self._pending.values() if q.t_ns is not None]
+        return min(times) if times else None
 
     # -- internals ------------------------------------------------------------------------
     def _add(self, raw: int, t_ns: int, **values: float | int | None) -> list[StrokeRecord]:

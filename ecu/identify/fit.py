@@ -1,0 +1,596 @@
+"""Output-error identification of the DEM (eq. 1–3) from per-stroke air and torque.
+
+The model is the paper's nominal model: X (manifold), F and K (wall film, one puddle per
+cylinder, every n strokes), η (indicated efficiency, with H_u and the AFR given) and the
+combustion delay d; optionally an affine torque offset (a brake-torque log has friction and
+pumping in it) and speed scheduling of the film, ``F = exp(−4π/(ω_e τ_f))`` per stroke with
+τ_f fitted instead of F (X = η_vol·V_d/(n·V_man) has no speed in it).
+
+Method (pure: arrays in, :class:`IdentificationReport` out):
+
+* only valid strokes, segment by segment; each segment is simulated from the steady state
+  of its first air value (no state carried across a gap) and its first
+  ``burn_in_strokes`` are left out of the cost;
+* output-error least squares of the simulated torque (``scipy.optimize.least_squares``,
+  trust-region reflective within the physical bounds), from several initial points, for
+  each candidate delay; the delay with the smallest cost is chosen;
+* 95 % half-widths from the Jacobian (``1.96·sqrt(diag(s²(JᵀJ)⁻¹))``) and from a block
+  bootstrap: the segments, split into blocks, are resampled with replacement and the fit is
+  repeated (as weights on the blocks' residuals, so that the dynamics stay contiguous);
+* ``fit_percent`` of the simulated output, on the fitting logs and on each validation log,
+  and the same for a static gain with the same delay.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.optimize import OptimizeResult, least_squares
+
+from ecu.identify.report import (
+    BootstrapInfo,
+    IdentificationReport,
+    ParameterInterval,
+    SpeedSchedule,
+)
+from ecu.identify.simulate import retention_from_speed, simulate_segment
+from ecu.identify.strokelog import IdentifyError, StrokeData
+from ecu.model import AFR_STOICH, k_max_minimum_phase
+from ecu.model.dem import HU_GASOLINE_MJ_PER_KG
+
+__all__ = ["IdentifyOptions", "fit_percent", "identify"]
+
+FloatArray = NDArray[np.float64]
+
+Z95 = 1.959963984540054
+"""Two-sided 95 % quantile of the standard normal distribution."""
+
+TIME_BASED_FORMATS = frozenset({"me7logger", "csv", "mdf"})
+"""Stroke logs resampled from a time-based recording (interpolated between samples)."""
+
+
+@dataclass(frozen=True)
+class IdentifyOptions:
+    """Settings of :func:`identify`.
+
+    Attributes
+    ----------
+    Hu : float
+        Heating value of the fuel, MJ/kg (= J/mg); not fitted (η absorbs it).
+    afr : float
+        Air/fuel ratio the AFR regulator holds; not fitted.
+    delays : tuple of int
+        Candidate combustion delays d, strokes.
+    offset : bool
+        Fit an affine torque offset (friction and pumping in a brake-torque log).
+    speed_scheduled : bool
+        Schedule the film over engine speed: fit τ_f, with ``F = exp(−4π/(ω_e τ_f))``.
+    bootstrap : int
+        Block-bootstrap replicates (0: Jacobian intervals only).
+    block_strokes : int or None
+        Block length of the bootstrap, strokes (default ``max(50, strokes/40)``).
+    seed : int
+        Seed of the bootstrap's resampling.
+    min_strokes : int
+        Fewest strokes in the cost for an identification.
+    max_nfev : int
+        Evaluations per start of the optimiser.
+    """
+
+    Hu: float = HU_GASOLINE_MJ_PER_KG
+    afr: float = AFR_STOICH
+    delays: tuple[int, ...] = (1, 2, 3, 4, 5, 6)
+    offset: bool = False
+    speed_scheduled: bool = False
+    bootstrap: int = 200
+    block_strokes: int | None = None
+    seed: int = 0
+    min_strokes: int = 200
+    max_nfev: int = 400
+
+
+def fit_percent(y: FloatArray, y_hat: FloatArray) -> float:
+    """``100·(1 − ‖y − ŷ‖/‖y − ȳ‖)``, % (NaN for a constant y)."""
+    y = np.asarray(y, dtype=float)
+    den = float(np.linalg.norm(y - y.mean()))
+    if y.size == 0 or den == 0.0:
+        return math.nan
+    return 100.0 * (1.0 - float(np.linalg.norm(y - np.asarray(y_hat))) / den)
+
+
+# -- data ------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class _Segment:
+    u: FloatArray
+    y: FloatArray
+    rpm: FloatArray
+    used: NDArray[np.bool_]  # strokes in the cost (after the burn-in)
+
+
+def _segments(log: StrokeData, burn_in: int) -> list[_Segment]:
+    out: list[_Segment] = []
+    seg = np.where(log.valid, log.segment, -1)
+    for s in np.unique(seg[seg >= 0]):
+        idx = np.flatnonzero(seg == s)
+        # a segment is contiguous by definition; guard against a log that is not
+        runs = np.split(idx, np.flatnonzero(np.diff(idx) != 1) + 1)
+        for run in runs:
+            if run.size <= burn_in + 1:
+                continue
+            used = np.zeros(run.size, dtype=bool)
+            used[burn_in:] = True
+            out.append(_Segment(log.air_mg[run], log.torque_nm[run], log.rpm[run], used))
+    return out
+
+
+# -- the model -------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class _Model:
+    """Parameter vector ↔ DEM; bounds; simulation of all segments."""
+
+    d: int
+    cylinders: int
+    opts: IdentifyOptions
+    rpm_ref: float
+
+    @property
+    def names(self) -> list[str]:
+        film = "tau_f_s" if self.opts.speed_scheduled else "F"
+        return ["X", film, "K", "eta"] + (["offset_nm"] if self.opts.offset else [])
+
+    def bounds(self) -> tuple[FloatArray, FloatArray]:
+        lo = [1e-3, 0.01 if self.opts.speed_scheduled else 0.0, 0.0, 1e-3]
+        hi = [50.0, 5.0 if self.opts.speed_scheduled else 0.995, 1.0, 1.0]
+        if self.opts.offset:
+            lo.append(-np.inf)
+            hi.append(np.inf)
+        return np.array(lo), np.array(hi)
+
+    def film(self, theta: FloatArray, rpm: FloatArray) -> float | FloatArray:
+        if self.opts.speed_scheduled:
+            return retention_from_speed(rpm, float(theta[1]))
+        return float(theta[1])
+
+    def f_ref(self, theta: FloatArray) -> float:
+        if self.opts.speed_scheduled:
+            return float(retention_from_speed(np.array([self.rpm_ref]), float(theta[1]))[0])
+        return float(theta[1])
+
+    def simulate(self, theta: FloatArray, seg: _Segment) -> FloatArray:
+        return simulate_segment(
+            seg.u,
+            X=float(theta[0]),
+            K=float(theta[2]),
+            F=self.film(theta, seg.rpm),
+            eta=float(theta[3]),
+            d=self.d,
+            Hu=self.opts.Hu,
+            afr=self.opts.afr,
+            cylinders=self.cylinders,
+            offset=float(theta[4]) if self.opts.offset else 0.0,
+        )
+
+    def predict(self, theta: FloatArray, segs: Sequence[_Segment]) -> FloatArray:
+        """Simulated torque at the used strokes, all segments concatenated."""
+        return np.concatenate([self.simulate(theta, s)[s.used] for s in segs])
+
+    def eta_for_gain(self, gain: float) -> float:
+        """η whose DC gain (N·m per mg of air) is ``gain``."""
+        return gain * 4.0 * math.pi * self.opts.afr / (self.opts.Hu * self.cylinders)
+
+
+def _measured(segs: Sequence[_Segment]) -> FloatArray:
+    return np.concatenate([s.y[s.used] for s in segs])
+
+
+def _delayed_air(segs: Sequence[_Segment], d: int) -> FloatArray:
+    out = []
+    for s in segs:
+        ud = np.concatenate([np.full(d, s.u[0]), s.u[:-d]]) if d else s.u
+        out.append(ud[s.used])
+    return np.concatenate(out)
+
+
+def _static_fit(segs: Sequence[_Segment], d: int, offset: bool) -> FloatArray:
+    """Least-squares ``y ≈ g·u[k−d] (+ c)``: the baseline's coefficients [g, c]."""
+    ud = _delayed_air(segs, d)
+    y = _measured(segs)
+    A = np.column_stack([ud, np.ones_like(ud)]) if offset else ud[:, None]
+    coef, *_ = np.linalg.lstsq(A, y, rcond=None)
+    return np.array([coef[0], coef[1] if offset else 0.0])
+
+
+def _static_predict(segs: Sequence[_Segment], d: int, coef: FloatArray) -> FloatArray:
+    return coef[0] * _delayed_air(segs, d) + coef[1]
+
+
+# -- fitting ---------------------------------------------------------------------------
+
+
+@dataclass
+class _Fit:
+    theta: FloatArray
+    cost: float
+    converged: bool
+    nfev: int
+    result: OptimizeResult | None = field(default=None, repr=False)
+
+
+def _solve(
+    model: _Model,
+    segs: Sequence[_Segment],
+    y: FloatArray,
+    x0: FloatArray,
+    *,
+    sqrt_w: FloatArray | None = None,
+    max_nfev: int,
+) -> _Fit:
+    lo, hi = model.bounds()
+    x0 = np.clip(x0, lo + 1e-9 * (hi - lo) * np.isfinite(hi - lo), hi - 1e-9 * np.isfinite(hi))
+
+    def residuals(theta: FloatArray) -> FloatArray:
+        r = model.predict(theta, segs) - y
+        return r if sqrt_w is None else r * sqrt_w
+
+    scale = np.abs(x0) + np.where(np.isfinite(hi - lo), 0.01 * (hi - lo), 1.0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        res = least_squares(
+            residuals,
+            x0,
+            bounds=(lo, hi),
+            method="trf",
+            x_scale=scale,
+            ftol=1e-10,
+            xtol=1e-10,
+            gtol=1e-10,
+            max_nfev=max_nfev,
+        )
+    ok = bool(res.status > 0) and bool(np.all(np.isfinite(res.x)))
+    return _Fit(np.asarray(res.x, dtype=float), float(res.cost), ok, int(res.nfev), res)
+
+
+def _starts(model: _Model, segs: Sequence[_Segment], full: bool) -> list[FloatArray]:
+    coef = _static_fit(segs, model.d, model.opts.offset)
+    eta0 = float(np.clip(model.eta_for_gain(max(coef[0], 1e-6)), 2e-3, 0.999))
+    if full:
+        film = [(0.07, 0.7, 0.5), (0.3, 0.3, 0.2), (0.02, 0.85, 0.8), (0.07, 0.5, 0.05)]
+        film += [(x, f, k) for x in (0.03, 0.3) for f in (0.3, 0.85) for k in (0.2, 0.7)]
+    else:
+        film = [(0.07, 0.7, 0.5), (0.3, 0.3, 0.2), (0.02, 0.85, 0.8)]
+    starts = []
+    omega_ref = model.rpm_ref * 2.0 * math.pi / 60.0
+    for X, F, K in film:
+        f_par = -4.0 * math.pi / (omega_ref * math.log(F)) if model.opts.speed_scheduled else F
+        th = [X, f_par, K, eta0] + ([coef[1]] if model.opts.offset else [])
+        starts.append(np.array(th, dtype=float))
+    return starts
+
+
+def _best(
+    model: _Model, segs: Sequence[_Segment], y: FloatArray, full: bool, max_nfev: int
+) -> tuple[_Fit, int]:
+    starts = _starts(model, segs, full)
+    fits = [_solve(model, segs, y, x0, max_nfev=max_nfev) for x0 in starts]
+    finite = [f for f in fits if math.isfinite(f.cost)]
+    if not finite:
+        raise IdentifyError("the identification found no finite fit from any initial point")
+    # the best converged fit; a non-converged one only if it is clearly better
+    best = min(finite, key=lambda f: (f.cost, not f.converged))
+    return best, len(starts)
+
+
+# -- uncertainty -----------------------------------------------------------------------
+
+
+def _jacobian(
+    model: _Model, segs: Sequence[_Segment], theta: FloatArray
+) -> FloatArray:
+    """Central differences of the simulated torque at the used strokes."""
+    cols = []
+    for i in range(theta.size):
+        h = 1e-6 * max(abs(float(theta[i])), 1e-2)
+        tp, tm = theta.copy(), theta.copy()
+        tp[i] += h
+        tm[i] -= h
+        cols.append((model.predict(tp, segs) - model.predict(tm, segs)) / (2.0 * h))
+    return np.column_stack(cols)
+
+
+def _jacobian_half_widths(J: FloatArray, residual: FloatArray) -> FloatArray:
+    """1.96·σ from ``s²(JᵀJ)⁻¹``; inf for a direction the data do not determine."""
+    n, p = J.shape
+    s2 = float(residual @ residual) / max(1, n - p)
+    norms = np.linalg.norm(J, axis=0)
+    out = np.full(p, np.inf)
+    live = norms > 1e-12 * max(1.0, float(norms.max(initial=0.0)))
+    if not np.any(live):
+        return out
+    Js = J[:, live] / norms[live]
+    _, sv, Vt = np.linalg.svd(Js, full_matrices=False)
+    tiny = sv < 1e-9 * sv[0]
+    with np.errstate(divide="ignore"):
+        inv2 = np.where(tiny, np.inf, 1.0 / np.maximum(sv, 1e-300) ** 2)
+    V = Vt.T
+    # a parameter that takes part in an undetermined direction is undetermined
+    var = np.array(
+        [
+            np.sum(np.where(np.abs(V[i]) > 1e-6, V[i] ** 2 * inv2, 0.0))
+            if not np.any(tiny & (np.abs(V[i]) > 1e-3))
+            else np.inf
+            for i in range(V.shape[0])
+        ]
+    )
+    out[live] = Z95 * np.sqrt(s2 * var) / norms[live]
+    return out
+
+
+def _blocks(segs: Sequence[_Segment], block: int) -> NDArray[np.int64]:
+    """Block number of every used stroke (segments split into runs of ≤ ``block``)."""
+    ids: list[NDArray[np.int64]] = []
+    nxt = 0
+    for s in segs:
+        m = int(np.count_nonzero(s.used))
+        parts = max(1, -(-m // block))
+        edges = np.linspace(0, m, parts + 1).round().astype(int)
+        b = np.repeat(np.arange(parts), np.diff(edges)) + nxt
+        ids.append(b.astype(np.int64))
+        nxt += parts
+    return np.concatenate(ids)
+
+
+# -- the identification ------------------------------------------------------------------
+
+
+def _check_excitation(names: str, segs: Sequence[_Segment], min_strokes: int, burn: int) -> None:
+    n = int(sum(np.count_nonzero(s.used) for s in segs))
+    if n < min_strokes:
+        raise IdentifyError(
+            f"{names}: only {n} valid strokes in segments longer than {burn + 1} strokes; "
+            f"identification needs at least {min_strokes}"
+        )
+    u = np.concatenate([s.u for s in segs])
+    y = _measured(segs)
+    scale = max(1.0, float(np.mean(np.abs(u))))
+    if float(np.std(u)) <= 1e-3 * scale:
+        raise IdentifyError(
+            f"{names}: no excitation, the air is constant ({float(np.mean(u)):.4g} mg over "
+            f"{u.size} strokes); identification needs the air to vary (steps, a drive cycle)"
+        )
+    if float(np.std(y)) <= 1e-9 * max(1.0, float(np.mean(np.abs(y)))):
+        raise IdentifyError(f"{names}: the torque is constant; there is nothing to fit")
+
+
+def identify(
+    logs: Sequence[StrokeData],
+    validation: Sequence[StrokeData] = (),
+    options: IdentifyOptions | None = None,
+) -> IdentificationReport:
+    """Fit the DEM to the fitting ``logs``; evaluate it on the ``validation`` logs.
+
+    Parameters
+    ----------
+    logs : sequence of StrokeData
+        Logs to fit (all of one engine: the same cylinder count).
+    validation : sequence of StrokeData
+        Logs the fit is only evaluated on.
+    options : IdentifyOptions, optional
+        Method settings.
+
+    Returns
+    -------
+    IdentificationReport
+        Parameters, 95 % half-widths, delay, fit figures and warnings.
+
+    Raises
+    ------
+    IdentifyError
+        Too few valid strokes, no excitation (constant air), mixed cylinder counts, or no
+        finite fit (one line each).
+    """
+    opts = options or IdentifyOptions()
+    if not logs:
+        raise IdentifyError("no stroke log to identify from")
+    cyl = {log.cylinders for log in [*logs, *validation]}
+    if len(cyl) != 1:
+        raise IdentifyError(f"the logs are of different engines: cylinders {sorted(cyl)}")
+    n = cyl.pop()
+    delays = tuple(sorted(set(opts.delays)))
+    if not delays or delays[0] < 1:
+        raise IdentifyError("candidate delays must be whole strokes ≥ 1")
+    burn = delays[-1] + 2 * n
+    names = ", ".join(log.name for log in logs)
+    segs = [s for log in logs for s in _segments(log, burn)]
+    _check_excitation(names, segs, opts.min_strokes, burn)
+    y = _measured(segs)
+    rpm_used = np.concatenate([s.rpm[s.used] for s in segs])
+    rpm_ref = float(np.median(rpm_used))
+    warn: list[str] = []
+
+    # the delay: the best fit over the candidates (same strokes in every cost)
+    by_delay: dict[int, _Fit] = {}
+    for d in delays:
+        model = _Model(d, n, opts, rpm_ref)
+        by_delay[d], _ = _best(model, segs, y, full=False, max_nfev=opts.max_nfev)
+    d_best = min(by_delay, key=lambda d: by_delay[d].cost)
+    model = _Model(d_best, n, opts, rpm_ref)
+    best, n_starts = _best(model, segs, y, full=True, max_nfev=opts.max_nfev)
+    if by_delay[d_best].cost < best.cost:
+        best = by_delay[d_best]
+    theta = best.theta
+    y_hat = model.predict(theta, segs)
+    resid = y - y_hat
+    delay_fit = {
+        str(d): fit_percent(y, model_d.predict(f.theta, segs))
+        for d, f in by_delay.items()
+        for model_d in [_Model(d, n, opts, rpm_ref)]
+    }
+    delay_fit[str(d_best)] = fit_percent(y, y_hat)
+
+    # 95 % half-widths: Jacobian …
+    J = _jacobian(model, segs, theta)
+    hw_jac = _jacobian_half_widths(J, resid)
+    # … and block bootstrap over segments
+    block = opts.block_strokes or max(50, y.size // 40)
+    blocks = _blocks(segs, block)
+    n_blocks = int(blocks.max()) + 1
+    rng = np.random.default_rng(opts.seed)
+    boot: list[FloatArray] = []
+    failed = 0
+    if opts.bootstrap > 0 and n_blocks >= 2:
+        for _ in range(opts.bootstrap):
+            counts = np.bincount(rng.integers(0, n_blocks, n_blocks), minlength=n_blocks)
+            sqrt_w = np.sqrt(counts[blocks].astype(float))
+            f = _solve(model, segs, y, theta, sqrt_w=sqrt_w, max_nfev=max(60, opts.max_nfev // 4))
+            if f.converged or f.result is not None and f.result.status == 0:
+                boot.append(f.theta)
+            else:
+                failed += 1
+    elif opts.bootstrap > 0:
+        warn.append("one block only: no bootstrap (the log is too short to resample)")
+    boot_arr = np.array(boot) if boot else np.zeros((0, theta.size))
+
+    def boot_hw(values: FloatArray) -> float | None:
+        if values.size < 10:
+            return None
+        lo, hi = np.percentile(values, [2.5, 97.5])
+        return float(hi - lo) / 2.0
+
+    names_p = model.names
+    params = {name: float(v) for name, v in zip(names_p, theta, strict=True)}
+    ci: dict[str, ParameterInterval] = {}
+    for i, name in enumerate(names_p):
+        b = boot_hw(boot_arr[:, i]) if boot_arr.size else None
+        hw = max(float(hw_jac[i]), b if b is not None else 0.0)
+        ci[name] = ParameterInterval(half_width=hw, jacobian=float(hw_jac[i]), bootstrap=b)
+    schedule: SpeedSchedule | None = None
+    if opts.speed_scheduled:
+        tau = float(theta[1])
+        f_ref = model.f_ref(theta)
+        omega_ref = rpm_ref * 2.0 * math.pi / 60.0
+        dF = f_ref * 4.0 * math.pi / (omega_ref * tau**2)  # ∂F/∂τ_f
+        f_boot = np.array([model.f_ref(t) for t in boot_arr])
+        b = boot_hw(f_boot) if f_boot.size else None
+        hw_j = abs(dF) * float(hw_jac[1])
+        ci["F"] = ParameterInterval(
+            half_width=max(hw_j, b or 0.0), jacobian=hw_j, bootstrap=b
+        )
+        params = {"X": params["X"], "F": f_ref, **{k: v for k, v in params.items() if k != "X"}}
+        r5, r95 = (float(x) for x in np.percentile(rpm_used, [5.0, 95.0]))
+        F_lohi = retention_from_speed(np.array([r5, r95]), tau)
+        schedule = SpeedSchedule(
+            tau_f_s=tau,
+            rpm_ref=rpm_ref,
+            rpm_range=[r5, r95],
+            F_range=[float(F_lohi[0]), float(F_lohi[1])],
+            eta_vol_vd_over_vman=n * params["X"],
+        )
+    F_fit, K_fit = params["F"], params["K"]
+    kmax = k_max_minimum_phase(F_fit)
+    minimum_phase = K_fit < kmax
+    k_adm = None if minimum_phase else max(0.0, math.floor((kmax - 0.01) * 1000.0) / 1000.0)
+
+    # the static baseline with the same delay
+    coef = _static_fit(segs, d_best, opts.offset)
+    base_fit = fit_percent(y, _static_predict(segs, d_best, coef))
+    val_fit: list[float] = []
+    val_base: list[float] = []
+    val_strokes: list[int] = []
+    for log in validation:
+        vsegs = _segments(log, burn)
+        if not vsegs:
+            raise IdentifyError(f"{log.name}: no segment longer than {burn + 1} valid strokes")
+        vy = _measured(vsegs)
+        val_fit.append(fit_percent(vy, model.predict(theta, vsegs)))
+        val_base.append(fit_percent(vy, _static_predict(vsegs, d_best, coef)))
+        val_strokes.append(int(vy.size))
+
+    # what the user must know
+    lo, hi = model.bounds()
+    for i, name in enumerate(names_p):
+        if np.isfinite(lo[i]) and theta[i] <= lo[i] + 1e-6 * max(1.0, abs(lo[i])):
+            warn.append(f"{name} is at its lower bound {lo[i]:g}")
+        if np.isfinite(hi[i]) and theta[i] >= hi[i] - 1e-6 * max(1.0, abs(hi[i])):
+            warn.append(f"{name} is at its upper bound {hi[i]:g}")
+    if K_fit < 0.02:
+        warn.append(
+            "K ≈ 0: no wall-film dynamics are visible in the data, so F is not determined "
+            "by them (its interval says how little)"
+        )
+    for name, c in ci.items():
+        if not math.isfinite(c.half_width):
+            warn.append(f"{name} is not identifiable from these data (unbounded interval)")
+    if not best.converged:
+        warn.append(
+            f"the optimiser did not converge within {opts.max_nfev} evaluations: "
+            "this is the best fit found"
+        )
+    if not minimum_phase:
+        warn.append(
+            f"the fit is not minimum phase: K = {K_fit:.4g} ≥ (1+F)/2 = {kmax:.4g} (eq. 13); "
+            f"a nominal model needs K < {kmax:.4g}, nearest admissible K_nom = {k_adm:g}"
+        )
+    if not opts.speed_scheduled and rpm_used.size and np.percentile(rpm_used, 95) > 1.5 * max(
+        1.0, float(np.percentile(rpm_used, 5))
+    ):
+        warn.append(
+            f"the log spans {np.percentile(rpm_used, 5):.0f}–{np.percentile(rpm_used, 95):.0f} "
+            "rpm (5–95 %): F depends on speed, consider speed scheduling"
+        )
+    formats = sorted({log.source_format for log in [*logs, *validation]} & TIME_BASED_FORMATS)
+    if formats:
+        warn.append(
+            f"resampled from a time-based recording ({', '.join(formats)}): per-stroke values "
+            "between the logger's samples are interpolated, so dynamics faster than its "
+            "sample rate (the wall film, every n strokes) are not in the data"
+        )
+    if failed:
+        warn.append(f"{failed} of {opts.bootstrap} bootstrap refits did not converge")
+    if validation and any(v < b for v, b in zip(val_fit, val_base, strict=True)):
+        warn.append("on validation the static baseline predicts better than the dynamic model")
+
+    return IdentificationReport(
+        parameters=params,
+        confidence_95=ci,
+        d=d_best,
+        fit_percent=fit_percent(y, y_hat),
+        validation_fit_percent=val_fit,
+        baseline_fit_percent=base_fit,
+        baseline_validation_fit_percent=val_base,
+        strokes_used=int(y.size),
+        segments_used=len(segs),
+        cylinders=n,
+        warnings=warn,
+        converged=best.converged,
+        minimum_phase=bool(minimum_phase),
+        k_max_minimum_phase=kmax,
+        given={"Hu": opts.Hu, "afr": opts.afr},
+        delay_fit_percent=delay_fit,
+        rms_residual_nm=float(np.sqrt(np.mean(resid**2))),
+        logs=[log.name for log in logs],
+        validation_logs=[log.name for log in validation],
+        validation_strokes=val_strokes,
+        torque_source=", ".join(sorted({log.torque_source for log in logs})),
+        burn_in_strokes=burn,
+        starts=n_starts + len(delays) * 3,
+        bootstrap=BootstrapInfo(
+            replicates=len(boot), blocks=n_blocks, block_strokes=block, failed=failed
+        ),
+        k_nom_admissible=k_adm,
+        speed_schedule=schedule,
+        series={
+            "measured": y,
+            "simulated": y_hat,
+            "baseline": _static_predict(segs, d_best, coef),
+            "air": np.concatenate([s.u[s.used] for s in segs]),
+        },
+    )
