@@ -233,6 +233,12 @@ class EcuConfig(_Section):
         Strokes without an accepted frame before it counts as timed out.
     max_counter_delta : int
         Largest accepted alive-counter step (lost frames in between are counted).
+    request_min_nm, request_max_nm : float
+        Range a torque request is clamped to, N·m (what the engine can make).
+    request_rate_max_nm : float
+        Largest change of the request from one stroke to the next, N·m per stroke: what a
+        spoofed or corrupted request can do at most before the spoof test trips (a gear
+        shift asks for a few N·m per stroke; a step of the tests for 20).
     receive_buffer_bytes : int
         Socket receive buffer the ECU asks for on SocketCAN (1 MiB: ~1000 queued frames,
         200 strokes of input, at any stroke rate).
@@ -245,6 +251,9 @@ class EcuConfig(_Section):
     torque_timeout_strokes: int = Field(2, ge=1, le=100_000)
     air_timeout_strokes: int = Field(2, ge=1, le=100_000)
     request_timeout_strokes: int = Field(5, ge=1, le=100_000)
+    request_min_nm: float = Field(-100.0, ge=-1000.0, le=2000.0)
+    request_max_nm: float = Field(400.0, ge=-1000.0, le=2000.0)
+    request_rate_max_nm: float = Field(50.0, gt=0.0, le=2000.0)
     max_counter_delta: int = Field(3, ge=1, le=14)
     receive_buffer_bytes: int = Field(1 << 20, ge=4096, le=1 << 28)
     ladder: LadderConfig = Field(default_factory=LadderConfig)

@@ -15,9 +15,10 @@ import subprocess
 import sys
 import tempfile
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import can
 import numpy as np
@@ -26,7 +27,8 @@ from numpy.typing import NDArray
 from ecu.bus.codec import FrameCodec
 from ecu.bus.frames import EngineAir, EngineTorque, ThrottleAirCommand, TorqueRequest, signal
 from ecu.config import dump_toml
-from ecu.errors import EcuDobError
+from ecu.control import ControllerOutput, Mode
+from ecu.errors import ConfigError, EcuDobError
 from ecu.model import stroke_period_s
 from ecu.node import EcuApplication, NodeStats
 from ecu.node.bus import open_node_bus as open_bus
@@ -34,9 +36,10 @@ from ecu.node.process import stop_with_parent
 from ecu.node.recorder import FrameRecorder
 from ecu.node.report import EcuReport, LatencySummary
 from ecu.node.runner import send_all
-from ecu.node.step import Outgoing
+from ecu.node.step import EcuStep, Outgoing, Step
 from ecu.report import Report, optional
 from hil.config import HilConfig
+from hil.faults import FaultInjector, FaultSpec, InjectingBus
 from hil.nodes import PlantApplication, TcuApplication
 from hil.nodes.pacing import run_events
 from hil.nodes.plant import PlantReport
@@ -48,6 +51,22 @@ Array = NDArray[np.float64]
 
 LOG_EPOCH_S = 1_700_000_000.0
 """Time of crank event 0 in a lockstep log, s since 1970 (2023-11-14 22:13:20 UTC)."""
+
+
+@dataclass
+class FaultSummary(Report):
+    """The ``faults`` object of the bench report: the ECU's fault-flag counts (strokes with
+    each flag, as before), and with ``--fault`` what was injected and what was detected,
+    per kind."""
+
+    flags: dict[str, int] = field(default_factory=dict)
+    injected: dict[str, int] = field(default_factory=dict)
+    detected: dict[str, int] = field(default_factory=dict)
+
+    def to_json(self) -> dict[str, Any]:
+        """The flag counts at the top level (the keys of before), then ``injected`` and
+        ``detected``."""
+        return {**self.flags, "injected": dict(self.injected), "detected": dict(self.detected)}
 
 
 @dataclass
@@ -72,7 +91,7 @@ class BenchReport(Report):
     faults_injected: dict[str, int]
     modes: dict[str, int]
     final_mode: str
-    faults: dict[str, int]
+    faults: FaultSummary
     frames_sent: dict[str, int]
     frames_received: dict[str, dict[str, int]]
     supervision: dict[str, dict[str, int]]
@@ -80,6 +99,11 @@ class BenchReport(Report):
     requests_missed: int
     receive_buffer_bytes: int | None
     processes: dict[str, int]
+    commands_out_of_limits: int = 0
+    unhandled_exceptions: int = 0
+    recovery_strokes: dict[str, int] = field(default_factory=dict)
+    worst_command_step_mg: float = 0.0
+    worst_command_step_in_faults_mg: dict[str, float] = field(default_factory=dict)
     rms_error_feedforward_only: float | None = optional()
     simulate_rms_error: float | None = optional()
     max_deviation_from_simulate: float | None = optional()
@@ -99,6 +123,7 @@ class BenchRun:
     disturbance: Array | None = None
     mode: NDArray[np.int_] | None = None
     nodes: dict[str, Report] = field(default_factory=dict)
+    mode_by_stroke: dict[int, int] = field(default_factory=dict)
 
     @property
     def metrics(self) -> dict[str, object]:
@@ -123,7 +148,44 @@ def _drain(bus: can.BusABC, handle: Callable[[can.Message], object]) -> int:
     return n
 
 
-def run_in_process(cfg: HilConfig, strokes: int, log: str | Path | None = None) -> BenchRun:
+class _FaultBook:
+    """What the bench counts about the faults it injects: the commands the ECU made (for
+    the limits), the mode at each stroke (for recovery), exceptions that escaped a node."""
+
+    def __init__(self, cfg: HilConfig) -> None:
+        a = cfg.actuator
+        self.lo, self.hi, self.rate = a.air_min_mg, a.air_max_mg, a.rate_max_mg
+        self.out_of_limits = 0
+        self.exceptions = 0
+        self.worst_step = 0.0
+        self._last: float | None = None
+        self.modes: dict[int, int] = {}
+        self.steps: dict[int, float] = {}
+
+    def commands(self, outputs: tuple[ControllerOutput, ...]) -> None:
+        for out in outputs:
+            u = out.air_command
+            step = abs(u - self._last) if self._last is not None else 0.0
+            self.worst_step = max(self.worst_step, step)
+            bad = not (self.lo - 1e-9 <= u <= self.hi + 1e-9) or step > self.rate + 1e-9
+            self.out_of_limits += bad
+            self._last = u
+            self.modes[out.k] = int(out.mode)
+            self.steps[out.k] = step
+
+    def worst_step_in(self, first: int, last: int) -> float:
+        """The largest command step of strokes ``first`` … ``last``, mg."""
+        return max((v for k, v in self.steps.items() if first <= k <= last), default=0.0)
+
+
+def run_in_process(
+    cfg: HilConfig,
+    strokes: int,
+    log: str | Path | None = None,
+    *,
+    faults: Sequence[FaultSpec] = (),
+    seed: int = 0,
+) -> BenchRun:
     """The three nodes on a python-can ``virtual`` bus, in this process.
 
     ``lockstep`` runs on virtual time: crank event k is at k·T (T the stroke period at
@@ -132,6 +194,13 @@ def run_in_process(cfg: HilConfig, strokes: int, log: str | Path | None = None) 
     The run is therefore the same on any machine; only the latency figures (wall time from
     the frame that completed a stroke to the command's ``send``) measure the machine.
     ``realtime`` runs on the wall clock, events every T.
+
+    ``faults`` (``--fault``) act between the nodes: each sender's frames go through one
+    :class:`~hil.faults.FaultInjector` (seeded by ``seed``), which also adds the frames of
+    an attacker, a babbling node or a flood; the node faults restart the plant's stroke
+    count, stop and restart the ECU (warm: it starts again from the engine's operating
+    point), or silence the TCU. Every call into a node is guarded: an exception that
+    escaped one would be counted (``unhandled_exceptions``), not end the run.
     """
     check_bench_config(cfg)
     reference = reference_profile(cfg.scenario, strokes)
@@ -140,10 +209,21 @@ def run_in_process(cfg: HilConfig, strokes: int, log: str | Path | None = None) 
     plant.reset_steady(u0)
     plant_app = PlantApplication(plant, u0, FrameCodec(), cfg.faults)
     ecu_app = EcuApplication(cfg, FrameCodec())
+    retired: list[EcuReport] = []  # the ECUs before an ecu-restart
     tcu_app = TcuApplication(reference, cfg.preview_horizon, cfg.tcu.lead_strokes, FrameCodec())
     command_id = ecu_app.codec.frame_id(ThrottleAirCommand)
+    injector = FaultInjector(
+        faults, FrameCodec(), seed=seed, lead=cfg.tcu.lead_strokes + cfg.preview_horizon
+    )
+    book = _FaultBook(cfg)
+    cur = {"k": 0, "ecu_down": 0}
 
-    buses = {name: open_bus(cfg) for name in ("plant", "ecu", "tcu", "log")}
+    raw = {name: open_bus(cfg) for name in ("plant", "ecu", "tcu", "log", "wire")}
+    buses: dict[str, can.BusABC] = {
+        name: InjectingBus(raw[name], injector, lambda: cur["k"]) if faults else raw[name]
+        for name in ("plant", "ecu", "tcu")
+    }
+    buses["log"] = raw["log"]
     recorder = FrameRecorder(log)
     ecu_stats = NodeStats()
     other = NodeStats()
@@ -156,29 +236,45 @@ def run_in_process(cfg: HilConfig, strokes: int, log: str | Path | None = None) 
     def now_ns() -> int:
         return time.perf_counter_ns() if realtime else clock["t_ns"]
 
-    def to_ecu(m: can.Message) -> None:
-        t_wall = time.perf_counter_ns()
-        step = ecu_app.on_message(m, now_ns())
+    def guarded(call: Callable[[], Step]) -> Step:
+        try:
+            return call()
+        except Exception:  # a node's promise is that nothing escapes; count it if it does
+            book.exceptions += 1
+            return Step()
+
+    def ecu_sends(step: Step, t_wall: int) -> None:
+        if isinstance(step, EcuStep):
+            book.commands(step.outputs)
         if step.frames:
             # Latency is wall time from this frame's receipt to the send.
             send_all(buses["ecu"], [Outgoing(o.msg, t_wall) for o in step.frames], ecu_stats,
                      measured_id=command_id)  # fmt: skip
 
-    def ecu_timer(t_ns: int) -> None:
+    def to_ecu(m: can.Message) -> None:
+        if cur["ecu_down"]:
+            return  # the ECU process is not running: its socket is closed
         t_wall = time.perf_counter_ns()
-        step = ecu_app.on_timer(t_ns)
-        if step.frames:
-            send_all(buses["ecu"], [Outgoing(o.msg, t_wall) for o in step.frames], ecu_stats,
-                     measured_id=command_id)  # fmt: skip
+        ecu_sends(guarded(lambda: ecu_app.on_message(m, now_ns())), t_wall)
+
+    def ecu_timer(t_ns: int) -> None:
+        if cur["ecu_down"]:
+            return
+        t_wall = time.perf_counter_ns()
+        ecu_sends(guarded(lambda: ecu_app.on_timer(t_ns)), t_wall)
+
+    def to_tcu(m: can.Message) -> None:
+        send_all(buses["tcu"], guarded(lambda: tcu_app.on_message(m)).frames, other)
+
+    def to_plant(m: can.Message) -> None:
+        guarded(lambda: plant_app.on_message(m))
 
     def pump() -> int:
-        n = _drain(
-            buses["tcu"], lambda m: send_all(buses["tcu"], tcu_app.on_message(m).frames, other)
-        )
+        n = _drain(buses["tcu"], to_tcu)
         n += _drain(buses["ecu"], to_ecu)
         if realtime:
             ecu_timer(time.perf_counter_ns())
-        n += _drain(buses["plant"], plant_app.on_message)
+        n += _drain(buses["plant"], to_plant)
         n += _drain(buses["log"], record)
         return n
 
@@ -201,18 +297,42 @@ def run_in_process(cfg: HilConfig, strokes: int, log: str | Path | None = None) 
         while not done():
             if pump():
                 continue
-            deadline = ecu_app.next_deadline_ns()
+            deadline = None if cur["ecu_down"] else ecu_app.next_deadline_ns()
             if deadline is None or deadline >= horizon:
                 return  # nothing can bring the command now: the plant will hold (a miss)
             clock["t_ns"] = max(clock["t_ns"], deadline)
             ecu_timer(clock["t_ns"])
 
+    def node_faults(k: int) -> None:
+        nonlocal ecu_app
+        jump = injector.node_fault("plant-restart", k)
+        if jump is not None:
+            plant_app.first_stroke += jump.arg  # the plant restarts: its index jumps
+        down = injector.node_fault("ecu-restart", k)
+        if down is not None and not cur["ecu_down"]:
+            retired.append(ecu_app.report())
+            cur["ecu_down"] = 1
+        elif down is None and cur["ecu_down"]:
+            # The ECU process starts again: a fresh application, which starts bumpless from
+            # the engine's operating point at the first stroke with a valid torque.
+            ecu_app = EcuApplication(cfg, FrameCodec())
+            cur["ecu_down"] = 0
+
     def event() -> None:
+        k = plant_app.plant.k
+        cur["k"] = k
         if not realtime:
-            clock["t_ns"] = plant_app.k * period_ns
+            clock["t_ns"] = k * period_ns
+        if faults:
+            node_faults(k)
         for frame in plant_app.event():
             buses["plant"].send(frame)
+        if faults:
+            for extra in injector.due(k):
+                raw["wire"].send(extra)
         pump()
+        if ecu_app.last_output is not None and not cur["ecu_down"]:
+            book.modes.setdefault(k, int(ecu_app.last_output.mode))
 
     try:
         send_all(buses["tcu"], tcu_app.prefill().frames, other)
@@ -229,26 +349,106 @@ def run_in_process(cfg: HilConfig, strokes: int, log: str | Path | None = None) 
         ok = True
     finally:
         recorder.close(ok)
-        for bus in buses.values():
+        for bus in (*buses.values(), raw["wire"]):  # a wrapper shuts its bus down too
             bus.shutdown()
 
     ecu_report = ecu_app.report()
+    for old in retired:
+        ecu_report = ecu_report.merged(old)
     ecu_report.latency = ecu_stats.latency_summary()
+    plant_report = plant_app.report()
     run = _report(
         cfg,
         reference,
         plant_app.torque,
         ecu_report,
-        plant_app.report(),
+        plant_report,
         tcu_app.report(),
         elapsed,
         {"bench": os.getpid()},
     )
+    rep = run.report
+    rep.commands_out_of_limits = book.out_of_limits
+    rep.unhandled_exceptions = book.exceptions
+    rep.worst_command_step_mg = book.worst_step
+    if faults:
+        rep.faults.injected = dict(injector.injected)
+        rep.faults.detected = detected(faults, ecu_report, rep, plant_report)
+        rep.recovery_strokes = recovery(faults, book.modes, strokes)
+        for f in faults:  # during the fault and its recovery
+            first = f.start if f.rate is None else 0
+            last = f.end + rep.recovery_strokes.get(f.kind, 0) if f.rate is None else strokes
+            worst = book.worst_step_in(first, last)
+            rep.worst_command_step_in_faults_mg[f.kind] = max(
+                worst, rep.worst_command_step_in_faults_mg.get(f.kind, 0.0)
+            )
     lg = ecu_app.log
     run.air_command = np.asarray(lg.air_command)
     run.disturbance = np.asarray(lg.disturbance)
     run.mode = np.asarray(lg.mode)
+    run.mode_by_stroke = book.modes
     return run
+
+
+def detected(
+    faults: Sequence[FaultSpec], ecu: EcuReport, bench: BenchReport, plant: PlantReport
+) -> dict[str, int]:
+    """Per fault kind, the count of the evidence the receivers saw of it (their own
+    counters, never the injector's): e.g. CRC errors for ``corrupt-crc``, timeouts for
+    ``silence``, deadline misses for a dropped command."""
+    out: dict[str, int] = {}
+    for f in faults:
+        sup = ecu.supervision.get(TorqueRequest.NAME if f.kind == "tcu-silent" else f.frame, {})
+        asm = ecu.assembly
+
+        def s(*keys: str, _sup: dict[str, int] = sup) -> int:
+            return sum(int(_sup.get(key, 0)) for key in keys)
+
+        if f.frame == ThrottleAirCommand.NAME:  # the plant is the receiver
+            n = bench.deadline_misses + bench.late_commands
+            n += sum(plant.commands_rejected.values())
+        elif f.kind in ("drop", "silence", "tcu-silent"):
+            n = s("lost", "timeouts") + asm.get("missing", 0) + asm.get("incomplete", 0)
+        elif f.kind in ("duplicate", "freeze-counter"):
+            n = s("repeated")
+        elif f.kind in ("delay", "reorder"):
+            n = s("out_of_sequence", "lost") + asm.get("late", 0) + asm.get("out_of_order", 0)
+        elif f.kind == "corrupt-crc":
+            n = s("crc_errors")
+        elif f.kind == "skip-counter":
+            n = s("out_of_sequence", "lost")
+        elif f.kind == "out-of-range":
+            n = s("out_of_range")
+        elif f.kind == "babble":
+            n = s("crc_errors", "invalid_counter", "bad_length")
+        elif f.kind == "spoof":
+            n = ecu.faults.get("spoof_suspected", 0)
+        elif f.kind == "flood":
+            n = sum(v for k, v in ecu.frames_received.items() if k.startswith("0x"))
+        elif f.kind == "plant-restart":
+            n = asm.get("resyncs", 0)
+        else:  # ecu-restart: the plant sees the commands stop
+            n = bench.deadline_misses
+        out[f.kind] = out.get(f.kind, 0) + n
+    return out
+
+
+def recovery(faults: Sequence[FaultSpec], modes: dict[int, int], strokes: int) -> dict[str, int]:
+    """Per kind, the most strokes the ECU needed to be back in observer mode: after the end
+    of a window, or the longest run out of observer mode under a random fault."""
+    active = int(Mode.OBSERVER_ACTIVE)
+    out: dict[str, int] = {}
+    for f in faults:
+        if f.rate is None:
+            back = next((k for k in range(f.end, strokes) if modes.get(k) == active), strokes)
+            n = back - f.end
+        else:
+            n = run = 0
+            for k in range(strokes):
+                run = 0 if modes.get(k, active) == active else run + 1
+                n = max(n, run)
+        out[f.kind] = max(out.get(f.kind, 0), n)
+    return out
 
 
 def _report(
@@ -281,7 +481,7 @@ def _report(
         faults_injected=plant.faults_injected,
         modes=ecu.modes,
         final_mode=ecu.final_mode,
-        faults=ecu.faults,
+        faults=FaultSummary(flags=ecu.faults),
         frames_sent=_merge(ecu.frames_sent, plant.frames_sent, tcu.frames_sent),
         frames_received={"ecu": ecu.frames_received, "plant": plant.frames_received},
         supervision=ecu.supervision,
@@ -369,9 +569,30 @@ def _wait_ready(proc: subprocess.Popen[str], name: str, timeout_s: float, stderr
 
 
 def run_processes(
-    cfg: HilConfig, strokes: int, log: str | Path | None = None, *, start_timeout_s: float = 60.0
+    cfg: HilConfig,
+    strokes: int,
+    log: str | Path | None = None,
+    *,
+    faults: Sequence[FaultSpec] = (),
+    seed: int = 0,
+    start_timeout_s: float = 120.0,
 ) -> BenchRun:
-    """ECU, TCU and plant as three processes on ``cfg.bus``; this process records the log."""
+    """ECU, TCU and plant as three processes on ``cfg.bus``; this process records the log.
+
+    ``faults`` go to the node that sends the frame (the plant also applies the command's
+    faults, on the wire between ECU and plant, and sends the attacker's, babbling and flood
+    frames); ``ecu-restart`` needs the ECU in this process and is refused here.
+    """
+    if any(f.kind == "ecu-restart" for f in faults):
+        raise ConfigError(
+            "--fault ecu-restart runs in the in-process bench (bus.interface = virtual)"
+        )
+    to_tcu = [f.text for f in faults if f.frame == TorqueRequest.NAME or f.kind == "tcu-silent"]
+    to_plant = [f.text for f in faults if f.text not in to_tcu]
+    fault_args = {
+        "plant": [a for t in to_plant for a in ("--fault", t)] + ["--seed", str(seed)],
+        "tcu": [a for t in to_tcu for a in ("--fault", t)] + ["--seed", str(seed)],
+    }
     check_bench_config(cfg)
     reference = reference_profile(cfg.scenario, strokes)
     with tempfile.TemporaryDirectory(prefix="ecu-dob-bench-") as tmpdir:
@@ -403,7 +624,15 @@ def run_processes(
             # One at a time: the TCU's first requests must find the ECU listening.
             _wait_ready(procs["ecu"], "ecu", start_timeout_s, err["ecu"])
             procs["tcu"] = _spawn(
-                [str(bindir / "hil"), "tcu", *common, *idle, "--json", str(tmp / "tcu.json")],
+                [
+                    str(bindir / "hil"),
+                    "tcu",
+                    *common,
+                    *idle,
+                    *fault_args["tcu"],
+                    "--json",
+                    str(tmp / "tcu.json"),
+                ],  # fmt: skip
                 env,
                 err["tcu"],
             )
@@ -413,6 +642,7 @@ def run_processes(
                     str(bindir / "hil"),
                     "plant",
                     *common,
+                    *fault_args["plant"],
                     "--json",
                     str(tmp / "plant.json"),
                     "--torque-out",
@@ -474,8 +704,15 @@ def run_processes(
     )
 
 
-def run_bench(cfg: HilConfig, strokes: int, log: str | Path | None = None) -> BenchRun:
+def run_bench(
+    cfg: HilConfig,
+    strokes: int,
+    log: str | Path | None = None,
+    *,
+    faults: Sequence[FaultSpec] = (),
+    seed: int = 0,
+) -> BenchRun:
     """``hil bench``: in this process on ``virtual``, else as three processes."""
     if cfg.bus.interface == "virtual":
-        return run_in_process(cfg, strokes, log)
-    return run_processes(cfg, strokes, log)
+        return run_in_process(cfg, strokes, log, faults=faults, seed=seed)
+    return run_processes(cfg, strokes, log, faults=faults, seed=seed)

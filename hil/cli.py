@@ -7,13 +7,16 @@ import argparse
 import sys
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from ecu.commandline import OneLineParser, add_common, positive_int, run, without_mdf_support
 from ecu.commandline import config_from as _config_from
 from ecu.errors import ConfigError
 from ecu.io import Outputs, write_json
 from hil.config import HilConfig
+
+if TYPE_CHECKING:
+    from hil.faults import FaultSpec
 
 
 def config_from(args: argparse.Namespace) -> HilConfig:
@@ -94,6 +97,27 @@ def _simulate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _faults(args: argparse.Namespace) -> list[FaultSpec]:
+    """The ``--fault`` specifications of the command line (checked before anything runs)."""
+    from hil.faults import parse_faults
+
+    return parse_faults(getattr(args, "fault", None) or [])
+
+
+def _add_fault_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--fault",
+        action="append",
+        default=[],
+        metavar="SPEC",
+        help="inject a fault: KIND:FRAME:RATE (random) or KIND:FRAME@START+LENGTH (strokes); "
+        "kinds drop duplicate delay=N reorder corrupt-crc freeze-counter skip-counter "
+        "out-of-range silence flood babble spoof plant-restart ecu-restart tcu-silent "
+        "(repeatable)",
+    )
+    p.add_argument("--seed", type=int, default=0, help="seed of the random faults (default 0)")
+
+
 def _node_setup(args: argparse.Namespace):  # type: ignore[no-untyped-def]
     from ecu.node.bus import open_node_bus
     from hil.scenarios import reference_profile
@@ -117,12 +141,19 @@ def _plant(args: argparse.Namespace) -> int:
     from hil.nodes.runners import run_plant
     from hil.simulate import make_plant
 
+    faults = _faults(args)
     cfg, reference, bus = _node_setup(args)
     stop = StopFlag()
     plant = make_plant(cfg)
     u0 = plant.steady_air_for_torque(float(reference[0]))
     plant.reset_steady(u0)
     app = PlantApplication(plant, u0, FrameCodec(), cfg.faults)
+    injector = None
+    if faults:
+        from hil.faults import FaultInjector
+
+        lead = cfg.tcu.lead_strokes + cfg.preview_horizon
+        injector = FaultInjector(faults, FrameCodec(), seed=args.seed, lead=lead)
     announce_ready()
     try:
         elapsed = run_plant(
@@ -133,6 +164,7 @@ def _plant(args: argparse.Namespace) -> int:
             period_s=stroke_period_s(cfg.plant.rpm, cfg.plant.cylinders),
             command_timeout_s=cfg.plant.command_timeout_ms / 1000.0,
             stop=lambda: stop.signalled,
+            injector=injector,
         )
     finally:
         bus.shutdown()
@@ -157,8 +189,14 @@ def _tcu(args: argparse.Namespace) -> int:
     from ecu.node.runner import NodeStats, send_all
     from hil.nodes import TcuApplication
 
+    faults = _faults(args)
     cfg, reference, bus = _node_setup(args)
     app = TcuApplication(reference, cfg.preview_horizon, cfg.tcu.lead_strokes, FrameCodec())
+    if faults:
+        from hil.faults import FaultInjector, InjectingBus
+
+        injector = FaultInjector(faults, FrameCodec(), seed=args.seed)
+        bus = InjectingBus(bus, injector, lambda: app.events)
     stop = StopFlag(args.idle_timeout)
     stats = NodeStats()
     try:
@@ -187,8 +225,9 @@ def _bench(args: argparse.Namespace) -> int:
     from hil.bench import run_bench
 
     cfg = config_from(args)
+    faults = _faults(args)
     outputs = _outputs(args, args.log)
-    run = run_bench(cfg, args.strokes, args.log)
+    run = run_bench(cfg, args.strokes, args.log, faults=faults, seed=args.seed)
     m = run.report
     _commit(args, outputs, m.to_json(), "plot_bench", run)
     lat = m.latency
@@ -204,7 +243,9 @@ def _bench(args: argparse.Namespace) -> int:
         f"  rms error {m.rms_error:.3f} with observer, "
         f"{num(m.rms_error_feedforward_only, '.3f')} feed-forward only (offline); "
         f"bench − simulate max {num(m.max_deviation_from_simulate, '.4f')} "
-        f"(bound {num(m.deviation_bound, '.4f')})"
+        f"(bound {num(m.deviation_bound, '.4f')}"
+        + ("" if m.deviation_bound_valid else ", which holds only for an undisturbed linear loop")
+        + ")"
     )
     print(
         f"  latency p50 {num(lat.p50_us)} µs, p99 {num(lat.p99_us)} µs, "
@@ -382,6 +423,76 @@ def _import(args: argparse.Namespace) -> int:
     return 0
 
 
+def _fleet(args: argparse.Namespace) -> int:
+    from hil.fleet import Progress, expand_logs, load_settings, run_fleet
+    from hil.fleet.summary import summarise
+    from hil.fleet.table import write_table
+
+    out = Path(args.out)
+    if out.suffix.lower() != ".parquet":
+        raise ConfigError(f"--out {str(out)!r}: the fleet table is .parquet")
+    if args.workers is not None and args.workers < 0:
+        raise ConfigError(f"--workers must be 0 (serial) or more, got {args.workers}")
+    if args.scheduler is not None and args.workers is not None:
+        raise ConfigError("--workers applies to the local cluster; it excludes --scheduler")
+    outputs = Outputs()  # --plot names a directory: checked below, not as a file
+    for path in (args.out, args.json):
+        if path:
+            outputs.check(path)
+    plot_dir = Path(args.plot) if args.plot else None
+    if plot_dir is not None and plot_dir.exists() and not plot_dir.is_dir():
+        raise ConfigError(f"--plot {args.plot!r} is a file: it names a directory")
+    if plot_dir is not None and not plot_dir.parent.is_dir():
+        raise ConfigError(
+            f"--plot {args.plot!r}: directory {str(plot_dir.parent)!r} does not exist"
+        )
+    settings = load_settings(
+        args.config or (),
+        args.overrides,
+        compare=args.compare,
+        mapping=args.mapping,
+        identify=args.identify,
+        chunk_strokes=args.chunk_strokes,
+        bootstrap=args.bootstrap,
+    )
+    refs = expand_logs(args.logs)
+    run = run_fleet(
+        refs,
+        settings,
+        scheduler=args.scheduler,
+        workers=args.workers,
+        progress=Progress(len(refs)),
+    )
+    summary = summarise(run)
+    compare, identify = settings.compare is not None, settings.identify
+    outputs.add(out, lambda p: write_table(p, run.rows, compare=compare, identify=identify))
+    outputs.add_json(args.json, summary.to_json())
+    if plot_dir is not None:
+        from hil.fleet.plots import fleet_figures
+
+        plot_dir.mkdir(exist_ok=True)
+        for name, fig in fleet_figures(run.rows, summary).items():
+            outputs.add_figure(plot_dir / name, fig)
+    outputs.commit()
+    print(
+        f"{summary.logs} logs ({summary.logs_failed} failed), {summary.strokes} strokes, "
+        f"{summary.duration_s:.0f} s of engine time in {summary.wall_s:.1f} s on "
+        f"{run.scheduler} ({run.workers} workers): {summary.logs_per_s:.2f} logs/s, "
+        f"{summary.strokes_per_s:.0f} strokes/s → {out}"
+    )
+    for w in summary.worst[:3]:
+        peak = "n/a" if w.max_disturbance_mg is None else f"{w.max_disturbance_mg:.1f}"
+        at = "" if w.max_disturbance_t_s is None else f" at {w.max_disturbance_t_s:.2f} s"
+        print(f"  worst: {w.file}: max |d̂| {peak} mg{at}")
+    if summary.compare is not None:
+        c = summary.compare
+        worse = ", ".join(f"{k} on {v}" for k, v in c.worse.items() if v) or "on none"
+        print(f"  --compare {c.config}: worse {worse} of {c.logs} logs")
+    for e in summary.errors:
+        print(f"  failed: {e.file}: {e.error}", file=sys.stderr)
+    return 0
+
+
 def build(parser: OneLineParser) -> None:
     sub = parser.add_subparsers(dest="command", required=True, parser_class=OneLineParser)
     p = sub.add_parser("simulate", help="closed loop without a bus, with and without the observer")
@@ -399,6 +510,7 @@ def build(parser: OneLineParser) -> None:
     p.add_argument(
         "--log", metavar="FILE", help="record every frame (.blf, .asc, .log, .csv, .trc)"
     )
+    _add_fault_options(p)
     p.set_defaults(func=_bench)
 
     p = sub.add_parser(
@@ -483,16 +595,86 @@ def build(parser: OneLineParser) -> None:
     p.add_argument("--dbc", metavar="FILE.dbc", help="the DBC of a CAN log")
     p.set_defaults(func=_import)
 
+    p = sub.add_parser(
+        "fleet",
+        help="import, replay (compare, identify) every log of a fleet on Dask: one row per log",
+    )
+    p.add_argument(
+        "logs",
+        metavar="LOGS",
+        nargs="+",
+        help="log files, directories (searched recursively) or globs; fsspec URLs too",
+    )
+    p.add_argument(
+        "--config",
+        metavar="FILE.toml",
+        action="append",
+        help="configuration (repeatable: a log takes the first whose nominal.cylinders is its "
+        "engine's, then the default)",
+    )
+    p.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a configuration (or mapping.*) key, e.g. --set nominal.K=0.5",
+    )
+    p.add_argument(
+        "--out", required=True, metavar="TABLE.parquet", help="the table, one row per log"
+    )
+    p.add_argument("--json", metavar="SUMMARY", help="write the summary as JSON")
+    p.add_argument("--plot", metavar="DIR", help="write the figures into DIR (PNG)")
+    p.add_argument(
+        "--mapping",
+        metavar="FILE|PRESET",
+        help="channel mapping of time-based recordings (ME7Logger CSV: preset me7logger)",
+    )
+    p.add_argument(
+        "--compare",
+        metavar="FILE.toml",
+        help="replay again with FILE.toml on top of the configuration; per-log differences",
+    )
+    p.add_argument("--identify", action="store_true", help="fit the DEM to each log (ecu.identify)")
+    p.add_argument(
+        "--bootstrap",
+        type=int,
+        default=0,
+        metavar="N",
+        help="with --identify: bootstrap replicates per log (default 0: Jacobian intervals)",
+    )
+    p.add_argument(
+        "--scheduler",
+        metavar="ADDRESS",
+        help="a running Dask scheduler (tcp://host:8786); default a local cluster",
+    )
+    p.add_argument(
+        "--workers",
+        type=int,
+        metavar="N",
+        help="worker processes of the local cluster (default the CPU count; 0: serial)",
+    )
+    p.add_argument(
+        "--chunk-strokes",
+        type=positive_int,
+        default=65_536,
+        metavar="N",
+        help="strokes per chunk of the streaming replay (memory per worker)",
+    )
+    p.set_defaults(func=_fleet)
+
     p = sub.add_parser("plant", help="the plant node on a python-can bus")
     add_common(p, plot=False)
     p.add_argument("--strokes", type=positive_int, default=1200)
     p.add_argument("--torque-out", metavar="FILE.npy", help="write the plant torque series")
+    _add_fault_options(p)
     p.set_defaults(func=_plant)
 
     p = sub.add_parser("tcu", help="the TCU node on a python-can bus")
     add_common(p, plot=False)
     p.add_argument("--strokes", type=positive_int, default=1200)
     p.add_argument("--idle-timeout", type=float, default=None, metavar="S")
+    _add_fault_options(p)
     p.set_defaults(func=_tcu)
 
 

@@ -35,17 +35,40 @@ _FLAG_NAMES = tuple((f, f.name.lower()) for f in FaultFlag if f and f.name)
 
 @dataclass
 class ReferenceSchedule:
-    """Torque requests by target stroke; the feed-forward asks for one stroke at a time."""
+    """Torque requests by target stroke; the feed-forward asks for one stroke at a time.
+
+    A request is clamped to ``[lo, hi]`` and to ``rate`` N·m per stroke from the nearest
+    earlier one, so a corrupted or spoofed request can move the reference only that fast.
+    """
 
     requests: dict[int, float] = field(default_factory=dict)
     latest_target: int | None = None
     missed: int = 0
+    limited: int = 0
+    lo: float = -math.inf
+    hi: float = math.inf
+    rate: float = math.inf
 
     def put(self, target: int, torque: float) -> None:
         """A request for stroke ``target`` (unwrapped)."""
-        self.requests[target] = torque
+        value = min(max(torque, self.lo), self.hi)
+        before = [t for t in self.requests if t < target]
+        if before:
+            t0 = max(before)
+            prev = self.requests[t0]
+            step = self.rate * (target - t0)
+            value = min(max(value, prev - step), prev + step)
+        if value != torque:
+            self.limited += 1
+        self.requests[target] = value
         if self.latest_target is None or target > self.latest_target:
             self.latest_target = target
+
+    def rebase(self, offset: int) -> None:
+        """The stroke count jumped by ``offset``: requests keep their place relative to it."""
+        self.requests = {t + offset: v for t, v in self.requests.items()}
+        if self.latest_target is not None:
+            self.latest_target += offset
 
     def get(self, target: int) -> tuple[float | None, bool]:
         """The request for ``target``, else the newest one before it (``exact`` False).
@@ -108,7 +131,11 @@ class EcuApplication:
         self.assembler = self.inputs.assembler
         self.ladder = ModeLadder(cfg.ecu.ladder)
         self.controller = TorqueController.from_config(cfg)
-        self.schedule = ReferenceSchedule()
+        e = cfg.ecu
+        self.schedule = ReferenceSchedule(
+            lo=e.request_min_nm, hi=e.request_max_nm, rate=e.request_rate_max_nm
+        )
+        self.requests_ignored = 0
         self.horizon = cfg.preview_horizon
         self.pair_timeout_ns = int(cfg.ecu.pair_timeout_ms * 1e6)
         self.initialised = False
@@ -117,6 +144,7 @@ class EcuApplication:
         self.faults: Counter[str] = Counter()
         self.sent: Counter[str] = Counter()
         self._torque_missing = 0
+        self._last_k: int | None = None
         self._last_reference: float | None = None
         self.last_output: ControllerOutput | None = None
         self.keep_log = keep_log
@@ -161,6 +189,9 @@ class EcuApplication:
         return None if t0 is None else t0 + self.pair_timeout_ns
 
     def _on_request(self, req: TorqueRequest) -> None:
+        if self.supervisor.spoof_suspected(TorqueRequest.NAME):
+            self.requests_ignored += 1  # a second sender: hold the last trusted requests
+            return
         ref = self.assembler.next_stroke
         raw = req.target_stroke
         if raw == UNTARGETED:  # a user's matrix without a target: for what is needed next
@@ -182,6 +213,14 @@ class EcuApplication:
 
     def _stroke(self, rec: StrokeRecord) -> tuple[ControllerOutput, list[Outgoing]] | None:
         k = rec.k
+        last = self._last_k
+        self._last_k = k
+        if last is not None and k - last > self.assembler.max_gap:
+            # The engine's stroke count jumped (a plant or sensor restart): the clocks of
+            # the timeouts and the requests move with it, instead of seeing every frame as
+            # ages old.
+            self.supervisor.rebase(k - last - 1)
+            self.schedule.rebase(k - last - 1)
         faults = self.supervisor.tick(k)
         torque_ok = rec.torque is not None and math.isfinite(rec.torque)
         self._torque_missing = 0 if torque_ok else self._torque_missing + 1
@@ -200,6 +239,7 @@ class EcuApplication:
             torque_missing_strokes=self._torque_missing,
             request_age=self.supervisor.age(TorqueRequest.NAME, k),
             faults=faults,
+            spoof_suspected=self.supervisor.spoof_suspected(),
         )
         if not self.initialised:
             if not torque_ok:
@@ -219,6 +259,8 @@ class EcuApplication:
             for flag, name in _FLAG_NAMES:
                 if flag in faults:
                     self.faults[name] += 1
+        if health.spoof_suspected:
+            self.faults["spoof_suspected"] += 1
         if self.keep_log:
             lg = self.log
             lg.k.append(k)
@@ -255,4 +297,6 @@ class EcuApplication:
             supervision=self.supervisor.stats(),
             assembly=self.assembler.stats.as_dict(),
             requests_missed=self.schedule.missed,
+            requests_limited=self.schedule.limited,
+            requests_ignored=self.requests_ignored,
         )

@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
+from typing import Any
 
 from ecu.report import Report, optional
 
@@ -39,6 +40,10 @@ class EcuReport(Report):
         The stroke assembler's counts (missing, incomplete, late, …).
     requests_missed : int
         Strokes for which no request for the exact stroke had come.
+    requests_limited : int
+        Requests clamped to the request range or rate (``ecu.request_*``).
+    requests_ignored : int
+        Requests refused while a second sender of requests was suspected.
     latency, send_errors, stopped_by, receive_buffer_bytes
         Filled by the node runner (``ecu run``), absent in-process.
     """
@@ -52,7 +57,29 @@ class EcuReport(Report):
     supervision: dict[str, dict[str, int]] = field(default_factory=dict)
     assembly: dict[str, int] = field(default_factory=dict)
     requests_missed: int = 0
+    requests_limited: int = 0
+    requests_ignored: int = 0
     latency: LatencySummary | None = optional()
     send_errors: int | None = optional()
     stopped_by: str | None = optional()
     receive_buffer_bytes: int | None = optional()
+
+    def merged(self, earlier: EcuReport) -> EcuReport:
+        """This report with the counts of an earlier run of the node added (the ECU was
+        restarted): counts are summed, the final mode and figures are this run's."""
+
+        def add(a: Any, b: Any) -> Any:
+            if isinstance(a, dict) and isinstance(b, dict):
+                return {k: add(a.get(k, 0), b.get(k, 0)) for k in {**b, **a}}
+            if isinstance(a, int) and isinstance(b, int):
+                return a + b
+            return a
+
+        out = EcuReport()
+        for f in fields(self):
+            mine = getattr(self, f.name)
+            if f.name in ("final_mode", "latency", "stopped_by", "receive_buffer_bytes"):
+                setattr(out, f.name, mine)
+            else:
+                setattr(out, f.name, add(mine, getattr(earlier, f.name)))
+        return out

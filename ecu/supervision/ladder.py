@@ -28,7 +28,9 @@ class ModeLadder:
         c = self.cfg
         if h.request_age >= c.request_limp_after or h.torque_missing_strokes >= c.limp_after:
             return Mode.LIMP
-        if h.torque_missing_strokes >= c.feedforward_after:
+        if h.torque_missing_strokes >= c.feedforward_after or h.spoof_suspected:
+            # A suspected second sender: the measurements may be an attacker's, so the
+            # observer is not trusted; the feed-forward runs on the last trusted request.
             return Mode.FEEDFORWARD_ONLY
         if h.torque_missing_strokes >= c.held_after:
             return Mode.OBSERVER_HELD

@@ -15,6 +15,7 @@ but failed their checks widen the accepted step by one each: their counters were
 from __future__ import annotations
 
 import enum
+from collections import deque
 from collections.abc import Iterable, Mapping
 from dataclasses import asdict, dataclass, field
 
@@ -115,6 +116,10 @@ class Health:
         Strokes since the last valid torque request (0: this stroke).
     faults : FaultFlag
         Faults seen since the previous stroke.
+    spoof_suspected : bool
+        A second sender of a frame the ECU trusts is suspected (see
+        :meth:`FrameSupervisor.spoof_suspected`): the measurements or requests may be an
+        attacker's.
     """
 
     k: int
@@ -124,6 +129,17 @@ class Health:
     torque_missing_strokes: int
     request_age: int
     faults: FaultFlag
+    spoof_suspected: bool = False
+
+
+SPOOF_WINDOW = 16
+"""Frames of one message over which counter anomalies are counted for the spoof test."""
+
+SPOOF_ANOMALIES = 6
+"""Anomalies (repeated, out-of-sequence, after-loss counters) among the last
+:data:`SPOOF_WINDOW` valid frames that make a second sender suspected: one genuine sender
+with lost frames makes one anomaly per loss, an interleaved second sender about one per
+frame it sends."""
 
 
 @dataclass
@@ -134,6 +150,8 @@ class _Track:
     timed_out: bool = False
     failed_since_accept: int = 0
     stats: FrameStats = field(default_factory=FrameStats)
+    anomalies: deque[bool] = field(default_factory=lambda: deque(maxlen=SPOOF_WINDOW))
+    spoof_strokes: int = 0
 
 
 class FrameSupervisor:
@@ -183,6 +201,10 @@ class FrameSupervisor:
                 pass
         if verdict in (Verdict.CRC_ERROR, Verdict.INVALID_COUNTER, Verdict.BAD_LENGTH):
             track.failed_since_accept += 1
+        elif frame.protected and frame.counter is not None:
+            # A frame with a valid CRC: was its counter the next one? A second sender with
+            # its own alive counter shows as an anomaly nearly every frame it sends.
+            track.anomalies.append(verdict is not Verdict.ACCEPT)
         if verdict.accepted:
             track.failed_since_accept = 0
             s.accepted += 1
@@ -226,6 +248,23 @@ class FrameSupervisor:
                     track.timed_out = True
                 flags |= _TIMEOUT_FLAG.get(name, FaultFlag.NONE)
         return flags
+
+    def spoof_suspected(self, name: str | None = None) -> bool:
+        """A second sender of ``name`` (of any watched message if None) is suspected: at
+        least :data:`SPOOF_ANOMALIES` of the last :data:`SPOOF_WINDOW` frames with a valid
+        CRC broke the alive-counter sequence. The E2E CRC of profile 1 is no authentication
+        (anyone who read the DBC computes it); the interleaving of two counters is what
+        gives a second sender away."""
+        tracks = self._tracks.values() if name is None else (self._tracks[name],)
+        return any(sum(t.anomalies) >= SPOOF_ANOMALIES for t in tracks)
+
+    def rebase(self, offset: int) -> None:
+        """The stroke count jumped by ``offset`` strokes (a resynchronisation): the strokes of
+        the last accepted frames move with it, so a timeout counts strokes of the engine, not
+        the jump."""
+        for t in self._tracks.values():
+            if t.last_accept_stroke is not None:
+                t.last_accept_stroke += offset
 
     def age(self, name: str, stroke: int) -> int:
         """Strokes since the last accepted frame of ``name``."""

@@ -9,6 +9,7 @@ import can
 
 from ecu.node.runner import NodeStats, send_all
 from ecu.node.step import Outgoing
+from hil.faults import FaultInjector, InjectingBus
 from hil.nodes.pacing import Pacing, run_events
 from hil.nodes.plant import PlantApplication
 
@@ -23,10 +24,19 @@ def run_plant(
     command_timeout_s: float,
     stop: Callable[[], bool] = lambda: False,
     on_receive: Callable[[can.Message], object] | None = None,
+    injector: FaultInjector | None = None,
 ) -> float:
     """Run ``strokes`` crank events on ``bus`` (see :func:`hil.nodes.pacing.run_events`);
-    return the elapsed wall time, s."""
+    return the elapsed wall time, s.
+
+    With an ``injector`` the plant's frames go out through its faults, received commands
+    come in through them, the frames they add (an attacker's, babble, flood) are sent at
+    each event, and ``plant-restart`` makes the stroke index jump.
+    """
     stats = NodeStats()
+    out_bus: can.BusABC = bus
+    if injector is not None:
+        out_bus = InjectingBus(bus, injector, lambda: app.plant.k)
 
     def serve(until: float, done: Callable[[], bool]) -> None:
         while not done() and (now := time.perf_counter()) < until:
@@ -34,10 +44,17 @@ def run_plant(
             if msg is not None:
                 if on_receive is not None:
                     on_receive(msg)
-                app.on_message(msg)
+                got = [msg] if injector is None else injector.received(msg, app.plant.k)
+                for m in got:
+                    app.on_message(m)
 
     def event() -> None:
-        send_all(bus, [Outgoing(f) for f in app.event()], stats)
+        k = app.plant.k
+        if injector is not None and (jump := injector.node_fault("plant-restart", k)):
+            app.first_stroke += jump.arg
+        send_all(out_bus, [Outgoing(f) for f in app.event()], stats)
+        if injector is not None:
+            send_all(bus, [Outgoing(f) for f in injector.due(k)], stats)
 
     return run_events(
         strokes,

@@ -234,8 +234,10 @@ def test_canplayer_replays_a_log_into_a_running_ecu(lockstep):
     assert s["strokes"] >= STROKES - 1, s["_info"]
     assert s["frames_sent"]["ThrottleAirCommand"] == s["strokes"]
     # (in the emulated VM some air frames still come after the pairing deadline: they are
-    # counted late, and the ECU used its own command for that stroke's applied air)
-    assert s["assembly"]["incomplete"] == s["assembly"]["late"]
+    # counted late, and the ECU used its own command for that stroke's applied air). Every
+    # incomplete stroke is accounted for: by a late frame, or by one the player lost.
+    lost = sum(rec[n] - sup[n]["accepted"] for n in ("EngineTorque", "EngineAir"))
+    assert s["assembly"]["late"] <= s["assembly"]["incomplete"] <= s["assembly"]["late"] + lost
 
 
 def test_python_can_player_replays_into_a_running_ecu(lockstep):
