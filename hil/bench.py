@@ -632,7 +632,7 @@ def run_processes(
                     *fault_args["tcu"],
                     "--json",
                     str(tmp / "tcu.json"),
-                ],  # fmt: skip
+                ],
                 env,
                 err["tcu"],
             )
