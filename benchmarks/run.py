@@ -9,10 +9,15 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import bench_codec
 import bench_controller
+import bench_soak
 
 
 def main() -> int:
-    for name, mod in (("controller", bench_controller), ("codec", bench_codec)):
+    for name, mod in (
+        ("controller", bench_controller),
+        ("codec", bench_codec),
+        ("soak", bench_soak),
+    ):
         print(f"== {name}")
         for k, v in mod.run().items():
             print(f"  {k:34s} {v:10.4f}")

@@ -140,6 +140,10 @@ def check_bench_config(cfg: HilConfig) -> None:
     EcuApplication.check_config(cfg)
 
 
+def _ignore(msg: can.Message) -> None:
+    return None
+
+
 def _drain(bus: can.BusABC, handle: Callable[[can.Message], object]) -> int:
     n = 0
     while (msg := bus.recv(timeout=0.0)) is not None:
@@ -150,32 +154,61 @@ def _drain(bus: can.BusABC, handle: Callable[[can.Message], object]) -> int:
 
 class _FaultBook:
     """What the bench counts about the faults it injects: the commands the ECU made (for
-    the limits), the mode at each stroke (for recovery), exceptions that escaped a node."""
+    the limits), the modes (for recovery), exceptions that escaped a node. Recovery and the
+    worst steps are kept as running figures, so a soak of 10⁶ strokes needs no series; with
+    ``keep`` the mode and step of every stroke are kept too (for the fault table)."""
 
-    def __init__(self, cfg: HilConfig) -> None:
+    def __init__(self, cfg: HilConfig, faults: Sequence[FaultSpec], *, keep: bool) -> None:
         a = cfg.actuator
         self.lo, self.hi, self.rate = a.air_min_mg, a.air_max_mg, a.rate_max_mg
         self.out_of_limits = 0
         self.exceptions = 0
         self.worst_step = 0.0
         self._last: float | None = None
+        self.keep = keep
         self.modes: dict[int, int] = {}
-        self.steps: dict[int, float] = {}
+        self.faults = tuple(faults)
+        self.recovery = [0] * len(self.faults)
+        self._recovered = [False] * len(self.faults)
+        self._run = [0] * len(self.faults)
+        self.worst_in = [0.0] * len(self.faults)
 
-    def commands(self, outputs: tuple[ControllerOutput, ...]) -> None:
+    def commands(self, outputs: tuple[ControllerOutput, ...], k: int) -> None:
+        """The ECU's outputs at the plant's stroke ``k`` (the clock of the fault windows)."""
+        active = Mode.OBSERVER_ACTIVE
         for out in outputs:
-            u = out.air_command
+            u, mode = out.air_command, out.mode
             step = abs(u - self._last) if self._last is not None else 0.0
             self.worst_step = max(self.worst_step, step)
             bad = not (self.lo - 1e-9 <= u <= self.hi + 1e-9) or step > self.rate + 1e-9
             self.out_of_limits += bad
             self._last = u
-            self.modes[out.k] = int(out.mode)
-            self.steps[out.k] = step
+            if self.keep:
+                self.modes[k] = int(mode)
+            for i, f in enumerate(self.faults):
+                if f.rate is not None:  # the longest run out of observer mode
+                    self._run[i] = 0 if mode is active else self._run[i] + 1
+                    self.recovery[i] = max(self.recovery[i], self._run[i])
+                    self.worst_in[i] = max(self.worst_in[i], step)
+                    continue
+                if k < f.start or self._recovered[i]:
+                    continue
+                self.worst_in[i] = max(self.worst_in[i], step)
+                if k >= f.end and mode is active:
+                    self._recovered[i] = True
+                    self.recovery[i] = k - f.end
 
-    def worst_step_in(self, first: int, last: int) -> float:
-        """The largest command step of strokes ``first`` … ``last``, mg."""
-        return max((v for k, v in self.steps.items() if first <= k <= last), default=0.0)
+    def close(self, strokes: int) -> None:
+        """Faults whose recovery the run did not see end count to the end of the run."""
+        for i, f in enumerate(self.faults):
+            if f.rate is None and not self._recovered[i] and f.end < strokes:
+                self.recovery[i] = strokes - f.end
+
+    def per_kind(self, values: Sequence[float]) -> dict[str, float]:
+        out: dict[str, float] = {}
+        for f, v in zip(self.faults, values, strict=True):
+            out[f.kind] = max(out.get(f.kind, 0.0), v)
+        return out
 
 
 def run_in_process(
@@ -185,8 +218,12 @@ def run_in_process(
     *,
     faults: Sequence[FaultSpec] = (),
     seed: int = 0,
+    series: bool = True,
 ) -> BenchRun:
     """The three nodes on a python-can ``virtual`` bus, in this process.
+
+    ``series=False`` keeps no per-stroke series (tracking errors, recovery and worst steps
+    as running figures, no offline simulation): memory stays flat over a soak of 10⁶ strokes.
 
     ``lockstep`` runs on virtual time: crank event k is at k·T (T the stroke period at
     ``plant.rpm``), every frame of an event is received at that time, and the ECU's pairing
@@ -207,24 +244,20 @@ def run_in_process(
     plant = make_plant(cfg)
     u0 = plant.steady_air_for_torque(float(reference[0]))
     plant.reset_steady(u0)
-    plant_app = PlantApplication(plant, u0, FrameCodec(), cfg.faults)
-    ecu_app = EcuApplication(cfg, FrameCodec())
+    plant_app = PlantApplication(plant, u0, FrameCodec(), cfg.faults, keep_series=series)
+    ecu_app = EcuApplication(cfg, FrameCodec(), keep_log=series)
     retired: list[EcuReport] = []  # the ECUs before an ecu-restart
     tcu_app = TcuApplication(reference, cfg.preview_horizon, cfg.tcu.lead_strokes, FrameCodec())
     command_id = ecu_app.codec.frame_id(ThrottleAirCommand)
     injector = FaultInjector(
         faults, FrameCodec(), seed=seed, lead=cfg.tcu.lead_strokes + cfg.preview_horizon
     )
-    book = _FaultBook(cfg)
+    book = _FaultBook(cfg, faults, keep=series)
+    track = _Tracking(min(cfg.scenario.settle_strokes, max(0, strokes - 1)))
     cur = {"k": 0, "ecu_down": 0}
 
-    raw = {name: open_bus(cfg) for name in ("plant", "ecu", "tcu", "log", "wire")}
-    buses: dict[str, can.BusABC] = {
-        name: InjectingBus(raw[name], injector, lambda: cur["k"]) if faults else raw[name]
-        for name in ("plant", "ecu", "tcu")
-    }
-    buses["log"] = raw["log"]
-    recorder = FrameRecorder(log)
+    raw: dict[str, can.BusABC] = {}  # opened inside the try below, shut down by its finally
+    buses: dict[str, can.BusABC] = {}
     ecu_stats = NodeStats()
     other = NodeStats()
     ok = False
@@ -245,7 +278,7 @@ def run_in_process(
 
     def ecu_sends(step: Step, t_wall: int) -> None:
         if isinstance(step, EcuStep):
-            book.commands(step.outputs)
+            book.commands(step.outputs, cur["k"])
         if step.frames:
             # Latency is wall time from this frame's receipt to the send.
             send_all(buses["ecu"], [Outgoing(o.msg, t_wall) for o in step.frames], ecu_stats,
@@ -276,6 +309,7 @@ def run_in_process(
             ecu_timer(time.perf_counter_ns())
         n += _drain(buses["plant"], to_plant)
         n += _drain(buses["log"], record)
+        _drain(raw["wire"], _ignore)  # the attacker's bus hears everyone: it keeps nothing
         return n
 
     def record(m: can.Message) -> None:
@@ -315,7 +349,7 @@ def run_in_process(
         elif down is None and cur["ecu_down"]:
             # The ECU process starts again: a fresh application, which starts bumpless from
             # the engine's operating point at the first stroke with a valid torque.
-            ecu_app = EcuApplication(cfg, FrameCodec())
+            ecu_app = EcuApplication(cfg, FrameCodec(), keep_log=series)
             cur["ecu_down"] = 0
 
     def event() -> None:
@@ -327,14 +361,21 @@ def run_in_process(
             node_faults(k)
         for frame in plant_app.event():
             buses["plant"].send(frame)
+        track.add(k, plant_app.last_torque - float(reference[k]))
         if faults:
             for extra in injector.due(k):
                 raw["wire"].send(extra)
         pump()
-        if ecu_app.last_output is not None and not cur["ecu_down"]:
-            book.modes.setdefault(k, int(ecu_app.last_output.mode))
 
+    recorder = FrameRecorder(log)  # its temporary file: removed by the finally below
     try:
+        for name in ("plant", "ecu", "tcu", "log", "wire"):
+            raw[name] = open_bus(cfg)
+        for name in ("plant", "ecu", "tcu"):
+            buses[name] = (
+                InjectingBus(raw[name], injector, lambda: cur["k"]) if faults else raw[name]
+            )
+        buses["log"] = raw["log"]
         send_all(buses["tcu"], tcu_app.prefill().frames, other)
         elapsed = run_events(
             strokes,
@@ -349,23 +390,27 @@ def run_in_process(
         ok = True
     finally:
         recorder.close(ok)
-        for bus in (*buses.values(), raw["wire"]):  # a wrapper shuts its bus down too
-            bus.shutdown()
+        for name, bus in raw.items():  # a wrapper's bus is shut down through the wrapper
+            wrapper = buses.get(name)
+            (wrapper if wrapper is not None else bus).shutdown()
 
     ecu_report = ecu_app.report()
     for old in retired:
         ecu_report = ecu_report.merged(old)
     ecu_report.latency = ecu_stats.latency_summary()
     plant_report = plant_app.report()
+    book.close(strokes)
     run = _report(
         cfg,
         reference,
-        plant_app.torque,
+        plant_app.torque if series else None,
         ecu_report,
         plant_report,
         tcu_app.report(),
         elapsed,
         {"bench": os.getpid()},
+        tracking=track,
+        strokes=plant_app.plant.k,
     )
     rep = run.report
     rep.commands_out_of_limits = book.out_of_limits
@@ -374,20 +419,39 @@ def run_in_process(
     if faults:
         rep.faults.injected = dict(injector.injected)
         rep.faults.detected = detected(faults, ecu_report, rep, plant_report)
-        rep.recovery_strokes = recovery(faults, book.modes, strokes)
-        for f in faults:  # during the fault and its recovery
-            first = f.start if f.rate is None else 0
-            last = f.end + rep.recovery_strokes.get(f.kind, 0) if f.rate is None else strokes
-            worst = book.worst_step_in(first, last)
-            rep.worst_command_step_in_faults_mg[f.kind] = max(
-                worst, rep.worst_command_step_in_faults_mg.get(f.kind, 0.0)
-            )
+        rep.recovery_strokes = {k: int(v) for k, v in book.per_kind(book.recovery).items()}
+        rep.worst_command_step_in_faults_mg = book.per_kind(book.worst_in)
     lg = ecu_app.log
-    run.air_command = np.asarray(lg.air_command)
-    run.disturbance = np.asarray(lg.disturbance)
-    run.mode = np.asarray(lg.mode)
+    if series:
+        run.air_command = np.asarray(lg.air_command)
+        run.disturbance = np.asarray(lg.disturbance)
+        run.mode = np.asarray(lg.mode)
     run.mode_by_stroke = book.modes
     return run
+
+
+class _Tracking:
+    """Running rms and peak of torque − reference after ``settle`` strokes, N·m."""
+
+    def __init__(self, settle: int) -> None:
+        self.settle = settle
+        self.n = 0
+        self.sum_sq = 0.0
+        self.peak = 0.0
+
+    def add(self, k: int, error: float) -> None:
+        if k >= self.settle:
+            self.n += 1
+            self.sum_sq += error * error
+            self.peak = max(self.peak, abs(error))
+
+    def figures(self) -> dict[str, float]:
+        if self.n == 0:
+            raise ConfigError(
+                f"scenario.settle_strokes = {self.settle} leaves no strokes to evaluate: "
+                "run more strokes"
+            )
+        return {"rms_error": (self.sum_sq / self.n) ** 0.5, "peak_error": self.peak}
 
 
 def detected(
@@ -433,40 +497,36 @@ def detected(
     return out
 
 
-def recovery(faults: Sequence[FaultSpec], modes: dict[int, int], strokes: int) -> dict[str, int]:
-    """Per kind, the most strokes the ECU needed to be back in observer mode: after the end
-    of a window, or the longest run out of observer mode under a random fault."""
-    active = int(Mode.OBSERVER_ACTIVE)
-    out: dict[str, int] = {}
-    for f in faults:
-        if f.rate is None:
-            back = next((k for k in range(f.end, strokes) if modes.get(k) == active), strokes)
-            n = back - f.end
-        else:
-            n = run = 0
-            for k in range(strokes):
-                run = 0 if modes.get(k, active) == active else run + 1
-                n = max(n, run)
-        out[f.kind] = max(out.get(f.kind, 0), n)
-    return out
-
-
 def _report(
     cfg: HilConfig,
     reference: Array,
-    torque: list[float],
+    torque: list[float] | None,
     ecu: EcuReport,
     plant: PlantReport,
     tcu: TcuReport,
     elapsed: float,
     processes: dict[str, int],
+    *,
+    tracking: _Tracking | None = None,
+    strokes: int | None = None,
 ) -> BenchRun:
-    strokes = len(torque)
-    y = np.asarray(torque, dtype=float)
+    if torque is not None:
+        strokes = len(torque)
+        y = np.asarray(torque, dtype=float)
+    else:
+        assert strokes is not None and tracking is not None
+        y = np.zeros(0)
     r = reference[:strokes]
     settle = min(cfg.scenario.settle_strokes, max(0, strokes - 1))
-    m = tracking_metrics(r, y, settle)
-    offline = simulate(cfg, strokes) if strokes > cfg.scenario.settle_strokes else None
+    if torque is not None or tracking is None:
+        m = tracking_metrics(r, y, settle)
+    else:
+        m = tracking.figures()
+    offline = (
+        simulate(cfg, strokes)
+        if torque is not None and strokes > cfg.scenario.settle_strokes
+        else None
+    )
     report = BenchReport(
         scenario=cfg.scenario.kind,
         interface=cfg.bus.interface,
@@ -610,11 +670,12 @@ def run_processes(
         # process can take many seconds to start on a slow machine (the test VM: ~7 s),
         # and the bus is quiet between the TCU's first requests and the plant's start.
         idle = ["--idle-timeout", str(max(120.0, 4 * cfg.plant.command_timeout_ms / 1000.0))]
-        recorder = FrameRecorder(log)
-        log_bus = open_bus(cfg) if log else None
         procs: dict[str, subprocess.Popen[str]] = {}
         ok = False
+        log_bus: can.BusABC | None = None
+        recorder = FrameRecorder(log)
         try:
+            log_bus = open_bus(cfg) if log else None
             err = {name: tmp / f"{name}.err" for name in ("ecu", "tcu", "plant")}
             procs["ecu"] = _spawn(
                 [str(bindir / "ecu"), "run", *ecu_common, *idle, "--json", str(tmp / "ecu.json")],

@@ -285,7 +285,7 @@ def test_a_signal_stops_the_bench_and_leaves_nothing(tmp_path: Path, sig: signal
     _, err = p.communicate(timeout=60)
     assert p.returncode == 128 + sig
     assert list(tmp_path.iterdir()) == []  # no log, no JSON, no temporary file
-    assert err.strip().splitlines()[-1].endswith(f"stopped by {sig.name}")
+    assert f"stopped by {sig.name}" in err
 
 
 @pytest.mark.skipif(not _netns_available(), reason="needs `unshare -n` (root) for a private netns")

@@ -37,6 +37,9 @@ class FrameRecorder:
         except (ValueError, OSError, ImportError) as exc:
             discard(self._tmp)
             raise ConfigError(f"--log {str(target)!r}: {exc}") from None
+        except BaseException:  # a signal while the writer opens: leave nothing behind
+            discard(self._tmp)
+            raise
 
     def __call__(self, msg: can.Message) -> None:
         """Record one frame."""

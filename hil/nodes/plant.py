@@ -53,6 +53,8 @@ class PlantApplication:
         Frames to drop or corrupt.
     first_stroke : int
         Stroke index of the plant's segment 0 (a plant taking over from a log).
+    keep_series : bool
+        Keep the torque and air of every segment (False: only the last, for long soaks).
     """
 
     def __init__(
@@ -63,8 +65,11 @@ class PlantApplication:
         faults: FaultConfig | None = None,
         *,
         first_stroke: int = 0,
+        keep_series: bool = True,
     ) -> None:
         self.plant = plant
+        self.keep_series = keep_series
+        self.last_torque = 0.0
         self.first_stroke = first_stroke
         self.faults = faults or FaultConfig()
         self.injected: Counter[str] = Counter()
@@ -124,9 +129,13 @@ class PlantApplication:
             self.deadline_misses += 1
         for old in [t for t in self.commands if t < k]:
             del self.commands[old]
+        for old in [t for t in self.modes if t < k]:
+            del self.modes[old]
         sample = self.plant.step(self.last_command)
-        self.torque.append(sample.torque)
-        self.air.append(sample.air)
+        self.last_torque = sample.torque
+        if self.keep_series:
+            self.torque.append(sample.torque)
+            self.air.append(sample.air)
         f = self.faults
         frames = []
         for frame, drop, corrupt in (

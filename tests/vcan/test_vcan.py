@@ -390,3 +390,21 @@ def test_ecu_run_on_a_foreign_matrix_on_vcan0(tmp_path: Path):
     assert r["strokes"] == strokes and r["final_mode"] == "OBSERVER_ACTIVE"
     assert len(log["target"]) >= strokes - 1
     assert log["target"] == [(k + 1) % 256 for k in range(len(log["target"]))]
+
+
+def test_faults_across_processes_on_vcan0(tmp_path: Path):
+    """drop, corrupt-crc and silence injected by the plant and TCU processes on vcan0."""
+    out = tmp_path / "bench.json"
+    r = subprocess.run(
+        [str(BIN / "hil"), "bench", "--strokes", str(STROKES), *VCAN, *SINE,
+         "--fault", "drop:torque@60+3", "--fault", "corrupt-crc:air@100+4",
+         "--fault", "silence:request@140+8", "--json", str(out)],
+        capture_output=True, text=True, timeout=900, check=False,
+    )  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    m = json.loads(out.read_text())
+    print(f"faults on vcan0: detected {m['faults']['detected']}, modes {m['modes']}")
+    assert m["supervision"]["EngineAir"]["crc_errors"] == 4
+    assert m["assembly"]["incomplete"] >= 3
+    assert m["supervision"]["TorqueRequest"]["timeouts"] >= 1
+    assert m["final_mode"] == "OBSERVER_ACTIVE"
