@@ -73,6 +73,11 @@ def read_log(path: str | Path) -> list[can.Message]:
         raise ReplayError(f"log {str(p)!r} is not a readable {p.suffix} file: {exc}") from None
     if not msgs:
         raise ReplayError(f"log {str(p)!r} holds no frames")
+    bad = next((i for i, m in enumerate(msgs) if not math.isfinite(m.timestamp)), None)
+    if bad is not None:
+        raise ReplayError(
+            f"log {str(p)!r}: frame {bad + 1} has a non-finite timestamp ({msgs[bad].timestamp})"
+        )
     return msgs
 
 
