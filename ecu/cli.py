@@ -4,12 +4,16 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
+import warnings
 from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from ecu.commandline import (
     OneLineParser,
+    add_bus_options,
     add_common,
     config_from,
     positive_int,
@@ -19,6 +23,55 @@ from ecu.commandline import (
 from ecu.config import PAPER_PRESET, Config
 from ecu.errors import ConfigError
 from ecu.io import Outputs
+
+if TYPE_CHECKING:
+    from ecu.identify import StrokeData
+    from ecu.tune.box import UncertaintyBox
+
+
+def _identified_box(cfg: Config, path: str | None, widen: float | None) -> UncertaintyBox | None:
+    """The identified box: ``path`` (an ``ecu identify`` JSON), else ``tune.identified`` when
+    ``tune.box = "identified"``; widened by ``widen`` (default ``tune.widen``)."""
+    from ecu.identify.report import IdentificationReport
+    from ecu.tune.box import UncertaintyBox
+
+    source = path or (cfg.tune.identified if cfg.tune.box == "identified" else None)
+    if source is None:
+        return None
+    factor = cfg.tune.widen if widen is None else widen
+    if not (math.isfinite(factor) and factor > 0.0):
+        raise ConfigError(f"--widen must be a positive number, got {factor!r}")
+    p = Path(source)
+    try:
+        data = json.loads(p.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise ConfigError(f"cannot read the identification {source!r}: {exc.strerror}") from None
+    except (ValueError, UnicodeDecodeError):
+        raise ConfigError(f"{source!r} is not JSON (an ecu identify --json output)") from None
+    try:
+        report = IdentificationReport.from_json(data)
+        box = UncertaintyBox.from_identification(report, factor, source=f"identified: {p.name}")
+    except (ValueError, TypeError) as exc:
+        msg = str(exc).splitlines()[0]
+        raise ConfigError(f"{source!r}: {msg}") from None
+    nominal = cfg.nominal.dem()
+    if nominal.cylinders != box.base.cylinders:
+        raise ConfigError(
+            f"{source!r} is of a {box.base.cylinders}-cylinder engine, nominal.cylinders = "
+            f"{nominal.cylinders}: use the [nominal] of ecu identify --toml"
+        )
+    off = [
+        name
+        for name in ("K", "F", "X", "eta")
+        if not box.ranges[name][0] - 1e-12 <= getattr(nominal, name) <= box.ranges[name][1] + 1e-12
+    ]
+    if off:
+        warnings.warn(
+            f"the nominal model lies outside the identified box in {', '.join(off)}: "
+            "is --config the [nominal] of ecu identify --toml?",
+            stacklevel=2,
+        )
+    return box
 
 
 def _analyze(args: argparse.Namespace) -> int:
@@ -30,7 +83,8 @@ def _analyze(args: argparse.Namespace) -> int:
         outputs.check(args.json)
     if args.plot:
         outputs.directory(args.plot) if Path(args.plot).suffix == "" else outputs.check(args.plot)
-    report = analyze(cfg)
+    uncertainty = _identified_box(cfg, args.box, args.widen)
+    report = analyze(cfg, uncertainty)
     outputs.add_json(args.json, report.to_json())
     if args.plot:
         from ecu.analysis.plots import add_figures
@@ -57,7 +111,176 @@ def _analyze(args: argparse.Namespace) -> int:
         + f" (ω = {worst.omega:.3f}); small gain "
         + ("holds" if box.small_gain_ok else f"fails in {failing} cases")
     )
+    for lim in report.small_gain_limits or ():
+        where = ""
+        if lim.widening_limit is not None and lim.lost_at is not None:
+            at = lim.lost_at
+            where = (
+                f"; lost when the box is widened beyond ×{lim.widening_limit:.3g}, first at "
+                f"K={at.K:.3g}, F={at.F:.3g}, X={at.X:.3g}, eta={at.eta:.3g} (ω = {at.omega:.3f})"
+            )
+        else:
+            where = "; kept up to the physical ranges"
+        print(
+            f"{lim.label} Q: certified sup|QΔ| {lim.certified_max_abs_q_delta:.3f} over "
+            f"{report.box_source}, small gain {'holds' if lim.small_gain_certified else 'FAILS'}"
+            + where
+        )
     return 0
+
+
+def _identify(args: argparse.Namespace) -> int:
+    from ecu.identify import IdentifyOptions, identify, read_stroke_log
+    from ecu.identify.export import nominal_toml
+
+    cfg: Config = config_from(args)
+    outputs = Outputs()
+    outputs.check(args.json)
+    if args.toml:
+        outputs.check(args.toml)
+    if args.plot:
+        outputs.directory(args.plot)
+
+    def read(path: str) -> StrokeData:
+        return read_stroke_log(
+            path,
+            torque_channel=args.torque,
+            torque_scale=args.torque_scale,
+            torque_resolution=args.torque_resolution,
+        )
+
+    logs = [read(p) for p in args.logs]
+    validation = [read(p) for p in args.validate or []]
+    opts = IdentifyOptions(
+        Hu=cfg.nominal.Hu,
+        afr=cfg.nominal.afr,
+        delays=tuple(range(1, args.max_delay + 1)),
+        offset=args.offset,
+        speed_scheduled=args.speed_scheduled,
+        bootstrap=args.bootstrap,
+        seed=args.seed,
+    )
+    report = identify(logs, validation, opts)
+    outputs.add_json(args.json, report.to_json())
+    if args.toml:
+        text = nominal_toml(report, args.json)  # refuses what --config would refuse
+        outputs.add(args.toml, lambda p: _write_text(p, text))
+    if args.plot:
+        from ecu.identify.plots import figures
+
+        for name, fig in figures(report).items():
+            outputs.add_figure(Path(args.plot) / f"{name}.png", fig)
+    outputs.commit()
+    p = report.parameters
+    ci = report.confidence_95
+    fitted = ", ".join(
+        f"{name} {p[name]:.4g} ± {ci[name].half_width:.2g}" for name in p if name in ci
+    )
+    print(
+        f"{', '.join(report.logs)}: {report.strokes_used} strokes in {report.segments_used} "
+        f"segments, {report.cylinders} cylinders; d = {report.d}; {fitted} (95 %)"
+    )
+    print(
+        f"  fit {report.fit_percent:.2f} % (static gain, same delay: "
+        f"{report.baseline_fit_percent:.2f} %)"
+        + "".join(
+            f"; {name}: {v:.2f} % (static {b:.2f} %)"
+            for name, v, b in zip(
+                report.validation_logs,
+                report.validation_fit_percent,
+                report.baseline_validation_fit_percent,
+                strict=True,
+            )
+        )
+    )
+    if not report.converged:
+        print(
+            f"ecu identify: did not converge; the best fit found is {report.fit_percent:.2f} %",
+            file=sys.stderr,
+        )
+    for w in report.warnings:
+        print(f"  warning: {w}", file=sys.stderr)
+    return 0
+
+
+def _tune_q(args: argparse.Namespace) -> int:
+    from ecu.tune.box import UncertaintyBox
+    from ecu.tune.export import observer_toml
+    from ecu.tune.report import tune
+
+    cfg: Config = config_from(args)
+    outputs = Outputs()
+    outputs.check(args.json)
+    if args.toml:
+        outputs.check(args.toml)
+    if args.plot:
+        outputs.directory(args.plot)
+    nominal = cfg.nominal.dem()
+    box = _identified_box(cfg, None, None)
+    if box is None:
+        box = UncertaintyBox.from_ranges(cfg.analysis.box, cfg.plant.dem())
+    if box.base.cylinders != nominal.cylinders:
+        raise ConfigError(
+            f"nominal.cylinders = {nominal.cylinders} differs from plant.cylinders = "
+            f"{box.base.cylinders}: the nominal model and the box must describe the same engine"
+        )
+    t = cfg.tune
+    L = cfg.nominal.d + cfg.observer.transport_delay
+    report = tune(
+        nominal,
+        box,
+        loop_delay=L,
+        order=t.order,
+        margin=t.margin,
+        frequencies=t.frequencies,
+        box_points=t.box_points,
+    )
+    outputs.add_json(args.json, report.to_json())
+    if args.toml:
+        text = observer_toml(report, nominal, cfg.observer.transport_delay)
+        outputs.add(args.toml, lambda p: _write_text(p, text))
+    if args.plot:
+        from ecu.tune.plots import figures
+
+        for name, fig in figures(report, nominal, box).items():
+            outputs.add_figure(Path(args.plot) / f"{name}.png", fig)
+    outputs.commit()
+    pq = report.paper_q
+    wc = report.worst_case
+    ratio = report.bandwidth_ratio_to_paper
+    print(
+        f"Q = {_poly(report.q_num)} / {_poly(report.q_den)} (order {report.order}, loop delay "
+        f"{L}): bandwidth {report.bandwidth:.4f} rad/stroke"
+        + (f" ({ratio:.3f}× the paper's Q)" if ratio is not None else "")
+    )
+    print(
+        f"  certified sup|QΔ| ≤ {report.certified_max_abs_q_delta:.4f} (margin "
+        f"{report.margin:g}), binding at K={wc.K:.3g}, F={wc.F:.3g}, X={wc.X:.3g}, "
+        f"eta={wc.eta:.3g}, ω = {wc.omega:.3f}; box "
+        + ", ".join(f"{k} {v[0]:.4g}…{v[1]:.4g}" for k, v in report.box.items() if k != "source")
+    )
+    print(
+        f"  paper's Q: bandwidth {pq.bandwidth:.4f}, certified sup|QΔ| ≤ "
+        f"{pq.certified_max_abs_q_delta:.4f} ("
+        + ("small gain holds" if pq.small_gain_certified else "small gain FAILS")
+        + ")"
+    )
+    if not report.certified:
+        print(
+            f"ecu tune-q: no Q certified within the margin {report.margin:g}; "
+            "this is the best found",
+            file=sys.stderr,
+        )
+    return 0
+
+
+def _write_text(path: Path, text: str) -> None:
+    path.write_text(text, encoding="utf-8")
+
+
+def _poly(c: list[float]) -> str:
+    terms = [f"{x:+.5g}" + (f" z^-{i}" if i else "") for i, x in enumerate(c)]
+    return "(" + " ".join(terms).lstrip("+") + ")"
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -66,7 +289,7 @@ def _run(args: argparse.Namespace) -> int:
 
     from ecu.bus.frames import ThrottleAirCommand
     from ecu.node import EcuApplication, serve
-    from ecu.node.bus import open_node_bus, set_receive_buffer
+    from ecu.node.bus import open_node_bus, refuse_in_process_bus, set_receive_buffer
     from ecu.node.process import StopFlag, announce_ready
     from ecu.node.recorder import FrameRecorder
 
@@ -78,6 +301,7 @@ def _run(args: argparse.Namespace) -> int:
         if not (args.dbc and args.mapping):
             raise ConfigError("--dbc and --mapping go together (the user's DBC and its mapping)")
         codec = MappedCodec(args.dbc, load_matrix_mapping(args.mapping))
+    refuse_in_process_bus(cfg, "ecu run", command_line=args.command_line)
     app = EcuApplication(cfg, codec, keep_log=False)
     outputs = Outputs()
     if args.json:
@@ -85,7 +309,7 @@ def _run(args: argparse.Namespace) -> int:
     recorder = FrameRecorder(args.log)  # a bad path fails here, before the bus opens
     stop = StopFlag(args.idle_timeout)
     try:
-        bus = open_node_bus(cfg)
+        bus = open_node_bus(cfg, announce=True)
     except BaseException:
         recorder.close(False)
         raise
@@ -123,6 +347,23 @@ def _run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _count(text: str) -> int:
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if not 0 <= n <= 100_000:
+        raise argparse.ArgumentTypeError(f"expected 0 … 100000, got {n}")
+    return n
+
+
+def _delay(text: str) -> int:
+    n = _count(text)
+    if not 1 <= n <= 16:
+        raise argparse.ArgumentTypeError(f"the largest candidate delay must be 1 … 16, got {n}")
+    return n
+
+
 ANALYZE_PRESET = {**PAPER_PRESET, "plant": {**PAPER_PRESET["plant"], "eta": 0.4}}
 """§4.3: H_u = 1, loop delay d, actual X 0.07, F 0.7, η 0.4 with K_act swept."""
 
@@ -131,7 +372,80 @@ def build(parser: OneLineParser) -> None:
     sub = parser.add_subparsers(dest="command", required=True, parser_class=OneLineParser)
     p = sub.add_parser("analyze", help="the paper's frequency-domain study (Fig. 4–6) and more")
     add_common(p)
+    p.add_argument(
+        "--box",
+        metavar="IDENTIFY.json",
+        help="the uncertainty box of an identification (ecu identify --json) instead of "
+        "analysis.box; shows where the paper's and the configured Q lose the small gain",
+    )
+    p.add_argument(
+        "--widen",
+        type=float,
+        default=None,
+        metavar="W",
+        help="factor on the identified 95 %% half-widths (default tune.widen)",
+    )
     p.set_defaults(func=_analyze)
+
+    p = sub.add_parser(
+        "identify",
+        help="the nominal DEM (X, F, K, η, d) fitted to stroke logs, with 95 %% intervals",
+    )
+    add_common(p, json=False, plot=False)
+    p.add_argument("logs", nargs="+", metavar="STROKELOG", help="stroke logs (.parquet) to fit")
+    p.add_argument(
+        "--validate", nargs="+", metavar="STROKELOG", help="stroke logs to evaluate the fit on"
+    )
+    p.add_argument("--json", required=True, metavar="OUT.json", help="write the results")
+    p.add_argument("--toml", metavar="OUT.toml", help="write the [nominal] section --config takes")
+    p.add_argument("--plot", metavar="DIR", help="write the figures into DIR")
+    p.add_argument(
+        "--torque",
+        metavar="CHANNEL",
+        help="fit this column of the log instead of torque_nm (ME7: mibas_w, the basic torque)",
+    )
+    p.add_argument(
+        "--torque-scale",
+        type=float,
+        default=1.0,
+        metavar="NM",
+        help="N·m per unit of --torque (ME7's %%: MDNORM/100, e.g. 6)",
+    )
+    p.add_argument(
+        "--torque-resolution",
+        type=float,
+        default=None,
+        metavar="NM",
+        help="quantisation step of the torque (default: the DBC's for our CAN logs, else 0)",
+    )
+    p.add_argument(
+        "--offset", action="store_true", help="fit an affine torque offset (brake torque)"
+    )
+    p.add_argument(
+        "--speed-scheduled",
+        action="store_true",
+        help="schedule the film over speed: fit τ_f, F = exp(−4π/(ω_e τ_f)) per stroke",
+    )
+    p.add_argument("--max-delay", type=_delay, default=6, metavar="D", help="candidate delays 1…D")
+    p.add_argument(
+        "--bootstrap",
+        type=_count,
+        default=200,
+        metavar="N",
+        help="block-bootstrap refits (0: Jacobian intervals only; default 200)",
+    )
+    p.add_argument("--seed", type=_count, default=0, help="seed of the bootstrap")
+    p.set_defaults(func=_identify)
+
+    p = sub.add_parser(
+        "tune-q",
+        help="the fastest Q whose robust stability is certified over the uncertainty box",
+    )
+    add_common(p, json=False, plot=False)
+    p.add_argument("--json", required=True, metavar="OUT.json", help="write the results")
+    p.add_argument("--toml", metavar="OUT.toml", help="write [nominal] and [observer] for --config")
+    p.add_argument("--plot", metavar="DIR", help="write the figure into DIR")
+    p.set_defaults(func=_tune_q)
 
     p = sub.add_parser("run", help="the ECU node on a python-can bus (crank-event driven)")
     add_common(p, plot=False)
@@ -144,6 +458,7 @@ def build(parser: OneLineParser) -> None:
         help="stop when the bus has been quiet for S seconds",
     )
     p.add_argument("--log", metavar="FILE", help="record every frame the ECU receives")
+    add_bus_options(p)
     p.add_argument("--dbc", metavar="FILE.dbc", help="run on this CAN matrix (with --mapping)")
     p.add_argument(
         "--mapping",

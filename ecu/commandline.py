@@ -7,6 +7,7 @@ input prints one line on stderr and exits with status 2; nothing half-written is
 from __future__ import annotations
 
 import argparse
+import logging
 import signal
 import sys
 import threading
@@ -15,7 +16,7 @@ from collections.abc import Callable, Mapping, Sequence
 from types import FrameType
 from typing import Any, NoReturn, TypeVar
 
-from ecu.config import MAX_STROKES, Config, load_config
+from ecu.config import MAX_STROKES, Config, dump_toml, load_config
 from ecu.errors import EcuDobError
 
 EXIT_USAGE = 2
@@ -54,10 +55,47 @@ def add_common(p: argparse.ArgumentParser, *, json: bool = True, plot: bool = Tr
         metavar="KEY=VALUE",
         help="override a configuration key, e.g. --set nominal.K=0.5 (repeatable)",
     )
+    p.add_argument(
+        "--print-config",
+        action="store_true",
+        help="print the effective configuration as TOML (every key) and exit",
+    )
     if json:
         p.add_argument("--json", metavar="PATH", help="write the results as JSON")
     if plot:
-        p.add_argument("--plot", metavar="PATH", help="write the figure(s) (PNG)")
+        p.add_argument(
+            "--plot", metavar="PATH", help="write the figure(s); the format from the suffix"
+        )
+
+
+def add_bus_options(p: argparse.ArgumentParser) -> None:
+    """python-can's own flags (``can.logger``, ``can.player`` and can-utils have them too);
+    they override ``bus.*`` of the configuration."""
+    g = p.add_argument_group("bus (python-can)")
+    g.add_argument("-i", "--interface", help="python-can interface, e.g. socketcan, vector")
+    g.add_argument("-c", "--channel", help="channel, e.g. vcan0, can0, 0 (Vector, PCAN …)")
+    g.add_argument("-b", "--bitrate", type=int, help="bit rate, bit/s")
+    g.add_argument("--fd", action="store_true", default=None, help="CAN FD")
+    g.add_argument("--data-bitrate", type=int, help="CAN FD data bit rate, bit/s")
+
+
+def _bus_overrides(args: argparse.Namespace) -> list[str]:
+    out = []
+    if getattr(args, "interface", None):
+        out.append(f"bus.interface={_toml_str(args.interface)}")
+    channel = getattr(args, "channel", None)
+    if channel:
+        out.append(f"bus.channel={channel if channel.isdigit() else _toml_str(channel)}")
+    for key in ("bitrate", "data_bitrate"):
+        if getattr(args, key, None) is not None:
+            out.append(f"bus.{key}={int(getattr(args, key))}")
+    if getattr(args, "fd", None):
+        out.append("bus.fd=true")
+    return out
+
+
+def _toml_str(text: str) -> str:
+    return '"' + text.replace("\\", "\\\\").replace('"', '\\"') + '"'
 
 
 def without_mdf_support(*outputs: str | None) -> None:
@@ -83,8 +121,18 @@ def config_from(
     preset: Mapping[str, Any] | None = None,
     model: type[C] = Config,  # type: ignore[assignment]
 ) -> C:
-    """Load the configuration named on the command line as ``model``."""
-    return load_config(args.config, args.overrides, preset=preset, model=model)
+    """Load the configuration named on the command line as ``model`` (``-i/-c/-b`` last);
+    with ``--print-config`` print it as TOML and stop."""
+    overrides = [*args.overrides, *_bus_overrides(args)]
+    cfg = load_config(args.config, overrides, preset=preset, model=model)
+    if getattr(args, "print_config", False):
+        print(dump_toml(cfg, defaults=type(cfg)()), end="")
+        raise PrintedConfig
+    return cfg
+
+
+class PrintedConfig(Exception):  # noqa: N818 (a stop, not an error)
+    """``--print-config`` printed the configuration: the command stops with status 0."""
 
 
 def _one_line_warning(
@@ -96,6 +144,17 @@ def _one_line_warning(
     line: str | None = None,
 ) -> None:
     print(f"warning: {message}", file=sys.stderr)
+
+
+def version() -> str:
+    """The installed package's version."""
+    from importlib.metadata import PackageNotFoundError
+    from importlib.metadata import version as _version
+
+    try:
+        return _version("ecu-dob")
+    except PackageNotFoundError:
+        return "unknown"
 
 
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
@@ -128,14 +187,23 @@ def run(
     instead, with its report written.)
     """
     parser = OneLineParser(prog=prog)
+    parser.add_argument("--version", action="version", version=f"%(prog)s {version()}")
+    parser.add_argument("-v", "--verbose", action="count", default=0, help="more log (stderr)")
+    parser.add_argument("-q", "--quiet", action="count", default=0, help="less log (stderr)")
     build(parser)
     args = parser.parse_args(argv)
+    args.command_line = argv is None  # a process of its own (not called from Python)
+    level = logging.WARNING - 10 * (args.verbose - args.quiet)
+    logging.basicConfig(level=max(logging.DEBUG, min(logging.CRITICAL, level)), stream=sys.stderr,
+                        format=f"{prog}: %(levelname)s: %(message)s")  # fmt: skip
     warnings.showwarning = _one_line_warning
     previous = {}
     if threading.current_thread() is threading.main_thread():
         previous = {sig: signal.signal(sig, _raise_interrupted) for sig in STOP_SIGNALS}
     try:
         status: int = args.func(args)
+    except PrintedConfig:
+        return 0
     except EcuDobError as exc:
         print(f"{prog}: error: {exc}", file=sys.stderr)
         return EXIT_USAGE

@@ -14,7 +14,7 @@ import tomllib
 import warnings
 from collections.abc import Iterable, Mapping
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Any, Literal, TypeVar
 
 from pydantic import (
     BaseModel,
@@ -260,11 +260,30 @@ class EcuConfig(_Section):
 
 
 class BusConfig(_Section):
-    """python-can bus, passed to ``can.Bus(**...)``."""
+    """python-can bus, passed to ``can.Bus(**...)``.
+
+    When neither the configuration nor ``-i``/``-c`` name the interface and channel,
+    python-can's own configuration is used (``~/.canrc``, ``can.ini``, ``CAN_INTERFACE``,
+    ``CAN_CHANNEL``, ``CAN_BITRATE``: :func:`can.util.load_config`), else the defaults here
+    (python-can's in-process ``virtual`` bus, for ``hil bench`` in one process).
+
+    Attributes
+    ----------
+    interface, channel
+        python-can's ``interface`` and ``channel`` (a number for Vector, Kvaser, PCAN, …).
+    bitrate, data_bitrate : int
+        Nominal and CAN FD data bit rates, bit/s (ignored by virtual buses).
+    fd : bool
+        CAN FD.
+    options : dict
+        More keyword arguments of ``can.Bus``.
+    """
 
     interface: str = "virtual"
-    channel: str = "ecu-dob"
+    channel: str | int = "ecu-dob"
     bitrate: int = Field(500_000, gt=0, le=10_000_000)
+    fd: bool = False
+    data_bitrate: int | None = Field(None, gt=0, le=20_000_000)
     options: dict[str, Any] = Field(default_factory=dict)
 
 
@@ -327,6 +346,46 @@ class AnalysisConfig(_Section):
         return v
 
 
+class TuneConfig(_Section):
+    """``ecu tune-q``: the synthesis of Q and the box it is certified over.
+
+    Attributes
+    ----------
+    order : int
+        Order of Q, 1…3 (numerator and denominator of that degree in z⁻¹).
+    margin : float
+        Bound of the certified sup |QΔ| over the box (small gain with room), < 1.
+    frequencies : int
+        Frequency grid of the search on [0, π] (the certificate refines its own cells).
+    box_points : int
+        Grid points per axis of F and X in the search (K and η are exact at the corners).
+    box : {"analysis", "identified"}
+        The uncertainty box: ``analysis.box`` (with the ``plant`` section's other
+        parameters), or the 95 % intervals of ``ecu identify`` (the JSON ``identified``)
+        widened by ``widen`` around the identified model.
+    identified : str or None
+        Path of the ``ecu identify --json`` output (for ``box = "identified"``).
+    widen : float
+        Factor on the identified 95 % half-widths.
+    """
+
+    order: int = Field(2, ge=1, le=3)
+    margin: float = Field(0.9, gt=0.0, lt=1.0)
+    frequencies: int = Field(1024, ge=64, le=65_536)
+    box_points: int = Field(5, ge=2, le=41)
+    box: Literal["analysis", "identified"] = "analysis"
+    identified: str | None = None
+    widen: float = Field(1.0, gt=0.0, le=1000.0)
+
+    @model_validator(mode="after")
+    def _source(self) -> TuneConfig:
+        if self.box == "identified" and not self.identified:
+            raise ValueError(
+                "tune.box = 'identified' needs tune.identified (the ecu identify JSON)"
+            )
+        return self
+
+
 WORLD_SECTIONS: tuple[str, ...] = ("scenario", "tcu", "faults", "mapping")
 """Sections of a shared configuration file that configure the emulated world (``hil``):
 an ``ecu`` command accepts them in a file and leaves them to their owner."""
@@ -346,6 +405,7 @@ class Config(_Section):
     bus: BusConfig = Field(default_factory=BusConfig)
     ecu: EcuConfig = Field(default_factory=EcuConfig)
     analysis: AnalysisConfig = Field(default_factory=AnalysisConfig)
+    tune: TuneConfig = Field(default_factory=TuneConfig)
 
     @model_validator(mode="before")
     @classmethod
@@ -508,20 +568,41 @@ def _toml_value(v: Any) -> str:
     raise ConfigError(f"cannot write {type(v).__name__} to TOML")
 
 
-def dump_toml(cfg: BaseModel) -> str:
-    """The configuration as TOML that :func:`load_config` reads back to an equal Config."""
-    lines: list[str] = []
+def dump_toml(cfg: BaseModel, *, defaults: BaseModel | None = None) -> str:
+    """The configuration as TOML that :func:`load_config` reads back to an equal Config.
 
-    def table(prefix: str, d: Mapping[str, Any]) -> None:
+    With ``defaults`` (a configuration of the same class built without any setting) every
+    key gets a comment with its default, so ``--print-config`` shows what was changed.
+    """
+    lines: list[str] = []
+    base = defaults.model_dump(mode="json") if defaults is not None else None
+
+    def table(prefix: str, d: Mapping[str, Any], ref: Mapping[str, Any] | None) -> None:
         # TOML has no null: a None is written as an absent key (its default).
-        scalars = {k: v for k, v in d.items() if not isinstance(v, Mapping) and v is not None}
         if prefix:
             lines.append(f"[{prefix}]")
-        lines.extend(f"{k} = {_toml_value(v)}" for k, v in scalars.items())
+        for k, v in d.items():
+            if isinstance(v, Mapping):
+                continue
+            if v is None:
+                if ref is not None:
+                    lines.append(f"# {k} = (not set)")
+                continue
+            text = f"{k} = {_toml_value(v)}"
+            if ref is not None and k in ref:
+                d0 = ref[k]
+                note = (
+                    "default"
+                    if d0 == v
+                    else f"default {_toml_value(d0) if d0 is not None else 'not set'}"
+                )
+                text = f"{text}  # {note}"
+            lines.append(text)
         lines.append("")
         for k, v in d.items():
             if isinstance(v, Mapping):
-                table(f"{prefix}.{k}" if prefix else k, v)
+                sub = ref.get(k) if ref is not None and isinstance(ref.get(k), Mapping) else None
+                table(f"{prefix}.{k}" if prefix else k, v, sub if ref is not None else None)
 
-    table("", cfg.model_dump(mode="json"))
+    table("", cfg.model_dump(mode="json"), base)
     return "\n".join(lines).lstrip("\n")

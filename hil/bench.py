@@ -32,6 +32,7 @@ from ecu.errors import ConfigError, EcuDobError
 from ecu.model import stroke_period_s
 from ecu.node import EcuApplication, NodeStats
 from ecu.node.bus import open_node_bus as open_bus
+from ecu.node.bus import resolve_bus
 from ecu.node.process import stop_with_parent
 from ecu.node.recorder import FrameRecorder
 from ecu.node.report import EcuReport, LatencySummary
@@ -773,7 +774,17 @@ def run_bench(
     faults: Sequence[FaultSpec] = (),
     seed: int = 0,
 ) -> BenchRun:
-    """``hil bench``: in this process on ``virtual``, else as three processes."""
-    if cfg.bus.interface == "virtual":
+    """``hil bench``: in this process on ``virtual``, else as three processes.
+
+    The bus is resolved first (:func:`ecu.node.bus.resolve_bus`): python-can's own
+    configuration counts when the configuration names no bus, and the node processes are
+    given the bus that was resolved.
+    """
+    kwargs, _ = resolve_bus(cfg)
+    if kwargs["interface"] == "virtual":
         return run_in_process(cfg, strokes, log, faults=faults, seed=seed)
+    bus = cfg.bus.model_copy(
+        update={"interface": kwargs["interface"], "channel": kwargs["channel"]}
+    )
+    cfg = cfg.model_copy(update={"bus": bus})
     return run_processes(cfg, strokes, log, faults=faults, seed=seed)

@@ -9,7 +9,14 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from ecu.commandline import OneLineParser, add_common, positive_int, run, without_mdf_support
+from ecu.commandline import (
+    OneLineParser,
+    add_bus_options,
+    add_common,
+    positive_int,
+    run,
+    without_mdf_support,
+)
 from ecu.commandline import config_from as _config_from
 from ecu.errors import ConfigError
 from ecu.io import Outputs, write_json
@@ -119,15 +126,15 @@ def _add_fault_options(p: argparse.ArgumentParser) -> None:
 
 
 def _node_setup(args: argparse.Namespace):  # type: ignore[no-untyped-def]
-    from ecu.node.bus import open_node_bus
+    from ecu.node.bus import open_node_bus, refuse_in_process_bus
+    from hil.bench import check_bench_config
     from hil.scenarios import reference_profile
 
     cfg = config_from(args)
-    from hil.bench import check_bench_config
-
     check_bench_config(cfg)
+    refuse_in_process_bus(cfg, f"hil {args.command}", command_line=args.command_line)
     reference = reference_profile(cfg.scenario, args.strokes)
-    return cfg, reference, open_node_bus(cfg)
+    return cfg, reference, open_node_bus(cfg, announce=True)
 
 
 def _plant(args: argparse.Namespace) -> int:
@@ -286,7 +293,7 @@ def _replay(args: argparse.Namespace) -> int:
     if args.to_bus:
         from ecu.node.bus import open_node_bus
 
-        bus = open_node_bus(cfg)
+        bus = open_node_bus(cfg, announce=True)
         try:
             n = rp.replay_to_bus(bus, msgs, timing=args.timing, rpm=cfg.plant.rpm, speed=args.speed)
         finally:
@@ -510,6 +517,7 @@ def build(parser: OneLineParser) -> None:
     p.add_argument(
         "--log", metavar="FILE", help="record every frame (.blf, .asc, .log, .csv, .trc)"
     )
+    add_bus_options(p)
     _add_fault_options(p)
     p.set_defaults(func=_bench)
 
@@ -544,6 +552,7 @@ def build(parser: OneLineParser) -> None:
         help="N·m per unit of --intervention (ME7's %%: MDNORM/100, e.g. 6)",
     )
     p.add_argument("--to-bus", action="store_true", help="send the log's input frames onto bus.*")
+    add_bus_options(p)
     p.add_argument(
         "--timing",
         choices=["original", "stroke"],
@@ -667,6 +676,7 @@ def build(parser: OneLineParser) -> None:
     add_common(p, plot=False)
     p.add_argument("--strokes", type=positive_int, default=1200)
     p.add_argument("--torque-out", metavar="FILE.npy", help="write the plant torque series")
+    add_bus_options(p)
     _add_fault_options(p)
     p.set_defaults(func=_plant)
 
@@ -674,6 +684,7 @@ def build(parser: OneLineParser) -> None:
     add_common(p, plot=False)
     p.add_argument("--strokes", type=positive_int, default=1200)
     p.add_argument("--idle-timeout", type=float, default=None, metavar="S")
+    add_bus_options(p)
     _add_fault_options(p)
     p.set_defaults(func=_tcu)
 

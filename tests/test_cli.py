@@ -135,23 +135,71 @@ def test_console_scripts_exist():
         assert r.returncode == 0 and "usage" in r.stdout
 
 
-def test_ecu_run_stops_cleanly_on_sigterm_with_a_summary(tmp_path: Path):
-    import signal
+def _netns_available() -> bool:
+    import shutil
 
+    if shutil.which("unshare") is None:
+        return False
+    return subprocess.run(["unshare", "-n", "true"], capture_output=True).returncode == 0
+
+
+@pytest.mark.skipif(not _netns_available(), reason="needs `unshare -n` (root) for a private netns")
+def test_ecu_run_stops_cleanly_on_sigterm_with_a_summary(tmp_path: Path):
+    """A node of its own, on udp_multicast inside a network namespace made for this test."""
     out = tmp_path / "ecu.json"
     ecu = Path(sys.executable).parent / "ecu"
-    proc = subprocess.Popen(
-        [str(ecu), "run", "--json", str(out)],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
+    script = (
+        "ip link set lo up; ip route add 224.0.0.0/4 dev lo; "
+        f"{ecu} run -i udp_multicast -c 239.74.163.7 --json {out} > {tmp_path}/out.txt & E=$!; "
+        f"for i in $(seq 200); do grep -q ready {tmp_path}/out.txt && break; sleep 0.05; done; "
+        "kill -TERM $E; wait $E; echo status=$?"
     )
-    assert proc.stdout is not None
-    assert proc.stdout.readline().strip() == "ready"
-    proc.send_signal(signal.SIGTERM)
-    assert proc.wait(timeout=30) == 0
+    r = subprocess.run(["unshare", "-n", "bash", "-c", script], capture_output=True, text=True,
+                       timeout=60, check=False)  # fmt: skip
+    assert "status=0" in r.stdout, r.stdout + r.stderr
     summary = json.loads(out.read_text())
     assert summary["stopped_by"] == "SIGTERM" and summary["strokes"] == 0
+    assert "bus: interface='udp_multicast', channel='239.74.163.7'" in r.stderr
+
+
+def test_a_separate_node_on_the_virtual_bus_fails_at_once(tmp_path: Path):
+    ecu = Path(sys.executable).parent / "ecu"
+    r = subprocess.run([str(ecu), "run"], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2
+    err = r.stderr.strip().splitlines()
+    assert len(err) == 1 and "in-process 'virtual' bus" in err[0]
+
+
+def test_python_can_configuration_is_honoured(tmp_path: Path, monkeypatch):
+    """Nothing given: python-can's config file and environment name the bus; the
+    configuration or -i/-c win over them."""
+    from ecu.node.bus import resolve_bus
+    from hil.config import load_config
+
+    canrc = tmp_path / ".canrc"
+    canrc.write_text("[default]\ninterface = socketcan\nchannel = vcan7\nbitrate = 250000\n")
+    monkeypatch.setenv("HOME", str(tmp_path))  # python-can reads ~/.canrc
+    monkeypatch.delenv("CAN_INTERFACE", raising=False)
+    monkeypatch.delenv("CAN_CHANNEL", raising=False)
+    kwargs, source = resolve_bus(load_config())
+    assert (kwargs["interface"], kwargs["channel"]) == ("socketcan", "vcan7")
+    assert "python-can" in source
+    monkeypatch.setenv("CAN_INTERFACE", "pcan")
+    monkeypatch.setenv("CAN_CHANNEL", "PCAN_USBBUS1")
+    kwargs, _ = resolve_bus(load_config())
+    assert (kwargs["interface"], kwargs["channel"]) == ("pcan", "PCAN_USBBUS1")
+    kwargs, source = resolve_bus(load_config(overrides=["bus.channel=0", "bus.interface=vector"]))
+    assert kwargs["channel"] == 0 and kwargs["interface"] == "vector" and source == "configuration"
+    assert kwargs["bitrate"] == 500_000
+
+
+def test_python_can_flags_on_the_command_line(capfd):
+    assert hil_main(["bench", "-i", "nosuchbus", "-c", "0", "--strokes", "10"]) == 2
+    err = capfd.readouterr().err
+    assert "interface='nosuchbus' channel=0" in err
+    assert hil_main(["simulate", "--print-config", "--set", "nominal.K=0.4"]) == 0
+    out = capfd.readouterr().out
+    assert "K = 0.4  # default 0.5" in out and "[bus]" in out
 
 
 def test_bad_bus_is_one_line(capfd):

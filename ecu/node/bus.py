@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import socket
+import sys
 from typing import Any
 
 import can
@@ -11,25 +12,86 @@ import can
 from ecu.config import Config
 from ecu.errors import ConfigError
 
+_NO_BITRATE = ("virtual", "socketcan", "udp_multicast")
+"""Interfaces without a bit rate to set (python-can refuses or ignores it)."""
+
 
 def bus_kwargs(cfg: Config, **extra: Any) -> dict[str, Any]:
-    """The keyword arguments of ``can.Bus`` for ``cfg.bus``."""
-    b = cfg.bus
-    kwargs: dict[str, Any] = {"interface": b.interface, "channel": b.channel, **b.options, **extra}
-    if b.interface not in ("virtual", "socketcan", "udp_multicast"):
-        kwargs.setdefault("bitrate", b.bitrate)
-    return kwargs
+    """The keyword arguments of ``can.Bus`` for ``cfg.bus`` (see :func:`resolve_bus`)."""
+    return resolve_bus(cfg, **extra)[0]
 
 
-def open_node_bus(cfg: Config, **extra: Any) -> can.BusABC:
-    """Open the configured bus; a failure is a one-line :class:`ConfigError`."""
+def resolve_bus(cfg: Config, **extra: Any) -> tuple[dict[str, Any], str]:
+    """The keyword arguments of ``can.Bus`` and where they came from.
+
+    The configuration (``--config``, ``--set bus.*``, ``-i``/``-c``/``-b``) wins; when it
+    names neither interface nor channel, python-can's own configuration (config file,
+    environment: :func:`can.util.load_config`) is used, and only without that the defaults
+    (the in-process ``virtual`` bus).
+    """
     b = cfg.bus
+    given = b.model_fields_set
+    source = "configuration"
+    interface: Any = b.interface
+    channel: Any = b.channel
+    bitrate: Any = b.bitrate
+    if not ({"interface", "channel"} & given):
+        try:
+            pc = dict(can.util.load_config())
+        except (can.CanError, ValueError, KeyError, OSError):
+            pc = {}
+        if pc.get("interface"):
+            interface = pc["interface"]
+            channel = pc.get("channel", channel)
+            if "bitrate" in pc and "bitrate" not in given:
+                bitrate = pc["bitrate"]
+            source = "python-can configuration (config file or CAN_* environment)"
+        else:
+            source = "defaults"
+    kwargs: dict[str, Any] = {"interface": interface, "channel": channel, **b.options, **extra}
+    if interface not in _NO_BITRATE:
+        kwargs.setdefault("bitrate", bitrate)
+        if b.fd:
+            kwargs.setdefault("fd", True)
+            if b.data_bitrate is not None:
+                kwargs.setdefault("data_bitrate", b.data_bitrate)
+    elif b.fd:
+        kwargs.setdefault("fd", True)
+    return kwargs, source
+
+
+def describe_bus(kwargs: dict[str, Any], source: str) -> str:
+    """One line for the start of a node: which bus it opens, and why."""
+    shown = ", ".join(f"{k}={v!r}" for k, v in kwargs.items())
+    return f"bus: {shown} (from the {source})"
+
+
+def open_node_bus(cfg: Config, *, announce: bool = False, **extra: Any) -> can.BusABC:
+    """Open the configured bus; a failure is a one-line :class:`ConfigError`. With
+    ``announce`` the resolved bus is printed on stderr first."""
+    kwargs, source = resolve_bus(cfg, **extra)
+    if announce:
+        print(describe_bus(kwargs, source), file=sys.stderr, flush=True)
     try:
-        return can.Bus(**bus_kwargs(cfg, **extra))
+        return can.Bus(**kwargs)
     except (can.CanError, OSError, ValueError, ImportError, TypeError) as exc:
         raise ConfigError(
-            f"cannot open bus interface={b.interface!r} channel={b.channel!r}: {exc}"
+            f"cannot open bus interface={kwargs['interface']!r} channel={kwargs['channel']!r}: "
+            f"{exc}"
         ) from None
+
+
+def refuse_in_process_bus(cfg: Config, node: str, *, command_line: bool) -> None:
+    """A node started from the command line on python-can's ``virtual`` bus can never meet
+    its partners (that bus lives inside one process): say so at once."""
+    kwargs, _ = resolve_bus(cfg)
+    if command_line and kwargs["interface"] == "virtual":
+        raise ConfigError(
+            f"{node} on the in-process 'virtual' bus would wait for partners that cannot come "
+            "(it exists only inside one process): give -i/-c (e.g. -i socketcan -c vcan0), "
+            "bus.interface, or python-can's configuration; `hil bench` runs all nodes in one "
+            "process on 'virtual'"
+        )
 
 
 def set_receive_buffer(bus: can.BusABC, size: int) -> int | None:
