@@ -104,6 +104,33 @@ def _simulate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _monitor(args: argparse.Namespace) -> int:
+    from rich.console import Console
+
+    from hil.monitor import BusMonitor, play, render, watch
+
+    mon = BusMonitor()
+    if args.log:
+        from hil.replay import read_log
+
+        play(mon, read_log(args.log))
+        Console().print(render(mon, Path(args.log).name))
+        return 0
+    from ecu.node.bus import open_node_bus, refuse_in_process_bus
+
+    cfg = config_from(args)
+    refuse_in_process_bus(cfg, "hil monitor", command_line=args.command_line)
+    bus = open_node_bus(cfg, announce=True)
+    try:
+        watch(bus, mon, refresh_hz=args.refresh, duration_s=args.duration)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        bus.shutdown()
+    Console().print(render(mon))
+    return 0
+
+
 def _faults(args: argparse.Namespace) -> list[FaultSpec]:
     """The ``--fault`` specifications of the command line (checked before anything runs)."""
     from hil.faults import parse_faults
@@ -666,11 +693,19 @@ def build(parser: OneLineParser) -> None:
     p.add_argument(
         "--chunk-strokes",
         type=positive_int,
-        default=65_536,
+        default=16_384,
         metavar="N",
         help="strokes per chunk of the streaming replay (memory per worker)",
     )
     p.set_defaults(func=_fleet)
+
+    p = sub.add_parser("monitor", help="a live terminal view of a bus (or of a recorded log)")
+    add_common(p, json=False, plot=False)
+    add_bus_options(p)
+    p.add_argument("--log", metavar="FILE", help="play a recorded log instead of a live bus")
+    p.add_argument("--refresh", type=float, default=4.0, metavar="HZ", help="redraws per second")
+    p.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S s")
+    p.set_defaults(func=_monitor)
 
     p = sub.add_parser("plant", help="the plant node on a python-can bus")
     add_common(p, plot=False)
