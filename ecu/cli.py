@@ -234,6 +234,7 @@ def _tune_q(args: argparse.Namespace) -> int:
         margin=t.margin,
         frequencies=t.frequencies,
         box_points=t.box_points,
+        max_gain=t.max_gain if t.max_gain > 0.0 else math.inf,
     )
     outputs.add_json(args.json, report.to_json())
     if args.toml:
@@ -453,9 +454,10 @@ def build(parser: OneLineParser) -> None:
     p.add_argument(
         "--idle-timeout",
         type=float,
-        default=None,
+        default=60.0,
         metavar="S",
-        help="stop when the bus has been quiet for S seconds",
+        help="stop when the bus has been quiet for S seconds after its first frame "
+        "(default 60; 0: never)",
     )
     p.add_argument("--log", metavar="FILE", help="record every frame the ECU receives")
     add_bus_options(p)

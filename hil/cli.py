@@ -718,7 +718,13 @@ def build(parser: OneLineParser) -> None:
     p = sub.add_parser("tcu", help="the TCU node on a python-can bus")
     add_common(p, plot=False)
     p.add_argument("--strokes", type=positive_int, default=1200)
-    p.add_argument("--idle-timeout", type=float, default=None, metavar="S")
+    p.add_argument(
+        "--idle-timeout",
+        type=float,
+        default=60.0,
+        metavar="S",
+        help="stop when the bus has been quiet for S s after its first frame (default 60; 0: never)",
+    )
     add_bus_options(p)
     _add_fault_options(p)
     p.set_defaults(func=_tcu)

@@ -21,7 +21,7 @@ class StopFlag:
     def __init__(self, idle_timeout_s: float | None = None) -> None:
         self.signalled = False
         self.reason = ""
-        self.idle_timeout_s = idle_timeout_s
+        self.idle_timeout_s = idle_timeout_s if idle_timeout_s else None  # 0: never
         self._last_rx: float | None = None
         for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
             signal.signal(sig, self._handler)
