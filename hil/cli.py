@@ -723,7 +723,7 @@ def build(parser: OneLineParser) -> None:
         type=float,
         default=60.0,
         metavar="S",
-        help="stop when the bus has been quiet for S s after its first frame (default 60; 0: never)",
+        help="stop after S s of a quiet bus, after its first frame (default 60; 0: never)",
     )
     add_bus_options(p)
     _add_fault_options(p)
