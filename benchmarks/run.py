@@ -9,7 +9,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import bench_codec
 import bench_controller
+import bench_fleet
 import bench_soak
+import bench_stream
 
 
 def main() -> int:
@@ -17,6 +19,8 @@ def main() -> int:
         ("controller", bench_controller),
         ("codec", bench_codec),
         ("soak", bench_soak),
+        ("stream", bench_stream),
+        ("fleet", bench_fleet),
     ):
         print(f"== {name}")
         for k, v in mod.run().items():

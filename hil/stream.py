@@ -2,8 +2,8 @@
 
 ``hil replay`` (:mod:`hil.replay`) holds a whole log: every frame, every stroke record and
 the per-stroke series as Python lists, so its memory grows with the log (a 100 000-stroke
-bench log takes some 300 MB). Here a log is read as a stream of :class:`StrokeChunk` (a
-few ten thousand strokes each) and the observer runs over one chunk at a time with its
+bench log takes some 210–300 MB). Here a log is read as a stream of :class:`StrokeChunk`
+(16 384 strokes each by default) and the observer runs over one chunk at a time with its
 state carried from one chunk to the next:
 
 - **CAN logs** of the project's matrix (:class:`CanLogSource`): python-can's reader is
@@ -35,6 +35,7 @@ independent of the chunking.
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
@@ -57,11 +58,13 @@ __all__ = [
     "ChunkResult",
     "ObserverStream",
     "RecordingSource",
+    "SeriesWriter",
     "StreamReport",
     "StrokeChunk",
     "StrokeLogArraySource",
     "StrokeLogSource",
     "StrokeSource",
+    "open_source",
     "probe_can_cylinders",
     "replay_source",
     "replay_stream",
@@ -69,8 +72,9 @@ __all__ = [
 
 Array = NDArray[np.float64]
 
-CHUNK_STROKES: Final[int] = 65_536
-"""Strokes per chunk by default (some 5 MB of arrays)."""
+CHUNK_STROKES: Final[int] = 16_384
+"""Strokes per chunk by default: some 3 MB of stroke records and arrays (larger chunks
+fragment the heap more than they save in calls: at 65 536 the peak is 30 MB higher)."""
 
 SHORT_RUN: Final[int] = 24
 """Runs shorter than this go through the Python loop (lfilter's call costs more)."""
@@ -296,8 +300,8 @@ class CanLogSource:
 
         from ecu.bus.codec import FrameCodec
         from ecu.io import readable_log_suffixes
-        from ecu.supervision.pipeline import ReceivePipeline
         from ecu.supervision.assembler import StrokeRecord
+        from ecu.supervision.pipeline import ReceivePipeline
 
         p = self.path
         if not p.is_file():
@@ -641,7 +645,7 @@ class ObserverStream:
         est_all = np.empty(n)
         v_all = np.empty(n)
         d = self.d
-        for a, b in zip(bounds[:-1], bounds[1:], strict=True):
+        for a, b in itertools.pairwise(bounds):
             if hy[a] and a in restart:
                 self._reset(float(ua[a]), float(yy[a]))
                 self.restarts += 1

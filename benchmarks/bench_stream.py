@@ -1,0 +1,163 @@
+"""Streaming replay: peak resident memory for CAN logs of 10⁴, 10⁵ and 10⁶ strokes, and the
+speed of the observer replay itself, against today's whole-log path in the same run.
+
+Each replay runs in a fresh process, its peak resident set read from ``VmHWM`` (Linux;
+``ru_maxrss`` would carry over the parent's from before ``exec``);
+``*_import_baseline_mb`` is the same process after its imports, before reading the log
+(numpy, scipy.signal, python-can, cantools, pydantic: the part that does not grow). The
+logs are written here (a sine of throttle air through a static gain with noise, one
+stroke in a thousand without its torque frame) as .blf, as ``hil bench --log`` writes them.
+The whole-log path (``hil.replay.read_series`` + ``observe_log``) is measured up to 10⁵
+strokes; at 10⁶ it would take some 3 GB.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+
+_CHILD = r"""
+import json, sys, time
+
+def hwm_mb():  # peak resident set of this process image (VmHWM; reset by exec, unlike ru_maxrss)
+    for line in open("/proc/self/status"):
+        if line.startswith("VmHWM:"):
+            return int(line.split()[1]) / 1024
+
+from ecu.commandline import without_mdf_support
+without_mdf_support()
+import scipy.signal  # noqa: F401  (both paths filter with it)
+from hil import replay as rp
+from hil import stream as st
+from hil.config import load_config
+cfg = load_config()
+base = hwm_mb()
+t0 = time.perf_counter()
+if sys.argv[2] == "stream":
+    rep = st.replay_stream(sys.argv[1], cfg)
+    rms, n = rep.rms_disturbance_mg, rep.strokes
+else:
+    o = rp.observe_log(cfg, rp.read_series(sys.argv[1], cfg)).report
+    rms, n = o.rms_disturbance_mg, o.strokes
+wall = time.perf_counter() - t0
+peak = hwm_mb()
+print(json.dumps({"peak_mb": peak, "base_mb": base, "s": wall, "strokes": n, "rms": rms}))
+"""
+
+
+def make_log(path: Path, n: int, seed: int = 1) -> None:
+    """A synthetic CAN log of ``n`` strokes (our matrix), as the bench writes them."""
+    from hil.recording.canlog import write_strokelog_can
+    from hil.recording.strokelog import StrokeLog
+
+    rng = np.random.default_rng(seed)
+    k = np.arange(n, dtype=np.int64)
+    air = 300.0 + 50.0 * np.sin(2 * np.pi * k / 500) + rng.normal(0, 2, n)
+    torque = 0.45 * air + rng.normal(0, 1, n)
+    valid = np.ones(n, dtype=bool)
+    valid[rng.integers(0, n, max(1, n // 1000))] = False
+    log = StrokeLog(
+        k=k,
+        t_s=k * 0.02,
+        segment=np.zeros(n, dtype=np.int64),
+        valid=valid,
+        rpm=np.full(n, 1500.0),
+        air_mg=air,
+        torque_nm=torque,
+        cylinders=4,
+        source_format="can",
+    )
+    write_strokelog_can(log, path)
+
+
+def _child(path: Path, how: str) -> dict[str, float]:
+    out = subprocess.run(
+        [sys.executable, "-c", _CHILD, str(path), how],
+        capture_output=True,
+        text=True,
+        check=True,
+        cwd=ROOT,
+    )
+    data: dict[str, float] = json.loads(out.stdout.strip().splitlines()[-1])
+    return data
+
+
+def replay_speed(n: int = 1_000_000) -> dict[str, float]:
+    """Strokes per second of the observer replay alone (no parsing), new and old path."""
+    import scipy.signal  # noqa: F401  (imported before timing: it costs a second)
+
+    from hil import replay as rp
+    from hil import stream as st
+    from hil.config import load_config
+
+    cfg = load_config()
+    rng = np.random.default_rng(0)
+    k = np.arange(n)
+    air = 300.0 + 50.0 * np.sin(2 * np.pi * k / 500) + rng.normal(0, 2, n)
+    torque = 0.45 * air + rng.normal(0, 1, n)
+    torque[rng.integers(0, n, n // 1000)] = np.nan  # bridged by the model
+    for start in rng.integers(0, n - 10, 20):
+        torque[start : start + 8] = np.nan  # restarts
+    best_new = np.inf
+    for _ in range(3):
+        obs = st.ObserverStream(cfg)
+        t0 = time.perf_counter()
+        for a in range(0, n, st.CHUNK_STROKES):
+            obs.push(torque[a : a + st.CHUNK_STROKES], air[a : a + st.CHUNK_STROKES])
+        best_new = min(best_new, time.perf_counter() - t0)
+    m = 100_000
+    valid = np.isfinite(torque[:m])
+    series = rp.StrokeSeries(
+        k=k[:m],
+        torque=torque[:m],
+        air=air[:m],
+        rpm=np.full(m, 1500.0),
+        frames_rejected=0,
+        supervision={},
+        assembly={},
+        t_s=k[:m] * 0.02,
+        segment=rp._segments(valid),
+        valid=valid,
+    )
+    t0 = time.perf_counter()
+    rp.observe_log(cfg, series)
+    old = time.perf_counter() - t0
+    return {
+        "replay_strokes_per_s_stream": n / best_new,
+        "replay_strokes_per_s_whole_log": m / old,
+        "replay_speedup": (n / best_new) / (m / old),
+    }
+
+
+def run() -> dict[str, float]:
+    out: dict[str, float] = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for n in (10_000, 100_000, 1_000_000):
+            path = Path(tmp) / f"log{n}.blf"
+            make_log(path, n)
+            tag = f"{n:.0e}".replace("+0", "")
+            new = _child(path, "stream")
+            out[f"stream_{tag}_peak_mb"] = new["peak_mb"]
+            out[f"stream_{tag}_import_baseline_mb"] = new["base_mb"]
+            out[f"stream_{tag}_strokes_per_s"] = new["strokes"] / new["s"]
+            if n <= 100_000:
+                old = _child(path, "whole")
+                out[f"whole_{tag}_peak_mb"] = old["peak_mb"]
+                out[f"whole_{tag}_strokes_per_s"] = old["strokes"] / old["s"]
+                out[f"rms_difference_{tag}_mg"] = abs(new["rms"] - old["rms"])
+            path.unlink()
+    out.update(replay_speed())
+    return out
+
+
+if __name__ == "__main__":
+    for k, v in run().items():
+        print(f"{k:40s} {v:14.4f}")

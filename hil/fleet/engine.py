@@ -1,0 +1,291 @@
+"""Running the fleet: serially, on a ``dask.distributed.LocalCluster`` of processes on this
+machine, or on a cluster started with ``dask scheduler`` / ``dask worker``.
+
+One task per log (:func:`hil.fleet.task.process_log`); the results are gathered as they
+finish (``distributed.as_completed``), so the client holds only the rows, and a progress
+bar is drawn on a terminal. Each task streams its log in chunks, so a worker's memory is
+bounded whatever the log's length; a log is not split across workers, because the frame
+supervisor and the observer are state machines run stroke after stroke (the state at a
+split would have to come from the part before it, which serialises the pieces again).
+The table is the same, row order aside, for the serial path and any number of workers:
+every figure is computed by the same code on the same log (only ``wall_s`` differs).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import os
+import sys
+import time
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass
+from typing import Any, TextIO
+
+from ecu.errors import ConfigError, EcuDobError
+from hil.fleet.logs import LogRef
+from hil.fleet.task import FleetRow, FleetSettings, process_log
+
+__all__ = ["FleetError", "FleetRun", "Progress", "local_cluster", "run_fleet"]
+
+LOOPBACK = "127.0.0.1"
+"""Where a LocalCluster listens: nothing of it is reachable from another machine."""
+
+
+class FleetError(EcuDobError):
+    """The cluster failed under the fleet (it could not start, or the scheduler went away)."""
+
+
+class Progress:
+    """A one-line progress bar on a terminal (nothing when ``stream`` is not one).
+
+    Parameters
+    ----------
+    total : int
+        Logs to do.
+    stream : text stream, optional
+        Default ``sys.stderr``.
+    """
+
+    def __init__(self, total: int, stream: TextIO | None = None, *, force: bool = False) -> None:
+        self.total = total
+        self.done = 0
+        self.failed = 0
+        self.stream = stream if stream is not None else sys.stderr
+        self.enabled = force or bool(getattr(self.stream, "isatty", lambda: False)())
+        self.t0 = time.perf_counter()
+
+    def update(self, row: FleetRow) -> None:
+        """One more log done."""
+        self.done += 1
+        self.failed += 0 if row.ok else 1
+        if not self.enabled:
+            return
+        width = 30
+        fill = int(width * self.done / max(self.total, 1))
+        rate = self.done / max(time.perf_counter() - self.t0, 1e-9)
+        self.stream.write(
+            f"\r[{'#' * fill}{'.' * (width - fill)}] {self.done}/{self.total} logs, "
+            f"{self.failed} failed, {rate:.1f} logs/s "
+        )
+        self.stream.flush()
+
+    def close(self) -> None:
+        """End the bar's line (once)."""
+        if self.enabled and self.done:
+            self.stream.write("\n")
+            self.stream.flush()
+            self.enabled = False
+
+
+@dataclass
+class FleetRun:
+    """The rows of a fleet and how they were computed.
+
+    Attributes
+    ----------
+    rows : list of FleetRow
+        One per log, in the order the logs were given.
+    wall_s : float
+        From the first task submitted to the last row, s (without the cluster's start).
+    workers : int
+        Worker processes (0: serial, in this process).
+    threads : int
+        Threads in all (one per worker process).
+    scheduler : str
+        ``serial``, ``local`` or the scheduler's address.
+    """
+
+    rows: list[FleetRow]
+    wall_s: float
+    workers: int
+    threads: int
+    scheduler: str
+
+
+def _distributed() -> Any:
+    """``dask.distributed``, untyped (its API is only partly annotated)."""
+    import importlib
+
+    return importlib.import_module("distributed")
+
+
+@contextlib.contextmanager
+def quiet_distributed(level: int = logging.ERROR) -> Iterator[None]:
+    """Keep ``distributed``'s own log (a line per worker started or closed) off the
+    command's stderr, whatever the root logger lets through; restored afterwards."""
+    log = logging.getLogger("distributed")
+    before = log.level
+    log.setLevel(max(level, before))
+    try:
+        yield
+    finally:
+        log.setLevel(before)
+
+
+@contextlib.contextmanager
+def local_cluster(workers: int) -> Iterator[Any]:
+    """A ``LocalCluster`` of ``workers`` single-threaded processes on the loopback interface
+    (no dashboard), and a client for it; both closed on exit."""
+    import dask
+
+    dist = _distributed()
+    with (
+        quiet_distributed(),
+        dask.config.set(
+            {
+                "distributed.comm.timeouts.connect": "60s",
+                "distributed.comm.timeouts.tcp": "60s",
+            }
+        ),
+        dist.LocalCluster(
+            n_workers=workers,
+            threads_per_worker=1,
+            processes=True,
+            host=LOOPBACK,
+            dashboard_address=f"{LOOPBACK}:0",  # its HTTP server (health routes) too
+            silence_logs=logging.ERROR,
+        ) as cluster,
+        dist.Client(cluster) as client,
+    ):
+        client.wait_for_workers(workers, timeout=120)
+        yield client
+
+
+def _can_import() -> str:
+    """Run on a worker: the project's version there (raises if it is not installed)."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    import hil.fleet.task  # noqa: F401
+
+    try:
+        return version("ecu-dob")
+    except PackageNotFoundError:
+        return "source"
+
+
+@contextlib.contextmanager
+def remote_client(address: str) -> Iterator[Any]:
+    """A client of a running scheduler, after checking that its workers have the project.
+
+    Raises
+    ------
+    ConfigError
+        The scheduler does not answer, has no workers, or its workers cannot import
+        ``hil.fleet`` (one line, naming what to do).
+    """
+    quiet = contextlib.ExitStack()
+    quiet.enter_context(quiet_distributed())
+    try:
+        client = _distributed().Client(address, timeout="20s")
+    except Exception as exc:
+        msg = " ".join(str(exc).split())[:200]
+        quiet.close()
+        raise ConfigError(f"--scheduler {address!r}: no scheduler answers ({msg})") from None
+    try:
+        try:
+            client.wait_for_workers(1, timeout=30)
+        except Exception:
+            raise ConfigError(f"--scheduler {address!r} has no workers") from None
+        try:
+            versions = client.run(_can_import)
+        except Exception as exc:
+            msg = " ".join(str(exc).split())[:200]
+            raise ConfigError(
+                f"the workers of {address!r} cannot run hil.fleet ({msg}): install ecu-dob "
+                "in their environment (README: Replay a fleet)"
+            ) from None
+        del versions
+        yield client
+    finally:
+        client.close()
+        quiet.close()
+
+
+def _error_row(ref: LogRef, exc: BaseException | None) -> FleetRow:
+    text = " ".join(str(exc).split())[:300] if exc is not None else "no result"
+    return FleetRow(file=ref.url, error=f"task failed: {type(exc).__name__}: {text}")
+
+
+def _gather(
+    client: Any,
+    refs: Sequence[LogRef],
+    settings: FleetSettings,
+    on_row: Callable[[FleetRow], None],
+) -> list[FleetRow]:
+    as_completed = _distributed().as_completed
+    shared = client.scatter(settings, broadcast=True)
+    futures = [
+        client.submit(process_log, ref, shared, key=f"fleet-log-{i}", pure=False)
+        for i, ref in enumerate(refs)
+    ]
+    index = {f.key: i for i, f in enumerate(futures)}
+    rows: list[FleetRow | None] = [None] * len(refs)
+    for fut in as_completed(futures):
+        i = index[fut.key]
+        # a task that did not finish (its worker died …) is a row with the reason
+        ok = fut.status == "finished"
+        row = fut.result() if ok else _error_row(refs[i], fut.exception())
+        rows[i] = row
+        fut.release()
+        on_row(row)
+    return [r if r is not None else _error_row(refs[i], None) for i, r in enumerate(rows)]
+
+
+def run_fleet(
+    refs: Sequence[LogRef],
+    settings: FleetSettings,
+    *,
+    scheduler: str | None = None,
+    workers: int | None = None,
+    progress: Progress | None = None,
+) -> FleetRun:
+    """Replay every log; one row each, in the order of ``refs``.
+
+    Parameters
+    ----------
+    refs : sequence of LogRef
+        The logs.
+    settings : FleetSettings
+        What each log is put through.
+    scheduler : str, optional
+        Address of a running scheduler (``tcp://host:8786``); without it a LocalCluster.
+    workers : int, optional
+        Worker processes of the LocalCluster (default the CPU count); 0 runs the logs
+        one after the other in this process, without Dask.
+    progress : Progress, optional
+        Told of every finished log.
+    """
+    bar = progress or Progress(len(refs))
+    if scheduler is None and workers == 0:
+        t0 = time.perf_counter()
+        rows = []
+        for ref in refs:
+            rows.append(process_log(ref, settings))
+            bar.update(rows[-1])
+        bar.close()
+        return FleetRun(rows, time.perf_counter() - t0, 0, 1, "serial")
+    try:
+        if scheduler is None:
+            n = workers if workers is not None else (os.cpu_count() or 1)
+            with local_cluster(n) as client:
+                t0 = time.perf_counter()
+                rows = _gather(client, refs, settings, bar.update)
+                wall = time.perf_counter() - t0
+            return FleetRun(rows, wall, n, n, "local")
+        with remote_client(scheduler) as client:
+            info = client.scheduler_info()
+            procs = len(info.get("workers", {}))
+            threads = sum(int(w.get("nthreads", 1)) for w in info.get("workers", {}).values())
+            t0 = time.perf_counter()
+            rows = _gather(client, refs, settings, bar.update)
+            wall = time.perf_counter() - t0
+    except EcuDobError:
+        raise
+    except Exception as exc:  # the cluster's own failure: one line, no traceback
+        msg = " ".join(str(exc).split())[:200]
+        where = scheduler or "the local cluster"
+        raise FleetError(f"{where} failed: {type(exc).__name__}: {msg}") from None
+    finally:
+        bar.close()
+    return FleetRun(rows, wall, procs, threads, scheduler)

@@ -1,0 +1,133 @@
+"""Figures of a fleet (``hil fleet --plot DIR``): the distributions over the logs, the worst
+logs, the comparison of two configurations, and the spread of the identified parameters."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from hil.fleet.summary import FleetSummary
+from hil.fleet.task import IDENTIFY_PARAMETERS, FleetRow
+
+__all__ = ["fleet_figures"]
+
+
+def _short(name: str, n: int = 34) -> str:
+    base = name.rstrip("/").rsplit("/", 1)[-1]
+    return base if len(base) <= n else "…" + base[-(n - 1) :]
+
+
+def _distributions(rows: Sequence[FleetRow]) -> Any:
+    import matplotlib.pyplot as plt
+
+    figures = (
+        ("rms_disturbance_mg", "rms disturbance d̂ [mg]"),
+        ("max_disturbance_mg", "max |d̂| [mg]"),
+        ("rms_equivalent_input_error_mg", "rms G̃⁻¹T − u[k−d] [mg]"),
+    )
+    fig, axes = plt.subplots(1, len(figures), figsize=(12, 3.6), constrained_layout=True)
+    for ax, (key, label) in zip(axes, figures, strict=True):
+        x = np.array([getattr(r, key) for r in rows if getattr(r, key) is not None], dtype=float)
+        x = x[np.isfinite(x)]
+        if x.size:
+            ax.hist(x, bins=max(5, min(40, x.size)), color="C0", alpha=0.8)
+            ax.axvline(float(np.median(x)), color="k", lw=1, ls="--", label="median")
+            ax.legend(fontsize=8)
+        ax.set_xlabel(label)
+        ax.set_ylabel("logs")
+    fig.suptitle(f"{len(rows)} logs")
+    return fig
+
+
+def _worst(summary: FleetSummary) -> Any:
+    import matplotlib.pyplot as plt
+
+    worst = summary.worst
+    fig, ax = plt.subplots(figsize=(9, 0.45 * max(len(worst), 2) + 1.2), constrained_layout=True)
+    names = [_short(w.file) for w in worst][::-1]
+    peak = [w.max_disturbance_mg or 0.0 for w in worst][::-1]
+    rms = [w.rms_disturbance_mg or 0.0 for w in worst][::-1]
+    y = np.arange(len(worst))
+    ax.barh(y + 0.2, peak, height=0.4, label="max |d̂|", color="C3")
+    ax.barh(y - 0.2, rms, height=0.4, label="rms d̂", color="C0")
+    ax.set_yticks(y, names, fontsize=8)
+    ax.set_xlabel("disturbance [mg per stroke]")
+    ax.set_title("worst logs by max |d̂|")
+    ax.legend(fontsize=8)
+    return fig
+
+
+def _compare(rows: Sequence[FleetRow], summary: FleetSummary) -> Any:
+    import matplotlib.pyplot as plt
+
+    pairs = (
+        ("rms_disturbance_mg", "rms disturbance [mg]"),
+        ("rms_equivalent_input_error_mg", "rms tracking G̃⁻¹T − u [mg]"),
+    )
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4.2), constrained_layout=True)
+    for ax, (key, label) in zip(axes, pairs, strict=True):
+        a = np.array([getattr(r, key) for r in rows if r.compare is not None], dtype=float)
+        b = np.array([getattr(r.compare, key) for r in rows if r.compare is not None], dtype=float)
+        ok = np.isfinite(a) & np.isfinite(b)
+        ax.scatter(a[ok], b[ok], s=14)
+        if ok.any():
+            top = float(max(a[ok].max(), b[ok].max())) * 1.05
+            ax.plot([0, top], [0, top], "k--", lw=1, label="equal")
+            ax.legend(fontsize=8)
+        ax.set_xlabel(f"{label}, first configuration")
+        ax.set_ylabel("second configuration")
+    cfg = summary.compare.config if summary.compare else ""
+    fig.suptitle(f"--compare {cfg}: above the line is worse")
+    return fig
+
+
+def _parameters(rows: Sequence[FleetRow], summary: FleetSummary) -> Any:
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(
+        1, len(IDENTIFY_PARAMETERS), figsize=(13, 3.8), constrained_layout=True
+    )
+    ided = [r for r in rows if r.identified is not None and r.identified.parameters]
+    engines = sorted({r.config or "" for r in ided})
+    for ax, p in zip(axes, IDENTIFY_PARAMETERS, strict=True):
+        x0 = 0
+        for c, engine in enumerate(engines):
+            mine = [r for r in ided if (r.config or "") == engine and r.identified]
+            vals = [r.identified.parameters.get(p) for r in mine if r.identified]
+            hws = [r.identified.half_width_95.get(p) for r in mine if r.identified]
+            x = x0 + np.arange(len(vals))
+            x0 += len(vals)
+            v = np.array([np.nan if q is None else q for q in vals], dtype=float)
+            e = np.array([np.nan if q is None else q for q in hws], dtype=float)
+            ax.errorbar(x, v, yerr=e, fmt="o", ms=4, capsize=3, color=f"C{c}", label=engine)
+            spread = (summary.parameters or {}).get(engine, {}).get(p)
+            if spread is not None and spread.mean is not None and spread.mean_ci95 is not None:
+                ax.fill_between(
+                    [x[0] - 0.4, x[-1] + 0.4],
+                    spread.mean - spread.mean_ci95,
+                    spread.mean + spread.mean_ci95,
+                    color=f"C{c}",
+                    alpha=0.2,
+                )
+        ax.set_title(p)
+        ax.set_xlabel("log")
+    axes[0].legend(fontsize=7, title="mean ± 95 % (band)", title_fontsize=7)
+    fig.suptitle("identified parameters, 95 % intervals per log")
+    return fig
+
+
+def fleet_figures(rows: Sequence[FleetRow], summary: FleetSummary) -> dict[str, Any]:
+    """The figures, by file name (``distributions.png``, ``worst.png``, and with the options
+    ``compare.png``, ``parameters.png``)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    ok = [r for r in rows if r.ok]
+    figs = {"distributions.png": _distributions(ok), "worst.png": _worst(summary)}
+    if summary.compare is not None:
+        figs["compare.png"] = _compare(ok, summary)
+    if summary.parameters is not None:
+        figs["parameters.png"] = _parameters(ok, summary)
+    return figs
