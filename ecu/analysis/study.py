@@ -9,13 +9,17 @@ from __future__ import annotations
 
 import itertools
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from ecu.analysis.loop import DobLoop, db, frequency_grid, sup_abs
 from ecu.config import Config
 from ecu.model import DemParameters, k_max_minimum_phase, require_same_cylinders
+
+if TYPE_CHECKING:
+    from ecu.tune.box import UncertaintyBox
+    from ecu.tune.report import SmallGainLimit
 
 BOX_AXES = ("K", "F", "X", "eta")
 """The plant parameters the robust box spans, in this order."""
@@ -210,6 +214,11 @@ class AnalysisReport:
         Size of the frequency grid.
     robust_box : RobustBox
         The box study.
+    box_source : str or None
+        Where the box came from when it is not ``analysis.box`` (an identification).
+    small_gain_limits : tuple of SmallGainLimit or None
+        With such a box: the certified sup |QΔ| over it of the paper's and the configured
+        Q, and how far the box may widen before each loses the small-gain condition.
     """
 
     bandwidth: float
@@ -223,10 +232,13 @@ class AnalysisReport:
     nominal_zero_coefficient: float
     frequencies: int
     robust_box: RobustBox
+    box_source: str | None = None
+    small_gain_limits: tuple[SmallGainLimit, ...] | None = None
 
     def to_json(self) -> dict[str, Any]:
-        """The JSON of ``ecu analyze`` (DESIGN.md §5)."""
-        return {
+        """The JSON of ``ecu analyze`` (DESIGN.md §5; with an identified box also
+        ``box_source`` and ``small_gain_limits``)."""
+        out = {
             "bandwidth": self.bandwidth,
             "k_nom_max_minimum_phase": self.k_nom_max_minimum_phase,
             "sweep": [row.to_json() for row in self.sweep],
@@ -238,6 +250,11 @@ class AnalysisReport:
             "frequencies": self.frequencies,
             "robust_box": self.robust_box.to_json(),
         }
+        if self.box_source is not None:
+            out["box_source"] = self.box_source
+        if self.small_gain_limits is not None:
+            out["small_gain_limits"] = [lim.to_json() for lim in self.small_gain_limits]
+        return out
 
 
 def loop_for(cfg: Config, actual: DemParameters) -> DobLoop:
@@ -278,11 +295,20 @@ def sweep_entry(cfg: Config, actual: DemParameters, w: np.ndarray) -> SweepRow:
     )
 
 
-def robust_box(cfg: Config, w: np.ndarray) -> RobustBox:
-    """sup |QΔ| over a grid of the box of actual K, F, X, η; the worst case and where."""
+def robust_box(cfg: Config, w: np.ndarray, uncertainty: UncertaintyBox | None = None) -> RobustBox:
+    """sup |QΔ| over a grid of the box of actual K, F, X, η; the worst case and where.
+
+    The box is ``analysis.box`` with the ``plant`` section's other parameters, or
+    ``uncertainty`` (e.g. an identification's) with its own; ``analysis.box.points`` per
+    axis either way.
+    """
     box = cfg.analysis.box
-    base = cfg.plant.dem()
-    ranges: dict[str, tuple[float, float]] = {name: getattr(box, name) for name in BOX_AXES}
+    base = cfg.plant.dem() if uncertainty is None else uncertainty.base
+    ranges: dict[str, tuple[float, float]] = (
+        {name: getattr(box, name) for name in BOX_AXES}
+        if uncertainty is None
+        else {name: uncertainty.ranges[name] for name in BOX_AXES}
+    )
     axes = [np.linspace(lo, hi, box.points) for lo, hi in ranges.values()]
     worst: WorstCase | None = None
     n_ok = n = n_stable = 0
@@ -316,15 +342,26 @@ def robust_box(cfg: Config, w: np.ndarray) -> RobustBox:
     )
 
 
-def analyze(cfg: Config) -> AnalysisReport:
+def analyze(cfg: Config, uncertainty: UncertaintyBox | None = None) -> AnalysisReport:
     """``ecu analyze``: the K_act sweep and the robust box of ``cfg``.
+
+    Parameters
+    ----------
+    cfg : Config
+        The configuration.
+    uncertainty : UncertaintyBox, optional
+        A box beyond ``analysis.box`` (the identified one of ``ecu identify``): the robust
+        box grids it, and the report adds, for the paper's and the configured Q, the
+        certified sup |QΔ| over it and the widening at which the small-gain condition is
+        lost, with the plant and ω where (:func:`ecu.tune.report.small_gain_limit`); the
+        K_act sweep then runs around the box's own plant (the identified engine).
 
     Raises
     ------
     ConfigError
-        If ``nominal.cylinders`` and ``plant.cylinders`` differ.
+        If ``nominal.cylinders`` and ``plant.cylinders`` (or the box's) differ.
     """
-    base = cfg.plant.dem()
+    base = cfg.plant.dem() if uncertainty is None else uncertainty.base
     nominal = cfg.nominal.dem()
     require_same_cylinders(nominal, base)
     w = frequency_grid(cfg.analysis.frequencies)
@@ -340,5 +377,21 @@ def analyze(cfg: Config) -> AnalysisReport:
         loop_delay=cfg.nominal.d + cfg.observer.transport_delay,
         nominal_zero_coefficient=nominal.zero_coefficient,
         frequencies=len(w),
-        robust_box=robust_box(cfg, w),
+        robust_box=robust_box(cfg, w, uncertainty),
+        box_source=None if uncertainty is None else uncertainty.source,
+        small_gain_limits=None if uncertainty is None else _small_gain_limits(cfg, uncertainty),
     )
+
+
+def _small_gain_limits(cfg: Config, uncertainty: UncertaintyBox) -> tuple[SmallGainLimit, ...]:
+    from ecu.tune.report import small_gain_limit
+    from ecu.tune.synth import PAPER_Q
+
+    nominal = cfg.nominal.dem()
+    require_same_cylinders(nominal, uncertainty.base)
+    L = cfg.nominal.d + cfg.observer.transport_delay
+    qs = [("paper", PAPER_Q)]
+    mine = cfg.observer.q()
+    if not (np.array_equal(mine.num, PAPER_Q.num) and np.array_equal(mine.den, PAPER_Q.den)):
+        qs.append(("configured", mine))
+    return tuple(small_gain_limit(label, q, nominal, uncertainty, loop_delay=L) for label, q in qs)

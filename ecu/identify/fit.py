@@ -16,7 +16,10 @@ Method (pure: arrays in, :class:`IdentificationReport` out):
   each candidate delay; the delay with the smallest cost is chosen;
 * 95 % half-widths from the Jacobian (``1.96·sqrt(diag(s²(JᵀJ)⁻¹))``) and from a block
   bootstrap: the segments, split into blocks, are resampled with replacement and the fit is
-  repeated (as weights on the blocks' residuals, so that the dynamics stay contiguous);
+  repeated (as weights on the blocks' residuals, so that the dynamics stay contiguous); the
+  larger is used, widened to reach any other local optimum of the multi-start that lies in
+  the 95 % likelihood-ratio region (X and the film's F can trade off: two different models
+  the data cannot tell apart), plus the worst case of a quantised torque;
 * ``fit_percent`` of the simulated output, on the fitting logs and on each validation log,
   and the same for a static gain with the same delay.
 """
@@ -31,6 +34,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 from scipy.optimize import OptimizeResult, least_squares
+from scipy.stats import chi2
 
 from ecu.identify.report import (
     BootstrapInfo,
@@ -87,7 +91,7 @@ class IdentifyOptions:
     delays: tuple[int, ...] = (1, 2, 3, 4, 5, 6)
     offset: bool = False
     speed_scheduled: bool = False
-    bootstrap: int = 200
+    bootstrap: int = 100
     block_strokes: int | None = None
     seed: int = 0
     min_strokes: int = 200
@@ -210,7 +214,7 @@ def _static_fit(segs: Sequence[_Segment], d: int, offset: bool) -> FloatArray:
 
 
 def _static_predict(segs: Sequence[_Segment], d: int, coef: FloatArray) -> FloatArray:
-    return coef[0] * _delayed_air(segs, d) + coef[1]
+    return np.asarray(coef[0] * _delayed_air(segs, d) + coef[1], dtype=float)
 
 
 # -- fitting ---------------------------------------------------------------------------
@@ -235,7 +239,9 @@ def _solve(
     max_nfev: int,
 ) -> _Fit:
     lo, hi = model.bounds()
-    x0 = np.clip(x0, lo + 1e-9 * (hi - lo) * np.isfinite(hi - lo), hi - 1e-9 * np.isfinite(hi))
+    span = hi - lo
+    inset = np.where(np.isfinite(span), 1e-9 * np.where(np.isfinite(span), span, 0.0), 0.0)
+    x0 = np.clip(x0, lo + inset, hi - inset)
 
     def residuals(theta: FloatArray) -> FloatArray:
         r = model.predict(theta, segs) - y
@@ -262,11 +268,11 @@ def _solve(
 def _starts(model: _Model, segs: Sequence[_Segment], full: bool) -> list[FloatArray]:
     coef = _static_fit(segs, model.d, model.opts.offset)
     eta0 = float(np.clip(model.eta_for_gain(max(coef[0], 1e-6)), 2e-3, 0.999))
+    # the first three start every candidate delay; the others (full) the chosen one
+    film = [(0.07, 0.7, 0.5), (0.3, 0.3, 0.2), (0.02, 0.85, 0.8)]
     if full:
-        film = [(0.07, 0.7, 0.5), (0.3, 0.3, 0.2), (0.02, 0.85, 0.8), (0.07, 0.5, 0.05)]
+        film = [(0.07, 0.5, 0.05)]
         film += [(x, f, k) for x in (0.03, 0.3) for f in (0.3, 0.85) for k in (0.2, 0.7)]
-    else:
-        film = [(0.07, 0.7, 0.5), (0.3, 0.3, 0.2), (0.02, 0.85, 0.8)]
     starts = []
     omega_ref = model.rpm_ref * 2.0 * math.pi / 60.0
     for X, F, K in film:
@@ -276,25 +282,26 @@ def _starts(model: _Model, segs: Sequence[_Segment], full: bool) -> list[FloatAr
     return starts
 
 
-def _best(
+def _fits(
     model: _Model, segs: Sequence[_Segment], y: FloatArray, full: bool, max_nfev: int
-) -> tuple[_Fit, int]:
-    starts = _starts(model, segs, full)
-    fits = [_solve(model, segs, y, x0, max_nfev=max_nfev) for x0 in starts]
+) -> list[_Fit]:
+    """The fits from every initial point (finite ones)."""
+    fits = [_solve(model, segs, y, x0, max_nfev=max_nfev) for x0 in _starts(model, segs, full)]
     finite = [f for f in fits if math.isfinite(f.cost)]
     if not finite:
         raise IdentifyError("the identification found no finite fit from any initial point")
-    # the best converged fit; a non-converged one only if it is clearly better
-    best = min(finite, key=lambda f: (f.cost, not f.converged))
-    return best, len(starts)
+    return finite
+
+
+def _best(fits: Sequence[_Fit]) -> _Fit:
+    """The lowest cost (a converged fit before an unconverged one of equal cost)."""
+    return min(fits, key=lambda f: (f.cost, not f.converged))
 
 
 # -- uncertainty -----------------------------------------------------------------------
 
 
-def _jacobian(
-    model: _Model, segs: Sequence[_Segment], theta: FloatArray
-) -> FloatArray:
+def _jacobian(model: _Model, segs: Sequence[_Segment], theta: FloatArray) -> FloatArray:
     """Central differences of the simulated torque at the used strokes."""
     cols = []
     for i in range(theta.size):
@@ -332,6 +339,14 @@ def _jacobian_half_widths(J: FloatArray, residual: FloatArray) -> FloatArray:
     )
     out[live] = Z95 * np.sqrt(s2 * var) / norms[live]
     return out
+
+
+def _quantisation_half_widths(J: FloatArray, q: float) -> FloatArray:
+    """Worst case of a rounding error |e| ≤ q/2 per stroke on the least-squares estimate:
+    ``δθ = (JᵀJ)⁻¹Jᵀe``, so ``|δθ_i| ≤ q/2·‖row i of (JᵀJ)⁻¹Jᵀ‖₁``."""
+    if q <= 0.0:
+        return np.zeros(J.shape[1])
+    return np.asarray(0.5 * q * np.abs(np.linalg.pinv(J)).sum(axis=1), dtype=float)
 
 
 def _blocks(segs: Sequence[_Segment], block: int) -> NDArray[np.int64]:
@@ -418,14 +433,16 @@ def identify(
 
     # the delay: the best fit over the candidates (same strokes in every cost)
     by_delay: dict[int, _Fit] = {}
+    first: dict[int, list[_Fit]] = {}
     for d in delays:
         model = _Model(d, n, opts, rpm_ref)
-        by_delay[d], _ = _best(model, segs, y, full=False, max_nfev=opts.max_nfev)
+        first[d] = _fits(model, segs, y, full=False, max_nfev=opts.max_nfev)
+        by_delay[d] = _best(first[d])
     d_best = min(by_delay, key=lambda d: by_delay[d].cost)
     model = _Model(d_best, n, opts, rpm_ref)
-    best, n_starts = _best(model, segs, y, full=True, max_nfev=opts.max_nfev)
-    if by_delay[d_best].cost < best.cost:
-        best = by_delay[d_best]
+    all_fits = first[d_best] + _fits(model, segs, y, full=True, max_nfev=opts.max_nfev)
+    n_starts = sum(len(f) for f in first.values()) + len(all_fits) - len(first[d_best])
+    best = _best(all_fits)
     theta = best.theta
     y_hat = model.predict(theta, segs)
     resid = y - y_hat
@@ -439,6 +456,8 @@ def identify(
     # 95 % half-widths: Jacobian …
     J = _jacobian(model, segs, theta)
     hw_jac = _jacobian_half_widths(J, resid)
+    q_torque = max(log.torque_resolution for log in logs)
+    hw_q = _quantisation_half_widths(J, q_torque)
     # … and block bootstrap over segments
     block = opts.block_strokes or max(50, y.size // 40)
     blocks = _blocks(segs, block)
@@ -451,7 +470,7 @@ def identify(
             counts = np.bincount(rng.integers(0, n_blocks, n_blocks), minlength=n_blocks)
             sqrt_w = np.sqrt(counts[blocks].astype(float))
             f = _solve(model, segs, y, theta, sqrt_w=sqrt_w, max_nfev=max(60, opts.max_nfev // 4))
-            if f.converged or f.result is not None and f.result.status == 0:
+            if f.converged or (f.result is not None and f.result.status == 0):
                 boot.append(f.theta)
             else:
                 failed += 1
@@ -465,13 +484,42 @@ def identify(
         lo, hi = np.percentile(values, [2.5, 97.5])
         return float(hi - lo) / 2.0
 
+    # … and the likelihood-ratio region: other local optima the data cannot tell apart
+    # (2·Δcost/s² ≤ χ²_p(0.95)) are inside the 95 % region, so the intervals reach them
+    p_count = theta.size
+    s2 = float(resid @ resid) / max(1, resid.size - p_count)
+    limit = float(chi2.ppf(0.95, p_count))
+    tell = 0.5 * np.where(np.isfinite(hw_jac), hw_jac, 0.0)  # closer is the same optimum
+    rivals: list[FloatArray] = []
+    for f in all_fits:
+        if not f.converged or 2.0 * (f.cost - best.cost) > limit * s2:
+            continue
+        if all(np.any(np.abs(f.theta - t) > tell) for t in [theta, *rivals]):
+            rivals.append(f.theta)
+    reach = np.zeros(p_count)
+    for other in rivals:
+        reach = np.maximum(reach, np.abs(other - theta) + np.where(np.isfinite(hw_jac), hw_jac, 0))
+    if rivals:
+        warn.append(
+            f"{len(rivals)} other local optimum(s) fit the data as well within the 95 % "
+            "likelihood region (parameters that trade off against each other): the intervals "
+            "reach them"
+        )
+
     names_p = model.names
     params = {name: float(v) for name, v in zip(names_p, theta, strict=True)}
     ci: dict[str, ParameterInterval] = {}
     for i, name in enumerate(names_p):
         b = boot_hw(boot_arr[:, i]) if boot_arr.size else None
-        hw = max(float(hw_jac[i]), b if b is not None else 0.0)
-        ci[name] = ParameterInterval(half_width=hw, jacobian=float(hw_jac[i]), bootstrap=b)
+        lr = float(reach[i]) if rivals else None
+        hw = max(float(hw_jac[i]), b if b is not None else 0.0, lr or 0.0) + float(hw_q[i])
+        ci[name] = ParameterInterval(
+            half_width=hw,
+            jacobian=float(hw_jac[i]),
+            bootstrap=b,
+            quantisation=float(hw_q[i]) if q_torque else None,
+            likelihood_region=lr,
+        )
     schedule: SpeedSchedule | None = None
     if opts.speed_scheduled:
         tau = float(theta[1])
@@ -481,8 +529,14 @@ def identify(
         f_boot = np.array([model.f_ref(t) for t in boot_arr])
         b = boot_hw(f_boot) if f_boot.size else None
         hw_j = abs(dF) * float(hw_jac[1])
+        hw_qf = abs(dF) * float(hw_q[1])
+        lr_f = max(abs(model.f_ref(t) - f_ref) + hw_j for t in rivals) if rivals else None
         ci["F"] = ParameterInterval(
-            half_width=max(hw_j, b or 0.0), jacobian=hw_j, bootstrap=b
+            half_width=max(hw_j, b or 0.0, lr_f or 0.0) + hw_qf,
+            jacobian=hw_j,
+            bootstrap=b,
+            quantisation=hw_qf if q_torque else None,
+            likelihood_region=lr_f,
         )
         params = {"X": params["X"], "F": f_ref, **{k: v for k, v in params.items() if k != "X"}}
         r5, r95 = (float(x) for x in np.percentile(rpm_used, [5.0, 95.0]))
@@ -539,8 +593,19 @@ def identify(
             f"the fit is not minimum phase: K = {K_fit:.4g} ≥ (1+F)/2 = {kmax:.4g} (eq. 13); "
             f"a nominal model needs K < {kmax:.4g}, nearest admissible K_nom = {k_adm:g}"
         )
-    if not opts.speed_scheduled and rpm_used.size and np.percentile(rpm_used, 95) > 1.5 * max(
-        1.0, float(np.percentile(rpm_used, 5))
+    if minimum_phase and kmax - 0.1 < K_fit < 1.0:
+        radius = abs((F_fit - K_fit) / (1.0 - K_fit)) ** (1.0 / n)
+        warn.append(
+            f"K = {K_fit:.3g} is near the minimum-phase bound (1+F)/2 = {kmax:.3g}: as a "
+            f"nominal model (zeros at |z| = {radius:.2f}, gain 1/(1−K) = {1 / (1 - K_fit):.3g} "
+            "on a step) its inverse rings and the feed-forward of a fast torque change runs "
+            "into the air limits; a lower nominal K (the paper takes 0.5 for an engine of "
+            "K ≈ 0.8) is tamer, the observer covering the difference"
+        )
+    if (
+        not opts.speed_scheduled
+        and rpm_used.size
+        and np.percentile(rpm_used, 95) > 1.5 * max(1.0, float(np.percentile(rpm_used, 5)))
     ):
         warn.append(
             f"the log spans {np.percentile(rpm_used, 5):.0f}–{np.percentile(rpm_used, 95):.0f} "

@@ -25,7 +25,8 @@ class ParameterInterval(Report):
     Attributes
     ----------
     half_width : float
-        The larger of the two (what the uncertainty box uses), in the parameter's unit.
+        The largest of the two and the likelihood-region reach, plus the quantisation term
+        (what the uncertainty box uses), in the parameter's unit.
     jacobian : float
         1.96·σ from the Jacobian of the residuals at the optimum, σ² the diagonal of
         ``s²·(JᵀJ)⁻¹`` (``inf`` when the parameter is not identifiable from the data).
@@ -33,20 +34,33 @@ class ParameterInterval(Report):
         Half the 2.5 … 97.5 % range of the estimates refitted on block-bootstrap
         resamples (blocks: segments, split into runs of ``block_strokes``); None without
         the bootstrap.
+    quantisation : float or None
+        When the torque is quantised with a step q (a CAN signal's resolution): the worst
+        case of a rounding error ±q/2 per stroke on the estimate, ``q/2·‖(JᵀJ)⁻¹Jᵀ‖₁`` per
+        parameter — a systematic error that no statistical interval covers. None for an
+        unquantised torque.
+    likelihood_region : float or None
+        When the multi-start found other local optima inside the 95 % likelihood-ratio
+        region (``2·Δcost/s² ≤ χ²_p(0.95)``): how far the interval must reach to hold them
+        (their distance plus the Jacobian half-width). None when the optimum is unique.
     """
 
     half_width: float
     jacobian: float
     bootstrap: float | None = optional()
+    quantisation: float | None = optional()
+    likelihood_region: float | None = optional()
 
     @classmethod
     def from_json(cls, data: Mapping[str, Any]) -> Self:
         """Read back; ``null`` (non-finite) becomes ``inf``."""
-        b = data.get("bootstrap")
+        b, q, lr = data.get("bootstrap"), data.get("quantisation"), data.get("likelihood_region")
         return cls(
             half_width=_num(data.get("half_width")),
             jacobian=_num(data.get("jacobian")),
             bootstrap=None if b is None and "bootstrap" not in data else _num(b),
+            quantisation=None if q is None else float(q),
+            likelihood_region=None if lr is None else float(lr),
         )
 
 

@@ -65,6 +65,8 @@ class StrokeData:
         Time of each crank event, s.
     extra : dict of str to ndarray
         The other numeric channels of the log.
+    torque_resolution : float
+        Step of the torque's quantisation, N·m (a CAN signal's resolution; 0: none known).
     """
 
     name: str
@@ -78,6 +80,7 @@ class StrokeData:
     torque_source: str = "torque_nm"
     t_s: FloatArray = field(default_factory=lambda: np.zeros(0))
     extra: dict[str, FloatArray] = field(default_factory=dict)
+    torque_resolution: float = 0.0
 
     def __len__(self) -> int:
         return int(self.air_mg.size)
@@ -92,6 +95,7 @@ class StrokeData:
         rpm: Any = 1500.0,
         valid: Any = None,
         name: str = "arrays",
+        torque_resolution: float = 0.0,
     ) -> StrokeData:
         """A log from plain arrays (tests, scripts): segments follow from ``valid``.
 
@@ -105,6 +109,8 @@ class StrokeData:
             Engine speed, rev/min.
         valid : array_like of bool, optional
             Usable strokes (default: the finite ones).
+        torque_resolution : float
+            Quantisation step of the torque, N·m (0: none).
         """
         u = np.asarray(air_mg, dtype=float)
         y = np.asarray(torque_nm, dtype=float)
@@ -121,6 +127,7 @@ class StrokeData:
             torque_nm=y,
             cylinders=cylinders,
             t_s=np.arange(u.size, dtype=float),
+            torque_resolution=torque_resolution,
         )
 
 
@@ -138,6 +145,7 @@ def read_stroke_log(
     torque_channel: str | None = None,
     torque_scale: float = 1.0,
     cylinders: int | None = None,
+    torque_resolution: float | None = None,
 ) -> StrokeData:
     """Read a Parquet stroke log (DESIGN §5) into :class:`StrokeData`.
 
@@ -150,6 +158,10 @@ def read_stroke_log(
         ``mibas_w``), multiplied by ``torque_scale`` (e.g. 6 N·m per % for MDNORM 600 N·m).
     cylinders : int, optional
         For a file with the columns but without this project's metadata.
+    torque_resolution : float, optional
+        Quantisation step of the torque, N·m. By default the resolution of
+        ``EngineTorque.IndicatedTorque`` in ``dbc/engine.dbc`` for a log imported from our
+        CAN frames (``source_format = "can"``), else 0.
 
     Raises
     ------
@@ -216,6 +228,11 @@ def read_stroke_log(
         for n in names
         if n not in COLUMNS and n != torque_channel and _numeric(table.schema.field(n).type)
     }
+    fmt = str(header.get("source_format", ""))
+    if torque_resolution is None:
+        torque_resolution = 0.0
+        if fmt == "can" and torque_channel is None:
+            torque_resolution = dbc_torque_resolution()
     return StrokeData(
         name=p.name,
         segment=renumbered,
@@ -224,11 +241,20 @@ def read_stroke_log(
         air_mg=air,
         torque_nm=torque,
         cylinders=int(n_cyl),
-        source_format=str(header.get("source_format", "")),
+        source_format=fmt,
         torque_source=source,
         t_s=col("t_s", np.float64),
         extra=extra,
+        torque_resolution=float(torque_resolution),
     )
+
+
+def dbc_torque_resolution() -> float:
+    """Resolution of ``EngineTorque``'s torque signal in ``dbc/engine.dbc``, N·m."""
+    from ecu.bus.codec import FrameCodec
+    from ecu.bus.frames import EngineTorque, signal
+
+    return float(FrameCodec().resolution(EngineTorque.NAME, signal(EngineTorque, "torque_nm")))
 
 
 def _numeric(arrow_type: Any) -> bool:
