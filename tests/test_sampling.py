@@ -116,3 +116,17 @@ def test_bad_input_is_refused():
         sample_study(cfg, 0)
     with pytest.raises(ConfigError, match="cylinders"):
         sample_study(load_config(None, ["nominal.cylinders=6"]), 10)
+
+
+def test_ecu_analyze_samples_adds_the_sweep(tmp_path):
+    import json
+
+    from ecu.cli import main as ecu_main
+
+    out = tmp_path / "a.json"
+    assert ecu_main(["analyze", "--samples", "3000", "--seed", "3", "--json", str(out)]) == 0
+    s = json.loads(out.read_text())["samples"]
+    assert s["samples"] == 3000 and 0.0 < s["failure_fraction"] < 0.2
+    lo, hi = s["failure_fraction_ci95"]
+    assert lo <= s["failure_fraction"] <= hi
+    assert ecu_main(["analyze", "--workers", "2"]) == 2  # only with --samples
