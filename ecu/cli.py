@@ -64,7 +64,7 @@ def _identified_box(cfg: Config, path: str | None, widen: float | None) -> Uncer
         name
         for name in ("K", "F", "X", "eta")
         if not box.ranges[name][0] - 1e-12 <= getattr(nominal, name) <= box.ranges[name][1] + 1e-12
-    ]
+    ] + [name for name in ("Hu", "afr", "d") if getattr(nominal, name) != getattr(box.base, name)]
     if off:
         warnings.warn(
             f"the nominal model lies outside the identified box in {', '.join(off)}: "
@@ -85,7 +85,22 @@ def _analyze(args: argparse.Namespace) -> int:
         outputs.directory(args.plot) if Path(args.plot).suffix == "" else outputs.check(args.plot)
     uncertainty = _identified_box(cfg, args.box, args.widen)
     report = analyze(cfg, uncertainty)
-    outputs.add_json(args.json, report.to_json())
+    data = report.to_json()
+    sampled = None
+    if args.samples:
+        from ecu.analysis.sampling import sample_study
+
+        sampled = sample_study(
+            cfg, args.samples, seed=args.seed, scheduler=args.scheduler, workers=args.workers
+        )
+        data["samples"] = sampled.to_json()
+    elif args.scheduler or args.workers:
+        raise ConfigError("--scheduler and --workers go with --samples N (the random sweep)")
+    from ecu.control.split import torque_split_response
+
+    split = torque_split_response(cfg)
+    data["torque_split"] = split.to_json()
+    outputs.add_json(args.json, data)
     if args.plot:
         from ecu.analysis.plots import add_figures
 
@@ -125,6 +140,17 @@ def _analyze(args: argparse.Namespace) -> int:
             f"{lim.label} Q: certified sup|QΔ| {lim.certified_max_abs_q_delta:.3f} over "
             f"{report.box_source}, small gain {'holds' if lim.small_gain_certified else 'FAILS'}"
             + where
+        )
+    print(
+        f"torque split on the Fig. 2 profile: air path bandwidth {split.air_bandwidth:.3f} "
+        f"rad/stroke, ignition path {split.ignition_bandwidth:.3f} rad/stroke (one combustion)"
+    )
+    if sampled is not None:
+        lo, hi = sampled.failure_fraction_ci95
+        print(
+            f"{sampled.samples} random plants of the box: {sampled.small_gain_failures} fail the "
+            f"small gain ({100 * sampled.failure_fraction:.3f} %, 95 % interval "
+            f"{100 * lo:.3f} … {100 * hi:.3f} %); sup|QΔ| p99 {sampled.max_abs_q_delta['p99']:.3f}"
         )
     return 0
 
@@ -254,9 +280,15 @@ def _tune_q(args: argparse.Namespace) -> int:
         f"{L}): bandwidth {report.bandwidth:.4f} rad/stroke"
         + (f" ({ratio:.3f}× the paper's Q)" if ratio is not None else "")
     )
+    limit = {
+        "margin": "the margin binds",
+        "max_gain": f"the noise bound sup|Q| ≤ {report.max_gain or 0.0:g} binds",
+        "plateau": "the DC-slope guard binds",
+        "structure": "the order binds",
+    }[report.binding]
     print(
         f"  certified sup|QΔ| ≤ {report.certified_max_abs_q_delta:.4f} (margin "
-        f"{report.margin:g}), binding at K={wc.K:.3g}, F={wc.F:.3g}, X={wc.X:.3g}, "
+        f"{report.margin:g}; {limit}), largest at K={wc.K:.3g}, F={wc.F:.3g}, X={wc.X:.3g}, "
         f"eta={wc.eta:.3g}, ω = {wc.omega:.3f}; box "
         + ", ".join(f"{k} {v[0]:.4g}…{v[1]:.4g}" for k, v in report.box.items() if k != "source")
     )
@@ -291,9 +323,17 @@ def _run(args: argparse.Namespace) -> int:
     from ecu.bus.frames import ThrottleAirCommand
     from ecu.node import EcuApplication, serve
     from ecu.node.bus import open_node_bus, refuse_in_process_bus, set_receive_buffer
-    from ecu.node.process import StopFlag, announce_ready
+    from ecu.node.process import (
+        StopFlag,
+        announce_ready,
+        check_cpu,
+        freeze_heap,
+        setup_realtime,
+    )
     from ecu.node.recorder import FrameRecorder
 
+    if args.cpu is not None:
+        check_cpu(args.cpu)  # bad input: exit 2 before anything starts
     cfg: Config = config_from(args)
     codec = None
     if args.dbc or args.mapping:
@@ -316,6 +356,12 @@ def _run(args: argparse.Namespace) -> int:
         raise
     rcvbuf = set_receive_buffer(bus, cfg.ecu.receive_buffer_bytes)
     command_id = app.codec.frame_id(ThrottleAirCommand)
+    # Real-time hygiene: pinned, prioritised, locked as far as permitted (else a warning),
+    # and the start-up heap frozen so that the collections in slack time stay short.
+    rt = setup_realtime(rt_priority=args.rt_priority, cpu=args.cpu, lock_memory=args.lock_memory)
+    gc_in_slack = not args.no_gc_freeze
+    if gc_in_slack:
+        freeze_heap(rt)
     announce_ready()
     ok = False
     try:
@@ -331,7 +377,14 @@ def _run(args: argparse.Namespace) -> int:
             stop.received()
             recorder(msg)
 
-        stats = serve(bus, app, stop=done, measured_id=command_id, on_receive=seen)
+        stats = serve(
+            bus,
+            app,
+            stop=done,
+            measured_id=command_id,
+            on_receive=seen,
+            gc_in_slack=gc_in_slack,
+        )
         ok = True
     finally:
         bus.shutdown()
@@ -341,10 +394,13 @@ def _run(args: argparse.Namespace) -> int:
     report.send_errors = stats.send_errors
     report.stopped_by = stop.reason or "strokes"
     report.receive_buffer_bytes = rcvbuf
-    outputs.add_json(args.json, report.to_json())
+    rt.gc_collections = stats.gc_collections
+    p999 = stats.latency.percentile(99.9)
+    rt.latency_p999_us = None if p999 is None else p999 / 1e3
+    outputs.add_json(args.json, {**report.to_json(), "realtime": rt.to_json()})
     outputs.commit()
     brief = {"strokes": report.strokes, "final_mode": report.final_mode}
-    print(json.dumps({**brief, "latency": report.latency.to_json()}))
+    print(json.dumps({**brief, "latency": report.latency.to_json(), "realtime": rt.to_json()}))
     return 0
 
 
@@ -385,6 +441,24 @@ def build(parser: OneLineParser) -> None:
         default=None,
         metavar="W",
         help="factor on the identified 95 %% half-widths (default tune.widen)",
+    )
+    p.add_argument(
+        "--samples",
+        type=positive_int,
+        default=None,
+        metavar="N",
+        help="also evaluate N random plants of the box (vectorised; with a confidence interval)",
+    )
+    p.add_argument("--seed", type=int, default=0, help="seed of --samples (default 0)")
+    p.add_argument(
+        "--scheduler", metavar="ADDRESS", help="with --samples: a Dask scheduler, tcp://host:8786"
+    )
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=None,
+        metavar="N",
+        help="with --samples: a LocalCluster of N processes on 127.0.0.1",
     )
     p.set_defaults(func=_analyze)
 
@@ -431,9 +505,9 @@ def build(parser: OneLineParser) -> None:
     p.add_argument(
         "--bootstrap",
         type=_count,
-        default=200,
+        default=100,
         metavar="N",
-        help="block-bootstrap refits (0: Jacobian intervals only; default 200)",
+        help="block-bootstrap refits (0: Jacobian intervals only; default 100)",
     )
     p.add_argument("--seed", type=_count, default=0, help="seed of the bootstrap")
     p.set_defaults(func=_identify)
@@ -466,6 +540,47 @@ def build(parser: OneLineParser) -> None:
         "--mapping",
         metavar="FILE.toml",
         help="which Message.Signal of --dbc carries torque, air, speed, request and command",
+    )
+
+    def rt_priority(text: str) -> int:
+        n = positive_int(text)
+        if not 1 <= n <= 99:
+            raise argparse.ArgumentTypeError(f"SCHED_FIFO priorities are 1 … 99, got {n}")
+        return n
+
+    def cpu_number(text: str) -> int:
+        try:
+            n = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a CPU number, got {text!r}") from None
+        if n < 0:
+            raise argparse.ArgumentTypeError(f"expected a CPU number >= 0, got {n}")
+        return n
+
+    p.add_argument(
+        "--rt-priority",
+        type=rt_priority,
+        default=None,
+        metavar="N",
+        help="run under SCHED_FIFO at priority N (1…99; needs CAP_SYS_NICE, else a warning)",
+    )
+    p.add_argument(
+        "--cpu",
+        type=cpu_number,
+        default=None,
+        metavar="N",
+        help="pin the node to CPU N (e.g. one isolated with isolcpus)",
+    )
+    p.add_argument(
+        "--lock-memory",
+        action="store_true",
+        help="mlockall the node's memory (needs CAP_IPC_LOCK or ulimit -l, else a warning)",
+    )
+    p.add_argument(
+        "--no-gc-freeze",
+        action="store_true",
+        help="leave the garbage collector as Python runs it (default: gc.freeze() after "
+        "start-up, no collection between a frame and its command, collections in slack time)",
     )
     p.set_defaults(func=_run)
 

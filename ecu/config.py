@@ -367,6 +367,9 @@ class TuneConfig(_Section):
         Path of the ``ecu identify --json`` output (for ``box = "identified"``).
     widen : float
         Factor on the identified 95 % half-widths.
+    max_gain : float
+        Bound of sup |Q(e^{jω})|, the peak amplification of torque-sensor noise into the
+        torque (2: 6 dB); 0 for none.
     """
 
     order: int = Field(2, ge=1, le=3)
@@ -376,14 +379,42 @@ class TuneConfig(_Section):
     box: Literal["analysis", "identified"] = "analysis"
     identified: str | None = None
     widen: float = Field(1.0, gt=0.0, le=1000.0)
+    max_gain: float = Field(2.0, ge=0.0, le=1e6)
 
     @model_validator(mode="after")
     def _source(self) -> TuneConfig:
+        if 0.0 < self.max_gain < 1.0:
+            raise ValueError("tune.max_gain must be ≥ 1 (Q(1) = 1), or 0 for no bound")
         if self.box == "identified" and not self.identified:
             raise ValueError(
                 "tune.box = 'identified' needs tune.identified (the ecu identify JSON)"
             )
         return self
+
+
+class SparkConfig(_Section):
+    """The fast ignition path of the torque structure, beside the observer's air path.
+
+    The air path tracks the torque the air can reach; spark retard takes the rest away at
+    once, ``η_sp = r / T̂_air`` on the combustion ``delay`` strokes after the crank event
+    it is decided at (paper §4.2: fast torque drops are for spark timing).
+
+    Attributes
+    ----------
+    enabled : bool
+        False (default): the air path alone, as without this section.
+    efficiency_min : float
+        Lowest spark efficiency η_sp,min the ECU commands (the torque the latest spark the
+        engine tolerates leaves of the charge's), –.
+    delay : int
+        Strokes from the crank event at which the ignition command is decided to the
+        combustion it acts on (1: the next one). At most ``nominal.d``: the charge of that
+        combustion is then already in the cylinder, so its air torque is known.
+    """
+
+    enabled: bool = False
+    efficiency_min: float = Field(0.6, ge=0.1, le=1.0)
+    delay: int = Field(1, ge=1, le=8)
 
 
 WORLD_SECTIONS: tuple[str, ...] = ("scenario", "tcu", "faults", "mapping")
@@ -406,6 +437,7 @@ class Config(_Section):
     ecu: EcuConfig = Field(default_factory=EcuConfig)
     analysis: AnalysisConfig = Field(default_factory=AnalysisConfig)
     tune: TuneConfig = Field(default_factory=TuneConfig)
+    spark: SparkConfig = Field(default_factory=SparkConfig)
 
     @model_validator(mode="before")
     @classmethod
@@ -415,6 +447,15 @@ class Config(_Section):
                 k: v for k, v in data.items() if k in cls.model_fields or k not in WORLD_SECTIONS
             }
         return data
+
+    @model_validator(mode="after")
+    def _spark_delay(self) -> Config:
+        if self.spark.delay > self.nominal.d:
+            raise ValueError(
+                f"spark.delay = {self.spark.delay} exceeds nominal.d = {self.nominal.d}: the "
+                "ignition path acts on a combustion whose charge is already in the cylinder"
+            )
+        return self
 
     @property
     def preview_horizon(self) -> int:

@@ -25,7 +25,14 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ecu.bus.codec import FrameCodec
-from ecu.bus.frames import EngineAir, EngineTorque, ThrottleAirCommand, TorqueRequest, signal
+from ecu.bus.frames import (
+    EngineAir,
+    EngineTorque,
+    IgnitionCommand,
+    ThrottleAirCommand,
+    TorqueRequest,
+    signal,
+)
 from ecu.config import dump_toml
 from ecu.control import ControllerOutput, Mode
 from ecu.errors import ConfigError, EcuDobError
@@ -46,7 +53,13 @@ from hil.nodes.pacing import run_events
 from hil.nodes.plant import PlantReport
 from hil.nodes.tcu import TcuReport
 from hil.scenarios import reference_profile
-from hil.simulate import make_plant, quantization_bound, simulate, tracking_metrics
+from hil.simulate import (
+    make_plant,
+    quantization_bound,
+    simulate,
+    spark_figures,
+    tracking_metrics,
+)
 
 Array = NDArray[np.float64]
 
@@ -110,6 +123,10 @@ class BenchReport(Report):
     max_deviation_from_simulate: float | None = optional()
     deviation_bound: float | None = optional()
     deviation_bound_valid: bool | None = optional()
+    rms_error_air_only: float | None = optional()
+    peak_error_air_only: float | None = optional()
+    fuel_penalty_percent: float | None = optional()
+    spark_limited_strokes: int | None = optional()
 
 
 @dataclass
@@ -125,6 +142,8 @@ class BenchRun:
     mode: NDArray[np.int_] | None = None
     nodes: dict[str, Report] = field(default_factory=dict)
     mode_by_stroke: dict[int, int] = field(default_factory=dict)
+    spark_efficiency: Array | None = None
+    """η_sp the plant applied to each segment's combustion (with the ignition path)."""
 
     @property
     def metrics(self) -> dict[str, object]:
@@ -567,9 +586,21 @@ def _report(
             and ecu.modes.get("OBSERVER_ACTIVE", 0) == strokes
             and ecu.requests_missed == 0
             and plant.deadline_misses == 0
+            and not cfg.spark.enabled  # η_sp = r/T̂_air is not linear
         )
+        if cfg.spark.enabled:
+            report.rms_error_air_only = om.rms_error_air_only
+            report.peak_error_air_only = om.peak_error_air_only
+    eta = None
+    if cfg.spark.enabled and plant.spark_efficiency is not None and torque is not None:
+        eta = np.asarray(plant.spark_efficiency[:strokes], dtype=float)
+        # η_sp,min within half a step of the DBC's SparkEfficiency resolution
+        res = FrameCodec().resolution(IgnitionCommand.NAME, signal(IgnitionCommand, "efficiency"))
+        sp = spark_figures(y, eta, settle, cfg.spark.efficiency_min, tol=res / 2)
+        report.fuel_penalty_percent = sp["fuel_penalty_percent"]
+        report.spark_limited_strokes = int(sp["spark_limited_strokes"])
     nodes: dict[str, Report] = {"ecu": ecu, "plant": plant, "tcu": tcu}
-    return BenchRun(report, r, y, sim, nodes=nodes)
+    return BenchRun(report, r, y, sim, nodes=nodes, spark_efficiency=eta)
 
 
 def _resolutions() -> dict[str, float]:

@@ -101,6 +101,12 @@ def _simulate(args: argparse.Namespace) -> int:
         f"peak {m.peak_error:.3f} / {m.peak_error_feedforward_only:.3f} "
         f"[{m.units['torque']}]"
     )
+    if m.rms_error_air_only is not None and m.peak_error_air_only is not None:
+        print(
+            f"  torque split: air path only rms {m.rms_error_air_only:.3f}, peak "
+            f"{m.peak_error_air_only:.3f}; fuel penalty {m.fuel_penalty_percent or 0:.2f} % "
+            f"of the work, {m.spark_limited_strokes} strokes at spark.efficiency_min"
+        )
     return 0
 
 
@@ -281,6 +287,13 @@ def _bench(args: argparse.Namespace) -> int:
         + ("" if m.deviation_bound_valid else ", which holds only for an undisturbed linear loop")
         + ")"
     )
+    if m.rms_error_air_only is not None:
+        print(
+            f"  torque split: peak {m.peak_error:.3f}; air path only rms "
+            f"{m.rms_error_air_only:.3f}, peak {num(m.peak_error_air_only, '.3f')} (offline); "
+            f"fuel penalty {num(m.fuel_penalty_percent, '.2f')} % of the work, "
+            f"{m.spark_limited_strokes} strokes at spark.efficiency_min"
+        )
     print(
         f"  latency p50 {num(lat.p50_us)} µs, p99 {num(lat.p99_us)} µs, "
         f"max {num(lat.max_us)} µs; deadline misses {m.deadline_misses}; "
@@ -308,7 +321,7 @@ def _replay(args: argparse.Namespace) -> int:
     if not modes:
         return _observe(args, cfg)
     mode = modes[0]
-    for f in ("series", "plot", "json", "intervention"):
+    for f in ("series", "plot", "json", "intervention", "spark_efficiency"):
         if getattr(args, f) and f not in writes[mode]:
             raise ConfigError(f"{_flag(f)} cannot apply with {_flag(mode)}")
     if Path(args.log).suffix.lower() == ".parquet":
@@ -373,7 +386,7 @@ def _observe(args: argparse.Namespace, cfg: HilConfig) -> int:
 
     outputs = _outputs(args, args.series)
     series = rp.read_series(args.log, cfg)
-    observed = rp.observe_log(cfg, series)
+    observed = rp.observe_log(cfg, series, spark_efficiency=args.spark_efficiency)
     m = observed.report
     if args.intervention:
         m.intervention, observed.intervention_mg = rp.intervention(
@@ -389,6 +402,15 @@ def _observe(args: argparse.Namespace, cfg: HilConfig) -> int:
         f"{m.strokes_invalid} invalid), {m.frames_rejected} frames rejected; "
         f"disturbance rms {rms} mg, max {peak} mg"
     )
+    se = m.spark_efficiency
+    if se is not None:
+        w = se.rms_disturbance_mg_without
+        without = "n/a" if w is None else f"{w:.2f}"
+        print(
+            f"  torque divided by the spark efficiency {se.channel} (mean "
+            f"{se.mean_efficiency or 0:.3f}, {se.strokes_retarded} strokes retarded, "
+            f"{se.strokes_unknown} unknown): disturbance rms {rms} mg, {without} mg without"
+        )
     iv = m.intervention
     if iv is not None:
         corr = "n/a" if iv.correlation is None else f"{iv.correlation:.3f}"
@@ -577,6 +599,14 @@ def build(parser: OneLineParser) -> None:
         default=1.0,
         metavar="NM",
         help="N·m per unit of --intervention (ME7's %%: MDNORM/100, e.g. 6)",
+    )
+    p.add_argument(
+        "--spark-efficiency",
+        metavar="CHANNEL",
+        help="divide the torque by this spark efficiency before the observer, as the ECU's "
+        "torque split does: a channel of the log or NUM/DEN of two (ME7: mifa_w/mibas_w, "
+        "with mifa_w among the import mapping's extra channels); the JSON gets "
+        "'spark_efficiency'",
     )
     p.add_argument("--to-bus", action="store_true", help="send the log's input frames onto bus.*")
     add_bus_options(p)

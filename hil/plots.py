@@ -17,14 +17,45 @@ from hil.replay import ObserverReplay
 from hil.simulate import SimulationResult
 
 
+def plot_torque_split(
+    ax: Axes,
+    k: np.ndarray,
+    torque: np.ndarray,
+    efficiency: np.ndarray,
+    reference: np.ndarray | None = None,
+) -> None:
+    """The torque structure on one axis: air torque T/η_sp, ignition torque T − T_air (what
+    the spark took away) and the total, with η_sp on a second axis."""
+    air = torque / efficiency
+    if reference is not None:
+        ax.plot(k, reference, "k--", lw=1.0, label="reference")
+    ax.plot(k, air, color="tab:green", lw=1.1, label="air torque T/η_sp")
+    ax.plot(k, torque - air, color="tab:purple", lw=1.1, label="ignition torque T − T_air")
+    ax.plot(k, torque, color="tab:blue", lw=0.9, alpha=0.7, label="total T")
+    ax.set_ylabel("torque [N·m]")
+    ax.legend(fontsize=7, loc="center left")
+    twin = ax.twinx()
+    twin.plot(k, efficiency, color="tab:red", lw=0.9, ls=":", label="η_sp")
+    twin.set_ylabel("spark efficiency η_sp [–]", color="tab:red")
+    twin.set_ylim(min(0.5, float(np.nanmin(efficiency)) - 0.05), 1.05)
+    twin.legend(fontsize=7, loc="lower right")
+
+
 def plot_simulation(result: SimulationResult, title: str = "") -> Figure:
-    """Reference and torque with and without the observer; command; estimate (cf. Fig. 8)."""
+    """Reference and torque with and without the observer; command; estimate (cf. Fig. 8);
+    with the ignition path also the air-only run and the torque split."""
     dob, ff = result.with_observer, result.feedforward_only
     k = np.arange(len(dob.reference))
     m = result.report
-    fig, (a1, a2, a3) = plt.subplots(
-        3, 1, figsize=(9, 8), sharex=True, gridspec_kw={"height_ratios": [2, 1.2, 1]}
+    split = dob.spark_efficiency is not None
+    fig, axes = plt.subplots(
+        4 if split else 3,
+        1,
+        figsize=(9, 10.5 if split else 8),
+        sharex=True,
+        gridspec_kw={"height_ratios": [2, 1.5, 1.2, 1] if split else [2, 1.2, 1]},
     )
+    a1, a2, a3 = axes[0], axes[-2], axes[-1]
     a1.plot(k, dob.reference, "k--", lw=1.3, label="reference")
     a1.plot(
         k,
@@ -33,13 +64,32 @@ def plot_simulation(result: SimulationResult, title: str = "") -> Figure:
         lw=1.0,
         label=f"feed-forward only (rms err {m.rms_error_feedforward_only:.2f})",
     )
+    if result.air_only is not None:
+        a1.plot(
+            k,
+            result.air_only.torque,
+            color="tab:gray",
+            lw=1.0,
+            label=f"air path only (rms err {m.rms_error_air_only or 0:.2f}, "
+            f"peak {m.peak_error_air_only or 0:.2f})",
+        )
     a1.plot(
         k,
         dob.torque,
         color="tab:blue",
         lw=1.2,
-        label=f"with observer (rms err {m.rms_error:.2f})",
+        label=f"with observer{' and ignition path' if split else ''} "
+        f"(rms err {m.rms_error:.2f}"
+        + (
+            f", peak {m.peak_error:.2f}, fuel penalty {m.fuel_penalty_percent or 0:.2f} %"
+            if split
+            else ""
+        )
+        + ")",
     )
+    if split:
+        assert dob.spark_efficiency is not None
+        plot_torque_split(axes[1], k, dob.torque, dob.spark_efficiency)
     unit = m.units["torque"]
     a1.set_ylabel(f"indicated torque [{unit}]")
     a1.legend(fontsize=8, loc="lower left")
@@ -53,7 +103,7 @@ def plot_simulation(result: SimulationResult, title: str = "") -> Figure:
     a3.set_ylabel("d̂ [mg]")
     a3.set_xlabel("stroke k")
     a3.legend(fontsize=8, loc="lower left")
-    for ax in (a1, a2, a3):
+    for ax in axes:
         ax.grid(True, alpha=0.3)
         ax.axvspan(0, result.report.settle_strokes, color="0.9", zorder=-1)
     fig.tight_layout()
@@ -65,10 +115,18 @@ def plot_bench(run: BenchRun) -> Figure:
     and mode (when the ECU ran in this process); latency."""
     m = run.report
     k = np.arange(len(run.torque))
+    split = run.spark_efficiency is not None and len(run.spark_efficiency) == len(run.torque)
     fig, axes = plt.subplots(
-        3, 1, figsize=(9, 8), sharex=True, gridspec_kw={"height_ratios": [2, 1.2, 1]}
+        4 if split else 3,
+        1,
+        figsize=(9, 10.5 if split else 8),
+        sharex=True,
+        gridspec_kw={"height_ratios": [2, 1.5, 1.2, 1] if split else [2, 1.2, 1]},
     )
-    a1, a2, a3 = axes
+    a1, a2, a3 = axes[0], axes[-2], axes[-1]
+    if split:
+        assert run.spark_efficiency is not None
+        plot_torque_split(axes[1], k, run.torque, run.spark_efficiency)
     a1.plot(k, run.reference, "k--", lw=1.3, label="torque request (TCU)")
     if run.simulate_torque is not None:
         a1.plot(
@@ -84,7 +142,14 @@ def plot_bench(run: BenchRun) -> Figure:
         run.torque,
         color="tab:blue",
         lw=1.0,
-        label=f"bench, {m.interface} (rms err {m.rms_error:.2f})",
+        label=f"bench, {m.interface} (rms err {m.rms_error:.2f}"
+        + (
+            f"; air path only {m.rms_error_air_only:.2f}, fuel penalty "
+            f"{m.fuel_penalty_percent or 0:.2f} %"
+            if m.rms_error_air_only is not None
+            else ""
+        )
+        + ")",
     )
     a1.set_ylabel("indicated torque [N·m]")
     a1.legend(fontsize=8, loc="lower left")
@@ -134,6 +199,19 @@ def plot_replay(result: ObserverReplay, title: str = "") -> Figure:
     fig, (a1, a2, a3) = plt.subplots(3, 1, figsize=(9, 7.5), sharex=True)
     a1.plot(x, s.torque, color="tab:blue", lw=1.0)
     a1.set_ylabel("torque T [N·m]")
+    se = result.report.spark_efficiency
+    if result.spark_efficiency is not None and se is not None:
+        a1.plot(
+            x,
+            s.torque / result.spark_efficiency,
+            color="tab:green",
+            lw=0.8,
+            label=f"T / η_sp ({se.channel}): what the observer sees",
+        )
+        a1.legend(fontsize=8, loc="upper left")
+        twin = a1.twinx()
+        twin.plot(x, result.spark_efficiency, color="tab:red", lw=0.6, alpha=0.6)
+        twin.set_ylabel("η_sp [–]", color="tab:red")
     a1.set_title(
         f"hil replay {title} — Fig. 11: equivalent input and disturbance"
         + (f" ({s.segments} segments, {s.strokes_invalid} invalid strokes)" if timed else ""),

@@ -8,6 +8,7 @@ are counted, never fatal.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from collections.abc import Iterable, Sequence
@@ -233,6 +234,7 @@ class ReplayReport(Report):
     strokes_invalid: int = 0
     observer_restarts: int = 0
     intervention: InterventionReport | None = optional()
+    spark_efficiency: SparkEfficiencyReport | None = optional()
 
 
 @dataclass
@@ -246,6 +248,10 @@ class ObserverReplay:
     report: ReplayReport
     _q_applied: Array = field(default_factory=lambda: np.zeros(0))
     intervention_mg: Array | None = None
+    spark_efficiency: Array | None = None
+    """η_sp per stroke the torque was divided by (``--spark-efficiency``), NaN unknown."""
+    disturbance_without: Array | None = None
+    """The estimate of the same replay without dividing out η_sp, mg."""
 
     @property
     def metrics(self) -> dict[str, Any]:
@@ -258,7 +264,86 @@ class ObserverReplay:
         return self.disturbance + self._q_applied
 
 
-def observe_log(cfg: HilConfig, series: StrokeSeries) -> ObserverReplay:
+SPARK_EFFICIENCY_FLOOR = 0.05
+"""Below this spark efficiency (a fuel cut, an engine stalling) a stroke's torque says too
+little about its air: it counts as a missing torque for the observer."""
+
+
+@dataclass
+class SparkEfficiencyReport(Report):
+    """The ignition path known (``hil replay --spark-efficiency``): the torque divided by the
+    spark efficiency η_sp of each stroke before the observer, as the ECU does.
+
+    Attributes
+    ----------
+    channel : str
+        Where η_sp came from: a channel of the log, or ``NUM/DEN`` of two (ME7:
+        ``mifa_w/mibas_w``, actual over basic torque).
+    strokes_retarded : int
+        Strokes with η_sp below 0.999.
+    strokes_above_one : int
+        Strokes with η_sp above 1.001: the log's basic torque is below its torque there
+        (ME7 on boost at full load), so the channel is not a pure spark efficiency; it is
+        divided out all the same, as the log states it.
+    strokes_unknown : int
+        Strokes with a torque but no usable η_sp (missing, or below
+        :data:`SPARK_EFFICIENCY_FLOOR`): missing torques for the observer.
+    mean_efficiency, min_efficiency : float or None
+        Of the usable η_sp, –.
+    rms_disturbance_mg_without, max_disturbance_mg_without : float or None
+        The same replay without dividing η_sp out, mg per stroke: the estimate then also
+        reports the ECU's own spark interventions.
+    """
+
+    channel: str
+    strokes_retarded: int
+    strokes_above_one: int
+    strokes_unknown: int
+    mean_efficiency: float | None
+    min_efficiency: float | None
+    rms_disturbance_mg_without: float | None
+    max_disturbance_mg_without: float | None
+
+
+def spark_efficiency_series(series: StrokeSeries, channel: str) -> Array:
+    """η_sp per stroke from a log: ``channel`` itself, or ``NUM/DEN`` of two channels (ME7:
+    ``mifa_w/mibas_w``, actual over basic torque), as the log states it (not capped at 1);
+    NaN where unknown or below :data:`SPARK_EFFICIENCY_FLOOR`.
+
+    Sample the channels as the torque is sampled (the import mapping's ``[extra] sample``
+    = the ``[torque] sample``, ``"mean"`` by default), so that the ratio is the torque's own.
+
+    Raises
+    ------
+    ConfigError
+        A malformed ``channel`` or a channel the log does not have.
+    """
+    names = [n.strip() for n in channel.split("/")]
+    if len(names) > 2 or not all(names):
+        raise ConfigError(
+            f"--spark-efficiency {channel!r}: expected CHANNEL or NUM/DEN (e.g. mifa_w/mibas_w)"
+        )
+    have = ", ".join(series.extra) or "none"
+    for n in names:
+        if n not in series.extra:
+            raise ConfigError(
+                f"--spark-efficiency {channel!r}: the log has no channel {n!r} ({have}; "
+                "declare it in the import mapping's [extra] channels)"
+            )
+    eta = np.asarray(series.extra[names[0]], dtype=float)
+    if len(names) == 2:
+        den = np.asarray(series.extra[names[1]], dtype=float)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            eta = np.where(den > 0.0, eta / den, math.nan)
+    return np.where(np.isfinite(eta) & (eta >= SPARK_EFFICIENCY_FLOOR), eta, math.nan)
+
+
+def observe_log(
+    cfg: HilConfig,
+    series: StrokeSeries,
+    *,
+    spark_efficiency: str | None = None,
+) -> ObserverReplay:
     """Run the log open loop through the observer: G̃_nom⁻¹·T against the throttle air.
 
     The observer starts in steady state at the first stroke with both values. Invalid
@@ -267,7 +352,14 @@ def observe_log(cfg: HilConfig, series: StrokeSeries) -> ObserverReplay:
     previous one, and when the torque returns after ``observer.restart_after_strokes`` or
     more missing strokes (a logger dropout, the engine stopped) the observer restarts from
     the operating point instead of carrying its state across the gap.
+
+    With ``spark_efficiency`` (a channel or ``NUM/DEN``, :func:`spark_efficiency_series`)
+    the torque is divided by each stroke's η_sp first, as the ECU's torque split feeds its
+    observer: the estimate is then the air path's alone, not the ECU's own spark
+    interventions; the report's ``spark_efficiency`` compares it with the replay without.
     """
+    if spark_efficiency is not None:
+        return _observe_with_spark(cfg, series, spark_efficiency)
     nominal = cfg.nominal.dem()
     obs = DisturbanceObserver(nominal, cfg.observer.q())
     y, u = series.torque, series.air
@@ -327,6 +419,32 @@ def observe_log(cfg: HilConfig, series: StrokeSeries) -> ObserverReplay:
     q.reset_steady(float(u[first]))
     q_applied[first:], _ = q.filter(u_delayed[first:])
     return ObserverReplay(series, v, u_delayed, est, report, q_applied)
+
+
+def _observe_with_spark(cfg: HilConfig, series: StrokeSeries, channel: str) -> ObserverReplay:
+    eta = spark_efficiency_series(series, channel)
+    without = observe_log(cfg, series)
+    with np.errstate(invalid="ignore"):
+        air_torque = series.torque / eta  # NaN where η_sp is unknown: a missing torque
+    observed = observe_log(cfg, dataclasses.replace(series, torque=air_torque))
+    m = observed.report
+    m.series.torque = series.torque.tolist()  # the log's torque; the observer saw T/η_sp
+    known = eta[np.isfinite(eta)]
+    w = without.report
+    m.spark_efficiency = SparkEfficiencyReport(
+        channel=channel,
+        strokes_retarded=int(np.count_nonzero(known < 0.999)),
+        strokes_above_one=int(np.count_nonzero(known > 1.001)),
+        strokes_unknown=int(np.count_nonzero(np.isfinite(series.torque) & ~np.isfinite(eta))),
+        mean_efficiency=float(known.mean()) if known.size else None,
+        min_efficiency=float(known.min()) if known.size else None,
+        rms_disturbance_mg_without=w.rms_disturbance_mg,
+        max_disturbance_mg_without=w.max_disturbance_mg,
+    )
+    observed.series = series
+    observed.spark_efficiency = eta
+    observed.disturbance_without = without.disturbance
+    return observed
 
 
 @dataclass

@@ -1,7 +1,9 @@
 """Closed loop without a bus: plant state equations and the controller, stroke by stroke.
 
 This is the reference the bench is compared against: the same controller and plant, with
-values passed directly instead of through CAN frames.
+values passed directly instead of through CAN frames. With ``spark.enabled`` the ignition
+command of each combustion goes to the plant beside the air (as ``IgnitionCommand`` does
+on the bus), and the report adds the torque split's figures.
 """
 
 from __future__ import annotations
@@ -13,7 +15,7 @@ from numpy.typing import NDArray
 
 from ecu.control import Mode, TorqueController
 from ecu.errors import ConfigError
-from ecu.report import Report
+from ecu.report import Report, optional
 from hil.config import HilConfig
 from hil.plants import DemPlant, MvemPlant, Plant
 from hil.scenarios import reference_profile
@@ -44,6 +46,22 @@ class LoopTrace:
     equivalent_input: Array
     mode: NDArray[np.int_]
     limited: NDArray[np.bool_]
+    spark_efficiency: Array | None = None
+    """η_sp applied to the combustion of segment k (None without the ignition path)."""
+    air_reference: Array | None = None
+    """The air path's torque reference fed at stroke k (for stroke k + preview horizon)."""
+    spark_limited: NDArray[np.bool_] | None = None
+    """The ignition command decided at k was limited by η_sp,min."""
+
+    @property
+    def air_torque(self) -> Array:
+        """The torque the air gave: the torque at base spark, T/η_sp, N·m."""
+        return self.torque if self.spark_efficiency is None else self.torque / self.spark_efficiency
+
+    @property
+    def ignition_torque(self) -> Array:
+        """The torque the ignition path took away (≤ 0): T − T_air, N·m."""
+        return self.torque - self.air_torque
 
 
 def run_loop(
@@ -51,6 +69,7 @@ def run_loop(
     reference: Array,
     *,
     observer_enabled: bool | None = None,
+    spark_enabled: bool | None = None,
     plant: Plant | None = None,
     modes: NDArray[np.int_] | None = None,
     perturb: dict[str, Array] | None = None,
@@ -62,6 +81,8 @@ def run_loop(
 
     Parameters
     ----------
+    observer_enabled, spark_enabled : bool, optional
+        Override ``observer.enabled`` and ``spark.enabled``.
     modes : array of int, optional
         Mode requested at each stroke (default: observer active throughout).
     perturb : dict of str to array, optional
@@ -71,7 +92,14 @@ def run_loop(
     """
     n = len(reference)
     plant = plant if plant is not None else make_plant(cfg)
-    ctrl = TorqueController.from_config(cfg, observer_enabled=observer_enabled)
+    ctrl = TorqueController.from_config(
+        cfg, observer_enabled=observer_enabled, spark_enabled=spark_enabled
+    )
+    with_spark = ctrl.spark is not None
+    ignition: dict[int, float] = {}  # η_sp by segment, as the plant node keeps them
+    eta = np.ones(n)
+    air_ref = np.empty(n)
+    spark_lim = np.zeros(n, dtype=bool)
     lam = cfg.observer.transport_delay
     horizon = cfg.preview_horizon
     r_ahead = np.concatenate([reference, np.full(horizon, reference[-1])])
@@ -93,6 +121,9 @@ def run_loop(
     for k in range(n):
         requested = Mode(int(modes[k])) if modes is not None else Mode.OBSERVER_ACTIVE
         r = float(r_ahead[k + horizon]) + p["reference"][k]
+        if with_spark:
+            eta[k] = ignition.pop(k, 1.0)  # none for this combustion: base spark
+            plant.set_spark_efficiency(float(eta[k]))
         if lam == 0:
             # The paper's idealisation: T[k] is known before segment k's air is chosen.
             out = ctrl.step(k, plant.peek_torque() + p["torque"][k], r, mode=requested)
@@ -110,7 +141,16 @@ def run_loop(
         out_v[k] = out.equivalent_input
         mode[k] = int(out.mode)
         limited[k] = out.limited
-    return LoopTrace(reference, y, air, out_ff, out_d, out_v, mode, limited)
+        if with_spark:
+            ignition[out.spark_stroke] = out.spark_efficiency
+            air_ref[k] = out.air_reference
+            spark_lim[k] = out.spark_limited
+    trace = LoopTrace(reference, y, air, out_ff, out_d, out_v, mode, limited)
+    if with_spark:
+        trace.spark_efficiency = eta
+        trace.air_reference = air_ref
+        trace.spark_limited = spark_lim
+    return trace
 
 
 def tracking_metrics(reference: Array, torque: Array, settle: int) -> dict[str, float]:
@@ -121,6 +161,37 @@ def tracking_metrics(reference: Array, torque: Array, settle: int) -> dict[str, 
             f"scenario.settle_strokes = {settle} leaves no strokes to evaluate: run more strokes"
         )
     return {"rms_error": float(np.sqrt(np.mean(e**2))), "peak_error": float(np.max(np.abs(e)))}
+
+
+def spark_figures(
+    torque: Array, efficiency: Array, settle: int, efficiency_min: float, *, tol: float = 1e-9
+) -> dict[str, float]:
+    """What the ignition path cost after ``settle`` strokes.
+
+    Parameters
+    ----------
+    torque : ndarray
+        Indicated torque of each segment, N·m.
+    efficiency : ndarray
+        η_sp applied to each segment's combustion, –.
+    efficiency_min : float
+        η_sp,min; a stroke within ``tol`` of it counts as spent at the limit.
+
+    Returns
+    -------
+    dict
+        ``fuel_penalty_percent``: the torque the retard burnt for nothing,
+        Σ (1 − η_sp)·T_air with T_air = T/η_sp, in % of the work done Σ T (each segment
+        spans the same crank angle, so torque sums are work); ``spark_limited_strokes``.
+    """
+    t = torque[settle:]
+    e = efficiency[settle:]
+    work = float(np.sum(t))
+    lost = float(np.sum((1.0 - e) * t / e))
+    return {
+        "fuel_penalty_percent": 100.0 * lost / work if work > 0 else 0.0,
+        "spark_limited_strokes": float(np.count_nonzero(e <= efficiency_min + tol)),
+    }
 
 
 @dataclass
@@ -145,16 +216,22 @@ class SimulationReport(Report):
     preview: bool
     loop_delay: int
     units: dict[str, str] = field(default_factory=dict)
+    rms_error_air_only: float | None = optional()
+    peak_error_air_only: float | None = optional()
+    fuel_penalty_percent: float | None = optional()
+    spark_limited_strokes: int | None = optional()
 
 
 @dataclass
 class SimulationResult:
-    """A run with the observer and the same run with feed-forward only."""
+    """A run with the observer and the same run with feed-forward only (and, with the
+    ignition path, the same run with the air path alone)."""
 
     cfg: HilConfig
     with_observer: LoopTrace
     feedforward_only: LoopTrace
     report: SimulationReport
+    air_only: LoopTrace | None = None
 
     @property
     def metrics(self) -> dict[str, object]:
@@ -197,7 +274,18 @@ def simulate(cfg: HilConfig, strokes: int) -> SimulationResult:
         loop_delay=cfg.nominal.d + cfg.observer.transport_delay,
         units={"torque": "N·m" if cfg.nominal.Hu != 1.0 else "normalised", "air": "mg/stroke"},
     )
-    return SimulationResult(cfg, dob, ff, report)
+    air_only = None
+    if cfg.spark.enabled:
+        # The same run with the air path alone: what the ignition path buys.
+        air_only = run_loop(cfg, reference, spark_enabled=False)
+        m_air = tracking_metrics(reference, air_only.torque, settle)
+        assert dob.spark_efficiency is not None
+        sp = spark_figures(dob.torque, dob.spark_efficiency, settle, cfg.spark.efficiency_min)
+        report.rms_error_air_only = m_air["rms_error"]
+        report.peak_error_air_only = m_air["peak_error"]
+        report.fuel_penalty_percent = sp["fuel_penalty_percent"]
+        report.spark_limited_strokes = int(sp["spark_limited_strokes"])
+    return SimulationResult(cfg, dob, ff, report, air_only)
 
 
 def quantization_bound(

@@ -25,7 +25,10 @@ from ecu.bus import (
 )
 
 DBC_PATH = Path(__file__).resolve().parents[1] / "dbc" / "engine.dbc"
-MESSAGES = ("EngineTorque", "EngineAir", "ThrottleAirCommand", "EcuStatus", "TorqueRequest")
+MESSAGES = (
+    "EngineTorque", "EngineAir", "IgnitionCommand", "ThrottleAirCommand", "EcuStatus",
+    "TorqueRequest",
+)  # fmt: skip
 
 
 # --------------------------------------------------------------------------- references
@@ -165,6 +168,13 @@ GOLDEN: list[tuple[str, int, int, dict[str, float], int, bytes]] = [
         "EngineAir", 0x101, 0x1102,
         {"StrokeIndex": 0xFFFF, "ThrottleAirMass": 456.78, "EngineSpeed": 1500.25}, 14,
         bytes([0x0E, 0xFF, 0xFF, 0x37, 0x59, 0x71, 0x17]),
+    ),
+    (
+        # Mode 1 -> byte 1 = 0x10 | counter 7; TargetStroke 0x0102;
+        # SparkEfficiency 0.6543 / 0.0001 = 6543 = 0x198F
+        "IgnitionCommand", 0x10F, 0x1213,
+        {"TargetStroke": 0x0102, "SparkEfficiency": 0.6543, "Mode": 1}, 7,
+        bytes([0x17, 0x02, 0x01, 0x8F, 0x19, 0x00, 0x00]),
     ),
     (
         # Mode 2 -> bits 12..14 (byte 1 = 0x20 | counter 0); TargetStroke 1;
@@ -431,7 +441,7 @@ def test_encode_programming_errors(strict: bool) -> None:
 # --------------------------------------------------------------------------- metadata
 def test_lookups(codec: FrameCodec) -> None:
     assert codec.message_names() == MESSAGES
-    assert [codec.cycle_time_ms(n) for n in MESSAGES] == [20] * 5
+    assert [codec.cycle_time_ms(n) for n in MESSAGES] == [20] * len(MESSAGES)
     assert codec.signal_names("EngineAir") == ("StrokeIndex", "ThrottleAirMass", "EngineSpeed")
     assert codec.signal_range("EngineAir", "ThrottleAirMass") == (0.0, 1000.0)
     assert codec.resolution("EcuStatus", "DisturbanceEstimate") == 0.05

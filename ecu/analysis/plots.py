@@ -78,6 +78,40 @@ def figures(cfg: Config) -> dict[str, Figure]:
     return out
 
 
+def split_figure(cfg: Config) -> Figure:
+    """The torque split's response to the Fig. 2 gear-shift profile on the nominal engine:
+    the air torque the throttle prepares, the ignition torque spark retard takes away, the
+    total, against the reference and the air path alone."""
+    from ecu.control.split import torque_split_response
+
+    r = torque_split_response(cfg)
+    k = np.arange(len(r.reference))
+    unit = r.units.get("torque", "N·m")
+    fig, (a1, a2) = plt.subplots(
+        2, 1, figsize=(7, 5.5), sharex=True, gridspec_kw={"height_ratios": [2.2, 1]}
+    )
+    a1.plot(k, r.reference, "k--", lw=1.2, label="reference (Fig. 2)")
+    a1.plot(k, r.air_only_torque, color="0.6", lw=1.2, label="air path alone")
+    a1.plot(k, r.air_torque, color="tab:green", lw=1.2, label="air torque T̂_air")
+    a1.plot(k, r.total_torque, color="tab:blue", lw=1.6, label="total = air · η_sp")
+    a1.fill_between(k, r.total_torque, r.air_torque, color="tab:red", alpha=0.2,
+                    label="ignition torque (retard)")  # fmt: skip
+    a1.set_ylabel(f"torque [{unit}]")
+    a1.set_title(
+        f"torque split: air path {r.air_bandwidth:.3f} rad/stroke, ignition path "
+        f"{r.ignition_bandwidth:.2f} rad/stroke (ω_b = {r.paper_bandwidth:.3f})",
+        fontsize=9,
+    )
+    a1.legend(fontsize=7, loc="lower right")
+    a2.plot(k, r.spark_efficiency, color="tab:red", lw=1.2)
+    a2.set_ylabel("spark efficiency η_sp [–]")
+    a2.set_xlabel("stroke k")
+    for ax in (a1, a2):
+        ax.grid(True, alpha=0.3)
+    fig.tight_layout()
+    return fig
+
+
 def combined_figure(cfg: Config) -> Figure:
     """The three plots in one figure, all K_act in each panel."""
     w, curves = _curves(cfg)
@@ -98,7 +132,8 @@ _SPECS = (
 
 def add_figures(outputs: Outputs, cfg: Config, target: str | Path) -> None:
     """Queue the figures: one file if ``target`` has a figure suffix (.png, .pdf, .svg),
-    else three PNGs in that directory (created on commit if its parent exists)."""
+    else four PNGs in that directory (Fig. 4–6 and the torque split; created on commit if
+    its parent exists)."""
     t = Path(target)
     if t.suffix.lower() in (".png", ".pdf", ".svg"):
         outputs.add_figure(t, combined_figure(cfg))
@@ -106,3 +141,4 @@ def add_figures(outputs: Outputs, cfg: Config, target: str | Path) -> None:
     t = outputs.directory(t)  # made on commit, removed again if the command fails
     for name, fig in figures(cfg).items():
         outputs.add_figure(t / f"{name}.png", fig)
+    outputs.add_figure(t / "fig2_torque_split.png", split_figure(cfg))

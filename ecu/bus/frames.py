@@ -93,6 +93,32 @@ class ThrottleAirCommand:
 
 
 @dataclass(frozen=True, slots=True)
+class IgnitionCommand:
+    """ECU → PLANT, the answer to crank event k with the torque split on: the spark
+    efficiency of the combustion of segment k + δ (δ = ``spark.delay``).
+
+    The fast ignition path beside the air path; sent just before
+    :class:`ThrottleAirCommand`. The engine applies it to that one combustion; without
+    it (missing, late, rejected) the combustion runs at base spark, η_sp = 1.
+
+    Attributes
+    ----------
+    target_stroke : int
+        Segment whose combustion it is for, k + δ (mod 2^16 on the wire).
+    efficiency : float
+        Spark efficiency η_sp: the combustion's indicated torque over its torque at base
+        spark, –.
+    mode : int
+        Applied control mode (value table ``ControlMode``, :class:`ecu.control.Mode`).
+    """
+
+    NAME: ClassVar[str] = "IgnitionCommand"
+    target_stroke: int = _sig("TargetStroke", stroke=True)
+    efficiency: float = _sig("SparkEfficiency")
+    mode: int = _sig("Mode")
+
+
+@dataclass(frozen=True, slots=True)
 class EcuStatus:
     """ECU → all, per stroke: disturbance estimate, fault flags and mode.
 
@@ -132,13 +158,16 @@ class TorqueRequest:
     torque_nm: float = _sig("TorqueRequest")
 
 
-Frame: TypeAlias = EngineTorque | EngineAir | ThrottleAirCommand | EcuStatus | TorqueRequest
+Frame: TypeAlias = (
+    EngineTorque | EngineAir | ThrottleAirCommand | IgnitionCommand | EcuStatus | TorqueRequest
+)
 """Any frame of the vocabulary."""
 
 FRAME_TYPES: Final[tuple[type[Frame], ...]] = (
     EngineTorque,
     EngineAir,
     ThrottleAirCommand,
+    IgnitionCommand,
     EcuStatus,
     TorqueRequest,
 )

@@ -19,6 +19,17 @@ Every change of mode is bumpless: the difference between what the old mode would
 and what the new one commands is added to the command and ramped out linearly over
 ``reengage_strokes``. The command always leaves through the range and rate limits, and the
 observer is fed the air actually applied.
+
+Torque split (``spark.enabled``, :mod:`ecu.control.spark`): the air path then tracks the
+*air torque reference* r_air ≥ r, the reference the air can reach. While the air alone can
+make the reference (its command stays above the lower limit,
+:meth:`~ecu.control.feedforward.Feedforward.reference_floor`), r_air = r. Where a dip is too
+fast for the air, the air path *holds*: its command is not taken below the steady air of
+the torque asked for (nor below the limit), so the manifold and the wall film keep the air
+the recovery will need, and r_air is the torque the nominal engine makes with that air; the
+hold ends when the reference is back within the air's reach. The ignition path makes the
+difference at once, ``η_sp = r / T̂_air``, and the observer is fed the measured torque
+divided by the η_sp applied to it.
 """
 
 from __future__ import annotations
@@ -31,6 +42,7 @@ from typing import TYPE_CHECKING
 from ecu.control.feedforward import Feedforward
 from ecu.control.limits import ActuatorLimits
 from ecu.control.observer import DisturbanceObserver
+from ecu.control.spark import IgnitionPath
 from ecu.lti import TransferFunction
 from ecu.model import DemParameters
 
@@ -74,6 +86,22 @@ class ControllerOutput:
         Mode the command was computed in.
     limited : bool
         True if the range or rate limit changed the command.
+    air_reference : float
+        The air path's torque reference fed to the feed-forward, N·m: the reference itself,
+        or with the ignition path the torque the air can reach (≥ the reference).
+    spark_stroke : int
+        Segment whose combustion ``spark_efficiency`` is for, ``k + δ``; −1 without the
+        ignition path.
+    spark_efficiency : float
+        η_sp commanded for that combustion, –.
+    spark_limited : bool
+        η_sp,min limited it (the air gives more torque than the spark can take away).
+    air_torque_predicted : float
+        T̂_air of that combustion: the nominal model's torque of the air already applied,
+        with the estimate, N·m (NaN without the ignition path).
+    measured_efficiency : float
+        η_sp of the combustion measured at k, which its torque was divided by before the
+        observer, –.
     """
 
     k: int
@@ -86,6 +114,12 @@ class ControllerOutput:
     bumpless_offset: float
     mode: Mode
     limited: bool
+    air_reference: float = math.nan
+    spark_stroke: int = -1
+    spark_efficiency: float = 1.0
+    spark_limited: bool = False
+    air_torque_predicted: float = math.nan
+    measured_efficiency: float = 1.0
 
 
 class TorqueController:
@@ -111,6 +145,9 @@ class TorqueController:
         When the torque returns after this many missing strokes, the observer restarts from
         the operating point (the model prediction that stood in for the torque has drifted
         by then). Short gaps are bridged by the prediction.
+    spark : IgnitionPath or None
+        The ignition path of the torque split (None: the air path alone). Its ``delay``
+        must not exceed the nominal model's ``d``.
     """
 
     def __init__(
@@ -124,9 +161,13 @@ class TorqueController:
         limp_air: float = 120.0,
         observer_enabled: bool = True,
         restart_after: int = 5,
+        spark: IgnitionPath | None = None,
     ) -> None:
         if transport_delay not in (0, 1):
             raise ValueError("transport_delay must be 0 or 1 stroke")
+        if spark is not None and not 1 <= spark.delay <= nominal.d:
+            raise ValueError(f"spark delay must lie in 1 … d = {nominal.d} strokes")
+        self.spark = spark
         self.nominal = nominal
         self.limits = limits
         self.transport_delay = transport_delay
@@ -141,9 +182,18 @@ class TorqueController:
         self.reset(0.0, 0.0)
 
     @classmethod
-    def from_config(cls, cfg: Config, *, observer_enabled: bool | None = None) -> TorqueController:
-        """Build from a validated configuration."""
+    def from_config(
+        cls,
+        cfg: Config,
+        *,
+        observer_enabled: bool | None = None,
+        spark_enabled: bool | None = None,
+    ) -> TorqueController:
+        """Build from a validated configuration (``observer_enabled`` and ``spark_enabled``
+        override ``observer.enabled`` and ``spark.enabled``)."""
         a = cfg.actuator
+        sp = cfg.spark
+        with_spark = sp.enabled if spark_enabled is None else spark_enabled
         return cls(
             cfg.nominal.dem(),
             cfg.observer.q(),
@@ -153,6 +203,11 @@ class TorqueController:
             limp_air=a.limp_air_mg,
             observer_enabled=cfg.observer.enabled if observer_enabled is None else observer_enabled,
             restart_after=cfg.observer.restart_after_strokes,
+            spark=(
+                IgnitionPath(sp.efficiency_min, sp.delay, cfg.preview_horizon)
+                if with_spark
+                else None
+            ),
         )
 
     def reset(
@@ -172,6 +227,9 @@ class TorqueController:
         self._offset = 0.0
         self._ramp_total = 0.0
         self._ramp_left = 0
+        self._holding = False
+        if self.spark is not None:
+            self.spark.reset(torque)
 
     @property
     def mode(self) -> Mode:
@@ -217,6 +275,13 @@ class TorqueController:
         if not math.isfinite(reference):
             reference = self._last_reference
         self._last_reference = reference
+        spark = self.spark
+        eta_measured = 1.0
+        if spark is not None:
+            # The observer sees the air path alone: the torque the charge gave at base spark.
+            eta_measured = spark.measured()
+            if torque is not None:
+                torque = torque / eta_measured
 
         torque_ok = torque is not None and math.isfinite(torque)
         if torque_ok and self._missing >= self.restart_after:
@@ -232,8 +297,11 @@ class TorqueController:
             applied = air if air is not None and math.isfinite(air) else self._last_command
             self.observer.record(applied)
 
-        c = self.feedforward.step(reference)
         subtracted = self._subtracted(mode, estimate)
+        air_reference = reference
+        if spark is not None:
+            air_reference = self._air_reference(reference, mode, subtracted)
+        c = self.feedforward.step(air_reference)
         raw = self._raw(mode, c, subtracted)
 
         if mode is not self._mode:
@@ -253,6 +321,11 @@ class TorqueController:
         self._last_command = command
         self._mode = mode
         self._applied_estimate = subtracted
+        spark_stroke, eta, spark_limited, t_air = -1, 1.0, False, math.nan
+        if spark is not None:
+            spark_stroke = k + spark.delay
+            t_air = self.observer.predict(spark.delay)
+            eta, spark_limited = spark.decide(spark.target_reference(reference), t_air)
         return ControllerOutput(
             k=k,
             target_stroke=k + self.transport_delay,
@@ -264,6 +337,12 @@ class TorqueController:
             bumpless_offset=self._offset,
             mode=mode,
             limited=limited,
+            air_reference=air_reference,
+            spark_stroke=spark_stroke,
+            spark_efficiency=eta,
+            spark_limited=spark_limited,
+            air_torque_predicted=t_air,
+            measured_efficiency=eta_measured,
         )
 
     # -- helpers -------------------------------------------------------------------------
@@ -278,3 +357,43 @@ class TorqueController:
 
     def _raw(self, mode: Mode, c: float, subtracted: float) -> float:
         return self.limp_air if mode is Mode.LIMP else c - subtracted
+
+    def _air_reference(self, reference: float, mode: Mode, subtracted: float) -> float:
+        """The air path's torque reference r_air ≥ r for the feed-forward (see the module
+        docstring), N·m; limp has no feed-forward."""
+        if mode is Mode.LIMP:
+            self._holding = False
+            return reference
+        lowest = self._lowest_command(mode, subtracted)
+        ff = self.feedforward
+        if not self._holding and reference >= ff.reference_floor(lowest):
+            return reference  # the air alone makes it
+        # Too fast for the air: hold the air at what the torque asked for needs in steady
+        # state (never below the limit), and let the ignition path take the rest away.
+        self._holding = True
+        hold = max(lowest, self.nominal.steady_state_air(reference))
+        air_reference = max(reference, ff.reference_floor(hold))
+        if reference >= air_reference:
+            self._holding = False  # back within the air's reach
+        return air_reference
+
+    def _lowest_command(self, mode: Mode, subtracted: float) -> float:
+        """The lowest feed-forward air c whose command stays within the lower air limit
+        (and the rate limit) this stroke, with the estimate and the bumpless offset it will
+        carry, mg."""
+        lim = self.limits
+        lo = max(lim.air_min, self._last_command - lim.rate_max)
+        if mode is not self._mode:
+            # The ramp restarts at the full transfer offset; c cancels in it outside limp.
+            offset = (
+                self._raw(self._mode, 0.0, self._applied_estimate)
+                + self._offset
+                - self._raw(mode, 0.0, subtracted)
+                if self._mode is not Mode.LIMP and self.reengage_strokes > 0
+                else 0.0
+            )
+        elif self._ramp_left > 0:
+            offset = self._ramp_total * self._ramp_left / self.reengage_strokes
+        else:
+            offset = 0.0
+        return lo + subtracted - offset

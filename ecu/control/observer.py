@@ -83,6 +83,30 @@ class DisturbanceObserver:
         """The air applied in segment k (mg), after the limits."""
         self.applied.step(air)
 
+    def predict(self, ahead: int = 1) -> float:
+        """The nominal model's torque ``ahead`` strokes after the last observed one, N·m.
+
+        ``ŷ[k+a] = G̃_nom·(u[k+a−d] + d̂[k])``: the air already recorded (so ``1 ≤ ahead ≤
+        d``) with the latest estimate applied — the torque the air will give. The state
+        is left as it was.
+
+        Raises
+        ------
+        ValueError
+            If ``ahead`` is outside ``1 … d`` (that air is not applied yet).
+        """
+        d = self.nominal.d
+        if not 1 <= ahead <= d:
+            raise ValueError(f"can predict 1 … d = {d} strokes ahead, not {ahead}")
+        if ahead == 1:
+            return self.model.peek(self.applied.peek() + self.estimate)
+        saved = self.model.state
+        y = 0.0
+        for u in self.applied.state[:ahead]:
+            y = self.model.step(u + self.estimate)
+        self.model.reset(saved)
+        return y
+
     def reset(self, air: float = 0.0, torque: float | None = None) -> None:
         """Steady state at constant applied ``air``, measured ``torque``.
 

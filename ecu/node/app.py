@@ -4,7 +4,11 @@ Receive path, never raising::
 
     can.Message ─► ReceivePipeline (codec.decode ─► FrameSupervisor ─► StrokeAssembler)
                 ─► Health ─► ModeLadder ─► TorqueController.step(k, …)
-                ─► ThrottleAirCommand(k+1), EcuStatus(k)
+                ─► [IgnitionCommand(k+δ)], ThrottleAirCommand(k+1), EcuStatus(k)
+
+With the torque split (``spark.enabled``) the ignition command of the combustion k + δ
+goes out first, every stroke; a matrix with no place for it (a user's) sends none, and the
+engine then stays at base spark.
 
 ``on_message`` and ``on_timer`` return an :class:`~ecu.node.step.EcuStep`: the controller's
 outputs and the frames to send, each with the receipt time of the last frame it needed, so
@@ -19,8 +23,14 @@ from dataclasses import dataclass, field
 
 import can
 
-from ecu.bus.codec import FrameCodec
-from ecu.bus.frames import UNTARGETED, EcuStatus, ThrottleAirCommand, TorqueRequest
+from ecu.bus.codec import FrameCodec, UnknownNameError
+from ecu.bus.frames import (
+    UNTARGETED,
+    EcuStatus,
+    IgnitionCommand,
+    ThrottleAirCommand,
+    TorqueRequest,
+)
 from ecu.bus.matrix import MappedCodec
 from ecu.config import Config
 from ecu.control import ControllerOutput, Mode, TorqueController
@@ -99,6 +109,8 @@ class StepLog:
     air_command: list[float] = field(default_factory=list)
     disturbance: list[float] = field(default_factory=list)
     mode: list[int] = field(default_factory=list)
+    spark_efficiency: list[float] = field(default_factory=list)
+    """η_sp decided at each stroke (for stroke k + δ); empty without the ignition path."""
 
 
 class EcuApplication:
@@ -131,6 +143,7 @@ class EcuApplication:
         self.assembler = self.inputs.assembler
         self.ladder = ModeLadder(cfg.ecu.ladder)
         self.controller = TorqueController.from_config(cfg)
+        self.ignition = cfg.spark.enabled and self._has_ignition_frame(self.codec)
         e = cfg.ecu
         self.schedule = ReferenceSchedule(
             lo=e.request_min_nm, hi=e.request_max_nm, rate=e.request_rate_max_nm
@@ -159,6 +172,15 @@ class EcuApplication:
                 "torque of stroke k is known at crank event k, so the ECU can only command "
                 "stroke k+1 (observer.transport_delay must be 1)"
             )
+
+    @staticmethod
+    def _has_ignition_frame(codec: FrameCodec | MappedCodec) -> bool:
+        """The matrix has a place for the ignition command (a user's may not)."""
+        try:
+            codec.frame_id(IgnitionCommand)
+        except UnknownNameError:
+            return False
+        return True
 
     @property
     def received(self) -> Counter[str]:
@@ -269,14 +291,24 @@ class EcuApplication:
             lg.air_command.append(result.air_command)
             lg.disturbance.append(result.disturbance)
             lg.mode.append(int(mode))
+            if self.controller.spark is not None:
+                lg.spark_efficiency.append(result.spark_efficiency)
         t_ref = rec.t_ns if rec.t_ns is not None else 0
+        sent = []
+        if self.ignition:
+            # First: the combustion it is for comes before the segment the air is for.
+            ignition = self.codec.pack(
+                IgnitionCommand(result.spark_stroke, result.spark_efficiency, int(mode))
+            )
+            if ignition is not None:
+                sent.append(Outgoing(ignition, t_ref))
+                self.sent[IgnitionCommand.NAME] += 1
         command = self.codec.pack(
             ThrottleAirCommand(result.target_stroke, result.air_command, int(mode))
         )
         status = self.codec.pack(
             EcuStatus(k, max(-1000.0, min(1000.0, result.disturbance)), int(faults), int(mode))
         )
-        sent = []
         for msg, name in ((command, ThrottleAirCommand.NAME), (status, EcuStatus.NAME)):
             if msg is not None:  # a user's matrix may have no place for the status
                 sent.append(Outgoing(msg, t_ref))

@@ -4,6 +4,12 @@ Segment k runs with the command whose ``TargetStroke`` is k, sent by the ECU aft
 k−1. If that command has not arrived when the segment must run, the plant holds the last
 command and counts a deadline miss; a command that arrives after its segment has run is
 late and is dropped.
+
+``IgnitionCommand`` frames (the ECU's torque split) set the spark efficiency of the
+combustion of their target segment. Their supervision is the safe side's: a rejected frame
+(CRC, counter, range), a repeated alive counter (stale), a late one or none at all leaves
+that combustion at base spark, η_sp = 1 — retard is only ever applied when the ECU asked
+for it in a valid, fresh frame.
 """
 
 from __future__ import annotations
@@ -13,10 +19,10 @@ from dataclasses import dataclass, field
 
 import can
 
-from ecu.bus.codec import FrameCodec
-from ecu.bus.frames import EngineAir, EngineTorque, ThrottleAirCommand
+from ecu.bus.codec import DecodedFrame, FrameCodec
+from ecu.bus.frames import EngineAir, EngineTorque, IgnitionCommand, ThrottleAirCommand
 from ecu.node.step import Step
-from ecu.report import Report
+from ecu.report import Report, optional
 from ecu.supervision import unwrap
 from hil.config import FaultConfig
 from hil.plants import Plant
@@ -36,6 +42,14 @@ class PlantReport(Report):
     frames_received: dict[str, int] = field(default_factory=dict)
     faults_injected: dict[str, int] = field(default_factory=dict)
     elapsed_s: float | None = None
+    ignition_missing: int | None = optional()
+    """Segments run at base spark because no valid ignition command was in for them
+    (counted once the ECU has sent one)."""
+    ignition_rejected: dict[str, int] | None = optional()
+    """Ignition commands refused, by reason (``stale``: a repeated alive counter)."""
+    spark_efficiency: list[float] | None = optional()
+    """η_sp applied to each segment's combustion (with ``keep_series``, once the ECU has
+    sent an ignition command)."""
 
 
 class PlantApplication:
@@ -84,6 +98,13 @@ class PlantApplication:
         self.received: Counter[str] = Counter()
         self.torque: list[float] = []
         self.air: list[float] = []
+        self.ignition: dict[int, float] = {}
+        self.ignition_seen = False
+        self.ignition_missing = 0
+        self.ignition_rejected: Counter[str] = Counter()
+        self._ignition_counter: int | None = None
+        self._ignition_from: int | None = None  # the first combustion one was sent for
+        self.spark: list[float] = []
 
     @property
     def k(self) -> int:
@@ -95,8 +116,12 @@ class PlantApplication:
         return k in self.commands
 
     def on_message(self, msg: can.Message, t_ns: int = 0) -> Step:
-        """Take ``ThrottleAirCommand`` frames; everything else is ignored."""
+        """Take ``ThrottleAirCommand`` and ``IgnitionCommand`` frames; everything else is
+        ignored."""
         frame = self.codec.decode(msg)
+        if frame.name == IgnitionCommand.NAME:
+            self._on_ignition(frame)
+            return _IDLE
         if frame.name != ThrottleAirCommand.NAME:
             return _IDLE
         self.received[frame.name] += 1
@@ -111,6 +136,25 @@ class PlantApplication:
         self.commands[target] = float(cmd.air_mg)
         self.modes[target] = cmd.mode
         return _IDLE
+
+    def _on_ignition(self, frame: DecodedFrame) -> None:
+        self.received[frame.name] += 1
+        self.ignition_seen = True
+        cmd = frame.value
+        if not frame.ok or not isinstance(cmd, IgnitionCommand):
+            self.ignition_rejected[frame.status.value] += 1
+            return
+        if frame.protected and frame.counter == self._ignition_counter:
+            self.ignition_rejected["stale"] += 1  # a repeated frame: no fresh decision
+            return
+        self._ignition_counter = frame.counter
+        target = unwrap(cmd.target_stroke, self.k)
+        if target < self.k:
+            self.ignition_rejected["late"] += 1
+            return
+        self.ignition[target] = min(float(cmd.efficiency), 1.0)
+        if self._ignition_from is None:
+            self._ignition_from = target
 
     def on_timer(self, t_ns: int) -> Step:
         """The plant's events are driven by its pacing loop, not by a timer."""
@@ -131,6 +175,17 @@ class PlantApplication:
             del self.commands[old]
         for old in [t for t in self.modes if t < k]:
             del self.modes[old]
+        if self.ignition_seen:
+            eta = self.ignition.pop(k, None)
+            for old in [t for t in self.ignition if t < k]:
+                del self.ignition[old]
+            if eta is None:
+                eta = 1.0  # no valid command for this combustion: base spark
+                if self._ignition_from is not None and k >= self._ignition_from:
+                    self.ignition_missing += 1
+            self.plant.set_spark_efficiency(eta)
+            if self.keep_series:
+                self.spark.append(eta)
         sample = self.plant.step(self.last_command)
         self.last_torque = sample.torque
         if self.keep_series:
@@ -164,4 +219,13 @@ class PlantApplication:
             frames_sent=dict(self.sent),
             frames_received=dict(self.received),
             faults_injected=dict(self.injected),
+            ignition_missing=self.ignition_missing if self.ignition_seen else None,
+            ignition_rejected=dict(self.ignition_rejected) if self.ignition_seen else None,
+            spark_efficiency=self._spark_series(),
         )
+
+    def _spark_series(self) -> list[float] | None:
+        """η_sp of every segment run (1 before the first ignition command came)."""
+        if not (self.ignition_seen and self.keep_series):
+            return None
+        return [1.0] * (len(self.torque) - len(self.spark)) + self.spark

@@ -64,6 +64,15 @@ class Plant(Protocol):
         """Run the next segment with throttle air ``air_command`` (mg); report it."""
         ...
 
+    def set_spark_efficiency(self, efficiency: float) -> None:
+        """Spark efficiency η_sp ∈ (0, 1] of the next segment's combustion (1: base spark).
+
+        It multiplies that one combustion's indicated torque (what :meth:`peek_torque` and
+        :meth:`step` report) and nothing else: no manifold or film dynamics. After the
+        segment the spark returns to base, so a segment nobody set runs at η_sp = 1.
+        """
+        ...
+
     def reset_steady(self, air: float) -> None:
         """Steady state at constant throttle air (mg)."""
         ...

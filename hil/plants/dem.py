@@ -4,6 +4,9 @@ The state is what the engine physically holds: the wall-film mass of each of the
 ports (four in the paper), the air charge of the last segment, and the fuel charges still on
 their way to combustion (the d-stroke delay). Its transfer function is eq. 4 with z⁻ⁿ; the
 tests prove that the two agree to round-off.
+
+Spark retard is a spark efficiency η_sp ∈ (0, 1] on one combustion,
+``T = H_u·η_i·η_sp·m_f/(4π/n)`` (:meth:`DemPlant.set_spark_efficiency`); it has no state.
 """
 
 from __future__ import annotations
@@ -42,6 +45,7 @@ class DemPlant:
         p = self.params
         m_fi = air / p.afr
         self._k = 0
+        self._spark = 1.0
         self._m_a = air
         # Puddle fixed point of eq. 1: m_fp = F m_fp + K m_fi.
         self._puddle = [p.K * m_fi / (1.0 - p.F)] * p.cylinders
@@ -52,8 +56,22 @@ class DemPlant:
         return self.params.steady_state_air(torque)
 
     def peek_torque(self) -> float:
-        """T[k] = H_u·η·m_f[k−d]/(4π/n): already determined before segment k's air."""
+        """T[k] = H_u·η·η_sp·m_f[k−d]/(4π/n): already determined before segment k's air."""
+        if self._spark != 1.0:
+            return self.params.torque_per_fuel * self._burning[0] * self._spark
         return self.params.torque_per_fuel * self._burning[0]
+
+    def set_spark_efficiency(self, efficiency: float) -> None:
+        """η_sp of the next combustion (segment k), –; back to 1 after it.
+
+        Raises
+        ------
+        ValueError
+            If ``efficiency`` is not in (0, 1].
+        """
+        if not 0.0 < efficiency <= 1.0:
+            raise ValueError(f"spark efficiency must lie in (0, 1], got {efficiency}")
+        self._spark = float(efficiency)
 
     def step(self, air_command: float) -> PlantSample:
         """Segment k with throttle air m_at[k] = ``air_command``."""
@@ -69,6 +87,7 @@ class DemPlant:
         self._puddle[slot] = p.F * m_fp + p.K * m_fi  # the same port, n strokes on
         self._burning.append(m_f)  # burns d strokes later (eq. 3)
         self._k = k + 1
+        self._spark = 1.0  # the next combustion is at base spark unless told otherwise
         return PlantSample(
             k=k,
             torque=torque,

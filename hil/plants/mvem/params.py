@@ -171,7 +171,11 @@ class CombustionParams(_Section):
     mbt_deg : float
         Advance of maximum brake torque, deg before TDC.
     spark_loss_per_deg2 : float
-        c_θ of ``η_θ = 1 − c_θ·(θ − θ_MBT)²``, 1/deg².
+        c_θ of ``η_θ = 1 − c_θ·(θ − θ_MBT)²``, 1/deg²: the engine's torque–ignition curve,
+        through which a commanded spark efficiency becomes a spark retard.
+    spark_retard_max_deg : float
+        Latest spark, as retard from the base ``spark_advance_deg``, that the ignition
+        accepts (combustion stability, exhaust temperature), deg.
     delay_strokes : int
         d: strokes from the segment that draws a charge to the segment it powers.
     """
@@ -186,6 +190,7 @@ class CombustionParams(_Section):
     spark_advance_deg: float = Field(25.0, ge=-30.0, le=60.0, description="θ, deg BTDC")
     mbt_deg: float = Field(25.0, ge=-30.0, le=60.0, description="θ_MBT, deg BTDC")
     spark_loss_per_deg2: float = Field(4e-4, ge=0.0, le=0.01, description="c_θ, 1/deg²")
+    spark_retard_max_deg: float = Field(40.0, ge=0.0, le=90.0, description="Δθ_max, deg")
     delay_strokes: int = Field(2, ge=1, le=16, description="combustion delay d, strokes")
 
 

@@ -201,6 +201,23 @@ class EnginePhysics:
         eta = c.eta_max * eta_w * self.eta_load(p_man) * self.eta_lambda(lam) * eta_s
         return max(eta, 0.0)
 
+    def spark_for_efficiency(self, efficiency: float, base_deg: float) -> float:
+        """The spark advance (deg BTDC) whose ignition efficiency is ``efficiency`` times
+        that of ``base_deg``: the torque–ignition curve ``η_θ = 1 − c_θ(θ − θ_MBT)²``
+        solved on its retarded side, no later than ``spark_retard_max_deg`` after the base.
+
+        ``efficiency`` ≥ 1 (or an engine without spark sensitivity, c_θ = 0) leaves the
+        base spark.
+        """
+        c = self.params.combustion
+        latest = base_deg - c.spark_retard_max_deg
+        if efficiency >= 1.0 or c.spark_loss_per_deg2 <= 0.0:
+            return base_deg
+        eta_base = 1.0 - c.spark_loss_per_deg2 * (base_deg - c.mbt_deg) ** 2
+        wanted = max(efficiency, 0.0) * eta_base
+        theta = c.mbt_deg - math.sqrt(max(1.0 - wanted, 0.0) / c.spark_loss_per_deg2)
+        return max(min(theta, base_deg), latest)
+
     def charge_torque(self, charge: Charge, rpm: float, spark_deg: float) -> float:
         """Gross indicated torque of a charge (air mg, fuel mg, p_m Pa), N·m."""
         m_a, m_f, p_man = charge

@@ -160,6 +160,10 @@ class MvemPlant:
         self._ki = wn * wn * self._inertia
         self.spark_advance_deg = p.combustion.spark_advance_deg
         """Spark advance, deg BTDC; may be changed between segments (η_θ)."""
+        self._spark_next_deg: float | None = None
+        self._spark_scale = 1.0
+        self.last_spark_deg = self.spark_advance_deg
+        """Spark advance of the combustion of the last segment, deg BTDC."""
         self.load_offset_nm = 0.0
         """Extra load torque on the crankshaft, N·m (disturbance experiments)."""
         self._fixed_speed = p.load.kind == "fixed"  # the DEM mode sets kind = "fixed"
@@ -193,6 +197,28 @@ class MvemPlant:
         """Run the next segment with the throttle-air command ``air_command`` (mg)."""
         self.air_path.command_air(float(air_command or 0.0), self._p, self.rpm)
         return self._run_segment()
+
+    def set_spark_efficiency(self, efficiency: float) -> None:
+        """Spark efficiency η_sp of the next combustion, –; back to base spark after it.
+
+        The engine: η_sp becomes a spark retard through the torque–ignition curve of the
+        parameter file (:meth:`EnginePhysics.spark_for_efficiency`, at most
+        ``combustion.spark_retard_max_deg``), and the retarded spark sets η_i of that one
+        charge. DEM mode: η_sp multiplies the torque exactly, as :class:`DemPlant` does.
+
+        Raises
+        ------
+        ValueError
+            If ``efficiency`` is not in (0, 1].
+        """
+        if not 0.0 < efficiency <= 1.0:
+            raise ValueError(f"spark efficiency must lie in (0, 1], got {efficiency}")
+        if isinstance(self.physics, DemPhysics):
+            self._spark_scale = float(efficiency)
+        else:
+            self._spark_next_deg = self.physics.spark_for_efficiency(
+                efficiency, self.spark_advance_deg
+            )
 
     def step_throttle_angle(self, angle_deg: float) -> PlantSample:
         """Run the next segment with the throttle set-point ``angle_deg`` (deg) directly.
@@ -268,8 +294,14 @@ class MvemPlant:
     def _charge_torque(self, charge: Charge, rpm: float) -> float:
         return self.physics.charge_torque(charge, rpm, self.spark_advance_deg)
 
+    def _next_spark_deg(self) -> float:
+        return self.spark_advance_deg if self._spark_next_deg is None else self._spark_next_deg
+
     def _true_torque_next(self) -> float:
-        return self._charge_torque(self._charges[0], self.rpm)
+        if self._spark_next_deg is None and self._spark_scale == 1.0:
+            return self._charge_torque(self._charges[0], self.rpm)
+        t = self.physics.charge_torque(self._charges[0], self.rpm, self._next_spark_deg())
+        return t * self._spark_scale if self._spark_scale != 1.0 else t
 
     # -- steady states (see SteadyStates) -----------------------------------------------
     def steady_state(self, air_mg: float, rpm: float | None = None) -> SteadyPoint:
@@ -294,6 +326,8 @@ class MvemPlant:
     def _set_steady(self, pt: SteadyPoint) -> None:
         """Put every state at the steady point ``pt``."""
         self._k = 0
+        self._spark_next_deg = None
+        self._spark_scale = 1.0
         self._rpm_fixed = pt.rpm
         self._omega = rpm_to_omega(pt.rpm)
         self._p = pt.manifold_pressure_pa
@@ -343,6 +377,9 @@ class MvemPlant:
         dtheta = math.pi / n
         d = self._d
         t_true = self._true_torque_next()
+        self.last_spark_deg = self._next_spark_deg()
+        self._spark_next_deg = None  # the next combustion is at base spark unless told
+        self._spark_scale = 1.0
         t_meas = self.sensors.measure_torque(t_true)
         throttle_flow = self.air_path.flow
         evaporate = self.fuel_path.evaporate
