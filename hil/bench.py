@@ -488,7 +488,9 @@ def detected(
         def s(*keys: str, _sup: dict[str, int] = sup) -> int:
             return sum(int(_sup.get(key, 0)) for key in keys)
 
-        if f.frame == ThrottleAirCommand.NAME:  # the plant is the receiver
+        if f.frame == IgnitionCommand.NAME:  # the plant receives: missing means no retard
+            n = (plant.ignition_missing or 0) + sum((plant.ignition_rejected or {}).values())
+        elif f.frame == ThrottleAirCommand.NAME:  # the plant is the receiver
             n = bench.deadline_misses + bench.late_commands
             n += sum(plant.commands_rejected.values())
         elif f.kind in ("drop", "silence", "tcu-silent"):

@@ -157,3 +157,11 @@ def test_faults_across_three_processes(tmp_path: Path):
     assert m["assembly"]["incomplete"] >= 3
     assert m["supervision"]["TorqueRequest"]["timeouts"] >= 1
     assert m["final_mode"] == "OBSERVER_ACTIVE"
+
+
+def test_a_lost_ignition_command_means_no_retard_and_is_counted():
+    cfg = load_config(overrides=["spark.enabled=true"])
+    run = run_bench(cfg, 500, faults=[parse_fault("drop:ignition@300+10")])
+    r = run.report
+    assert r.faults.injected == {"drop": 10} and r.faults.detected == {"drop": 10}
+    assert r.commands_out_of_limits == 0 and r.final_mode == "OBSERVER_ACTIVE"

@@ -2,7 +2,7 @@
 (a window in strokes), as ``hil bench --fault`` takes them.
 
 FRAME is a message of ``dbc/engine.dbc`` or its short name (``torque``, ``air``,
-``request``, ``command``, ``status``); the node faults name their node (``plant-restart:plant``,
+``request``, ``command``, ``ignition``, ``status``); the node faults name their node (``plant-restart:plant``,
 ``ecu-restart:ecu``, ``tcu-silent:tcu``). ``delay`` takes its delay in strokes after the
 kind: ``delay=3:torque@200+20``.
 """
@@ -14,7 +14,14 @@ import re
 from dataclasses import dataclass
 from typing import Final
 
-from ecu.bus.frames import EcuStatus, EngineAir, EngineTorque, ThrottleAirCommand, TorqueRequest
+from ecu.bus.frames import (
+    EcuStatus,
+    EngineAir,
+    EngineTorque,
+    IgnitionCommand,
+    ThrottleAirCommand,
+    TorqueRequest,
+)
 from ecu.config import MAX_STROKES
 from ecu.errors import ConfigError
 
@@ -47,6 +54,7 @@ _ALIASES: Final = {
     "request": TorqueRequest.NAME,
     "command": ThrottleAirCommand.NAME,
     "status": EcuStatus.NAME,
+    "ignition": IgnitionCommand.NAME,
 }
 _NAMES: Final = frozenset(_ALIASES.values())
 _NODES: Final = {"plant-restart": "plant", "ecu-restart": "ecu", "tcu-silent": "tcu"}
