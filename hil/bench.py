@@ -18,7 +18,7 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import can
 import numpy as np
@@ -60,6 +60,10 @@ from hil.simulate import (
     spark_figures,
     tracking_metrics,
 )
+
+if TYPE_CHECKING:
+    import pandas as pd
+    from matplotlib.figure import Figure
 
 Array = NDArray[np.float64]
 
@@ -149,6 +153,28 @@ class BenchRun:
     def metrics(self) -> dict[str, object]:
         """The report as JSON (what ``--json`` writes)."""
         return self.report.to_json()
+
+    def to_dataframe(self) -> pd.DataFrame:
+        """One row per stroke: request and torque (N·m), the offline simulation's torque,
+        and — when the ECU ran in this process — its command, estimate (mg) and mode."""
+        import pandas as pd
+
+        n = len(self.torque)
+        cols: dict[str, Any] = {"k": np.arange(n), "reference_nm": self.reference[:n],
+                                "torque_nm": self.torque}  # fmt: skip
+        if self.simulate_torque is not None:
+            cols["simulate_torque_nm"] = self.simulate_torque[:n]
+        for name, series in (("air_command_mg", self.air_command),
+                             ("disturbance_mg", self.disturbance), ("mode", self.mode)):  # fmt: skip
+            if series is not None and len(series) == n:
+                cols[name] = series
+        return pd.DataFrame(cols)
+
+    def plot(self) -> Figure:
+        """The figure of ``hil bench --plot``."""
+        from hil.plots import plot_bench
+
+        return plot_bench(self)
 
 
 class BenchError(EcuDobError):

@@ -14,7 +14,7 @@ import time
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import can
 import numpy as np
@@ -42,6 +42,10 @@ from hil.config import HilConfig
 from hil.nodes import PlantApplication
 from hil.recording.strokelog import StrokeLog
 from hil.simulate import make_plant
+
+if TYPE_CHECKING:
+    import pandas as pd
+    from matplotlib.figure import Figure
 
 Array = NDArray[np.float64]
 INPUTS = tuple(f.NAME for f in ECU_INPUTS)
@@ -257,6 +261,18 @@ class ObserverReplay:
     def metrics(self) -> dict[str, Any]:
         """The report as JSON."""
         return self.report.to_json()
+
+    def to_dataframe(self) -> pd.DataFrame:
+        """One row per stroke: the columns of ``hil replay --series``."""
+        import pandas as pd
+
+        return pd.DataFrame(series_columns(self))
+
+    def plot(self, title: str = "") -> Figure:
+        """The figure of ``hil replay --plot`` (Fig. 11)."""
+        from hil.plots import plot_replay
+
+        return plot_replay(self, title)
 
     @property
     def equivalent_input_filtered(self) -> Array:

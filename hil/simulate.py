@@ -9,6 +9,7 @@ on the bus), and the report adds the torque split's figures.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
@@ -19,6 +20,10 @@ from ecu.report import Report, optional
 from hil.config import HilConfig
 from hil.plants import DemPlant, MvemPlant, Plant
 from hil.scenarios import reference_profile
+
+if TYPE_CHECKING:
+    import pandas as pd
+    from matplotlib.figure import Figure
 
 Array = NDArray[np.float64]
 
@@ -237,6 +242,33 @@ class SimulationResult:
     def metrics(self) -> dict[str, object]:
         """The report as JSON."""
         return self.report.to_json()
+
+    def to_dataframe(self) -> pd.DataFrame:
+        """One row per stroke: reference, torque with the observer and feed-forward only
+        (N·m), air, feed-forward and disturbance (mg), mode, whether a limit acted."""
+        import pandas as pd
+
+        d, f = self.with_observer, self.feedforward_only
+        return pd.DataFrame(
+            {
+                "k": np.arange(len(d.reference)),
+                "reference_nm": d.reference,
+                "torque_nm": d.torque,
+                "torque_feedforward_only_nm": f.torque,
+                "air_mg": d.air,
+                "feedforward_mg": d.feedforward,
+                "disturbance_mg": d.disturbance,
+                "equivalent_input_mg": d.equivalent_input,
+                "mode": d.mode,
+                "limited": d.limited,
+            }
+        )
+
+    def plot(self) -> Figure:
+        """The figure of ``hil simulate --plot``."""
+        from hil.plots import plot_simulation
+
+        return plot_simulation(self)
 
 
 def simulate(cfg: HilConfig, strokes: int) -> SimulationResult:

@@ -235,6 +235,12 @@ class AnalysisReport:
     box_source: str | None = None
     small_gain_limits: tuple[SmallGainLimit, ...] | None = None
 
+    def to_dataframe(self) -> Any:
+        """The K_act sweep as a pandas DataFrame, one row per K_act (dB, rad/stroke)."""
+        import pandas as pd
+
+        return pd.DataFrame([row.to_json() for row in self.sweep])
+
     def to_json(self) -> dict[str, Any]:
         """The JSON of ``ecu analyze`` (DESIGN.md §5; with an identified box also
         ``box_source`` and ``small_gain_limits``)."""

@@ -180,6 +180,7 @@ class TorqueController:
         self.feedforward = Feedforward(nominal)
         self.observer = DisturbanceObserver(nominal, q)
         self.reset(0.0, 0.0)
+        self._started = False  # step() before reset() starts at its first operating point
 
     @classmethod
     def from_config(
@@ -218,6 +219,7 @@ class TorqueController:
         Without ``air`` the plant is assumed nominal.
         """
         u = self.nominal.steady_state_air(torque) if air is None else air
+        self._started = True
         self.feedforward.reset(torque)
         self.observer.reset(u, torque)
         self._last_command = u
@@ -270,7 +272,18 @@ class TorqueController:
         -------
         ControllerOutput
             Never raises; a non-finite reference holds the feed-forward input.
+
+        Notes
+        -----
+        A controller that was never :meth:`reset` starts at the operating point of its first
+        step — steady at the measured torque (or, without one, the reference) with the
+        measured air — instead of from zero, which would saturate the command at once.
         """
+        if not self._started:
+            start = torque if torque is not None and math.isfinite(torque) else reference
+            if math.isfinite(start):
+                ok_air = air is not None and math.isfinite(air)
+                self.reset(start, air if ok_air else None, mode)
         mode = self._effective(mode)
         if not math.isfinite(reference):
             reference = self._last_reference
