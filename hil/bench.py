@@ -164,8 +164,12 @@ class BenchRun:
                                 "torque_nm": self.torque}  # fmt: skip
         if self.simulate_torque is not None:
             cols["simulate_torque_nm"] = self.simulate_torque[:n]
-        for name, series in (("air_command_mg", self.air_command),
-                             ("disturbance_mg", self.disturbance), ("mode", self.mode)):  # fmt: skip
+        named = (
+            ("air_command_mg", self.air_command),
+            ("disturbance_mg", self.disturbance),
+            ("mode", self.mode),
+        )
+        for name, series in named:
             if series is not None and len(series) == n:
                 cols[name] = series
         return pd.DataFrame(cols)
