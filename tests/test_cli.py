@@ -268,3 +268,10 @@ def test_ecu_run_bad_log_is_one_line(tmp_path: Path, capfd):
     lines = err.err.strip().splitlines()
     assert len(lines) == 1 and "unsupported format" in lines[0]
     assert list(tmp_path.iterdir()) == []
+
+
+def test_the_complete_example_config_is_every_default():
+    from hil.config import HilConfig, load_config
+
+    path = Path(__file__).resolve().parents[1] / "configs" / "example-full.toml"
+    assert load_config(path) == HilConfig()
