@@ -9,6 +9,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import bench_codec
 import bench_controller
+import bench_ecu
 import bench_fleet
 import bench_soak
 import bench_stream
@@ -18,6 +19,7 @@ def main() -> int:
     for name, mod in (
         ("controller", bench_controller),
         ("codec", bench_codec),
+        ("ecu", bench_ecu),
         ("soak", bench_soak),
         ("stream", bench_stream),
         ("fleet", bench_fleet),

@@ -32,6 +32,7 @@ def test_ecu_analyze_json_and_plots(tmp_path: Path, capsys):
         "small_gain_ok",
     }
     assert sorted(p.name for p in figs.iterdir()) == [
+        "fig2_torque_split.png",  # the torque split's response (issue 13)
         "fig4_gact.png",
         "fig5_gdob.png",
         "fig6_qdelta.png",

@@ -233,8 +233,7 @@ def test_golden_comparison_fails_safe(tmp_path: Path):
 def test_a_log_with_non_finite_timestamps_is_one_line(tmp_path: Path, capfd):
     p = tmp_path / "nan.csv"
     p.write_text(
-        "timestamp,arbitration_id,extended,remote,error,dlc,data\n"
-        "nan,0x100,0,0,0,8,AAECAwQFBgc=\n"
+        "timestamp,arbitration_id,extended,remote,error,dlc,data\nnan,0x100,0,0,0,8,AAECAwQFBgc=\n"
     )
     assert hil_main(["replay", str(p)]) == 2
     err = capfd.readouterr().err.strip().splitlines()

@@ -34,16 +34,17 @@ from __future__ import annotations
 import dataclasses
 import enum
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Final, Literal
+from typing import Any, Final, Literal, TypeVar
 
 import can
 import cantools
 import e2e
+from cantools.database.conversion import BaseConversion, IdentityConversion
 
-from ecu.bus.frames import FRAME_TYPES, LAYOUTS, Frame, FrameLayout, layout
+from ecu.bus.frames import FRAME_TYPES, LAYOUTS, STROKE_WRAP, Frame, FrameLayout, layout
 from ecu.errors import EcuDobError
 
 __all__ = [
@@ -122,6 +123,41 @@ class DecodeStatus(enum.Enum):
     """CRC valid but at least one signal outside its DBC min/max (named in ``out_of_range``)."""
 
 
+_T = TypeVar("_T")
+
+
+def fast_frozen_init(cls: type[_T]) -> type[_T]:
+    """Give a frozen, slotted dataclass an ``__init__`` that sets its fields through the slot
+    descriptors: the same signature, defaults and instance as the generated one, in about
+    half the time (the generated ``__init__`` of a frozen dataclass calls
+    ``object.__setattr__`` per field). For the classes the receive path builds per frame.
+    """
+    params: list[str] = []
+    env: dict[str, Any] = {}
+    body: list[str] = []
+    for f in dataclasses.fields(cls):  # type: ignore[arg-type]
+        if not f.init or f.kw_only or f.default_factory is not dataclasses.MISSING:
+            raise TypeError(f"{cls.__name__}.{f.name}: not a plain positional field")
+        if f.default is dataclasses.MISSING:
+            params.append(f.name)
+        else:
+            env[f"_D_{f.name}"] = f.default
+            params.append(f"{f.name}=_D_{f.name}")
+        env[f"_S_{f.name}"] = cls.__dict__[f.name].__set__
+        body.append(f"    _S_{f.name}(self, {f.name})")
+    if "__post_init__" in cls.__dict__ or not body:
+        raise TypeError(f"{cls.__name__}: no __post_init__ and at least one field expected")
+    exec(f"def __init__(self, {', '.join(params)}):\n" + "\n".join(body), env)
+    init = env["__init__"]
+    init.__qualname__ = f"{cls.__qualname__}.__init__"
+    init.__doc__ = cls.__init__.__doc__
+    init.__annotations__ = dict(cls.__init__.__annotations__)
+    init.__module__ = cls.__module__
+    setattr(cls, "__init__", init)  # noqa: B010  (mypy: assigning a method)
+    return cls
+
+
+@fast_frozen_init
 @dataclass(frozen=True, slots=True)
 class DecodedFrame:
     """A received frame, decoded.
@@ -175,6 +211,14 @@ _Field = tuple[str, int, int, float, float, float, float, int, int]
 # A payload signal's range check on receipt: (name, minimum, maximum, integer-valued)
 _Check = tuple[str, float, float, bool]
 
+# A payload signal of the compiled decoder: (name, shift [bit], mask, sign bit (0: unsigned),
+# scale, offset, cantools applies the linear conversion, minimum, maximum, integer-valued)
+_DecodeField = tuple[str, int, int, int, float, float, bool, float, float, bool]
+# The generated decoder of one message: (payload as little-endian int, arbitration id,
+# counter, timestamp) -> the DecodedFrame; the generated packer: typed frame -> can.Message.
+_Decoder = Callable[[int, int, int | None, float], DecodedFrame]
+_Packer = Callable[[Any], can.Message]
+
 _EMPTY: Final[Mapping[str, float]] = {}
 
 
@@ -200,6 +244,9 @@ class _MessageSpec:
     cycle_time_ms: int | None
     choices: Mapping[str, dict[int, str]]
     layout: FrameLayout | None
+    decode_plan: tuple[_DecodeField, ...] | None = None  # None: cantools unpacks
+    decoder: _Decoder | None = None  # generated from decode_plan when the codec is built
+    packer: _Packer | None = None  # generated from fields and the layout (typed frames)
 
 
 def _is_integral(x: float) -> bool:
@@ -320,6 +367,12 @@ def _compile_message(msg: Any, *, e2e_required: bool) -> _MessageSpec:
         checks.append((s.name, lo, hi, integral))
         ranges[s.name] = (lo, hi)
     choices = {s.name: {int(k): str(v) for k, v in s.choices.items()} for s in payload if s.choices}
+    plan = [_decode_field(s, length, check[3]) for s, check in zip(payload, checks, strict=True)]
+    decode_plan = (
+        None
+        if msg.is_multiplexed() or any(f is None for f in plan)
+        else tuple(f for f in plan if f is not None)
+    )
     cycle = msg.cycle_time
     return _MessageSpec(
         name=name,
@@ -340,7 +393,183 @@ def _compile_message(msg: Any, *, e2e_required: bool) -> _MessageSpec:
         cycle_time_ms=int(cycle) if cycle is not None else None,
         choices=choices,
         layout=None,
+        decode_plan=decode_plan,
     )
+
+
+def _fast_init(cls: type) -> str:
+    """Source lines that build an instance of the frozen, slotted dataclass ``cls`` from the
+    local names of its fields, without the generated ``__init__``.
+
+    A frozen dataclass' ``__init__`` sets each field through ``object.__setattr__``; the
+    slot descriptors' ``__set__`` do the same in half the time. The instance is the one
+    ``cls(...)`` would make (no ``__post_init__``, no defaults left unset): the hot path
+    builds ``DecodedFrame`` and the typed frame this way.
+    """
+    assert "__post_init__" not in cls.__dict__
+    prefix = f"_S_{cls.__name__}_"
+    return "".join(f"    {prefix}{f.name}(o, {f.name})\n" for f in dataclasses.fields(cls))
+
+
+def _fast_init_globals(cls: type) -> dict[str, Any]:
+    """The slot setters :func:`_fast_init`'s lines use."""
+    return {
+        f"_S_{cls.__name__}_{f.name}": cls.__dict__[f.name].__set__ for f in dataclasses.fields(cls)
+    }
+
+
+def _make_decoder(spec: _MessageSpec) -> _Decoder | None:
+    """The decoder of one message, generated from its plan (one pass from the payload
+    integer to the typed frame, constants bound at start-up); ``None`` without a plan."""
+    plan = spec.decode_plan
+    if plan is None:
+        return None
+    env: dict[str, Any] = {
+        "_new": object.__new__,
+        "_DF": DecodedFrame,
+        "_OK": DecodeStatus.OK,
+        "_OOR": DecodeStatus.OUT_OF_RANGE,
+        "_NAME": spec.name,
+        "_E2E": spec.e2e,
+        **_fast_init_globals(DecodedFrame),
+    }
+    lines = ["def decode(word, arb, ctr, ts):"]
+    var = {}
+    for i, (sig, shift, mask, sign, scale, offset, linear, lo, hi, integral) in enumerate(plan):
+        v = var[sig] = f"v{i}"
+        env[f"_LO{i}"], env[f"_HI{i}"], env[f"_SC{i}"], env[f"_OF{i}"] = lo, hi, scale, offset
+        raw = f"((word >> {shift}) & {mask})"
+        if sign:
+            raw = f"(({raw} ^ {sign}) - {sign})"
+        expr = f"{raw} * _SC{i} + _OF{i}" if linear else raw
+        if integral and linear:
+            expr = f"int({expr})"
+        lines.append(f"    {v} = {expr}")
+    items = ", ".join(f"{sig!r}: {var[sig]}" for sig, *_ in plan)
+    lines.append(f"    signals = {{{items}}}")
+    lay = spec.layout
+    if lay is not None:
+        cls = lay.cls
+        env["_T"] = cls
+        env.update(_fast_init_globals(cls))
+        lines.append("    o = _new(_T)")
+        lines.extend(f"    _S_{cls.__name__}_{attr}(o, {var[sig]})" for attr, sig, _ in lay.fields)
+        lines.append("    value = o")
+    else:
+        lines.append("    value = None")
+    tests = [f"_LO{i} <= {var[sig]} <= _HI{i}" for i, (sig, *_) in enumerate(plan)]
+    in_range = " and ".join(tests)
+    lines += [
+        f"    if {in_range or 'True'}:",
+        "        status = _OK",
+        "        out_of_range = ()",
+        "    else:",
+        "        status = _OOR",
+        "        out_of_range = tuple(n for n, ok in ("
+        + "".join(f"({sig!r}, {t}), " for (sig, *_), t in zip(plan, tests, strict=True))
+        + ") if not ok)",
+        "    name = _NAME",
+        "    arbitration_id = arb",
+        "    counter = ctr",
+        "    timestamp = ts",
+        "    protected = _E2E",
+        "    o = _new(_DF)",
+    ]
+    lines.append(_fast_init(DecodedFrame).rstrip("\n"))
+    lines.append("    return o")
+    exec("\n".join(lines), env)  # our own source, built from the DBC
+    fn: _Decoder = env["decode"]
+    return fn
+
+
+def _make_packer(
+    spec: _MessageSpec, clamp: Callable[..., float], counters: dict[str, int]
+) -> _Packer | None:
+    """The packer of a typed frame with the rolling counter of ``counters`` (the compiled
+    fields, the E2E protection and the ``can.Message``, constants bound at start-up);
+    ``None`` when cantools packs the message or no frame type is bound."""
+    lay, fields = spec.layout, spec.fields
+    if lay is None or fields is None:
+        return None
+    env: dict[str, Any] = {
+        "_clamp": clamp,
+        "_NAME": spec.name,
+        "_Err": EncodeError,
+        "_NEXT": counters,
+        "_protect": _p01_protect,
+        "_MODE": _DATA_ID_MODE,
+        "_Message": can.Message,
+    }
+    attr_of = {sig: (attr, wrap) for attr, sig, wrap in lay.fields}
+    lines = ["def pack(frame):"]
+    # As FrameLayout.to_signals: every attribute read (stroke indices reduced mod 2^16) ...
+    for j, (attr, _sig, wrap) in enumerate(lay.fields):
+        lines.append(f"    a{j} = frame.{attr}" + (f" % {STROKE_WRAP}" if wrap else ""))
+    index = {sig: j for j, (_a, sig, _w) in enumerate(lay.fields)}
+    # ... then the fields in DBC order, as _pack_compiled.
+    lines += ["    word = 0", "    try:"]
+    for i, (sig, shift, mask, scale, off, lo, hi, raw_lo, raw_hi) in enumerate(fields):
+        assert sig in attr_of
+        env.update({f"_LO{i}": lo, f"_HI{i}": hi, f"_SC{i}": scale, f"_OF{i}": off})
+        env.update({f"_RL{i}": raw_lo, f"_RH{i}": raw_hi, f"_SIG{i}": sig})
+        lines += [
+            f"        value = a{index[sig]}",
+            f"        if not _LO{i} <= value <= _HI{i}:",
+            f"            value = _clamp(_NAME, _SIG{i}, value, _LO{i}, _HI{i})",
+            f"        raw = round((value - _OF{i}) / _SC{i})",
+            f"        if raw < _RL{i}:",
+            f"            raw = _RL{i}",
+            f"        elif raw > _RH{i}:",
+            f"            raw = _RH{i}",
+            f"        word |= (raw & {mask}) << {shift}",
+        ]
+    lines += [
+        "    except TypeError as exc:",
+        '        raise _Err(f"{_NAME}: signal values must be real numbers ({exc})") from None',
+        f"    data = bytearray(word.to_bytes({spec.length}, 'little'))",
+    ]
+    if spec.e2e:  # as FrameCodec._encode: the counter advances once the frame exists
+        cb = spec.counter_byte
+        lines += [
+            "    ctr = _NEXT[_NAME]",
+            f"    data[{cb}] = (data[{cb}] & 0xF0) | ctr",
+            f"    _protect(data, {spec.data_id}, data_id_mode=_MODE, offset={spec.e2e_offset},"
+            " increment_counter=False)",
+            f"    _NEXT[_NAME] = 0 if ctr >= {P01_COUNTER_MAX} else ctr + 1",
+        ]
+    lines.append(
+        f"    return _Message(arbitration_id={spec.frame_id}, is_extended_id={spec.is_extended},"
+        f" dlc={spec.length}, data=data)"
+    )
+    exec("\n".join(lines), env)  # our own source, built from the DBC
+    fn: _Packer = env["pack"]
+    return fn
+
+
+def _decode_field(sig: Any, length_bytes: int, integral: bool) -> _DecodeField | None:
+    """Compile one cantools signal for the fast decoder; ``None`` where cantools must unpack
+    it (big-endian, float, or a scale or offset that is not a finite int or float).
+
+    The physical value is computed as cantools computes it: its own conversion factory picks
+    identity (the raw integer), integer-linear or linear (``raw * scale + offset``) from the
+    same scale and offset, so the result is the same number of the same type.
+    """
+    if sig.byte_order != "little_endian" or sig.is_float:
+        return None
+    n, start = int(sig.length), int(sig.start)
+    if start < 0 or start + n > 8 * length_bytes or n < 1:
+        return None
+    conv = BaseConversion.factory(scale=sig.scale, offset=sig.offset, choices=None)
+    scale, offset = conv.scale, conv.offset
+    numbers = (int, float)
+    if type(scale) not in numbers or type(offset) not in numbers:
+        return None
+    if not (math.isfinite(scale) and math.isfinite(offset)):
+        return None
+    linear = not isinstance(conv, IdentityConversion)
+    lo, hi, _, _ = _signal_range(sig)
+    sign = (1 << (n - 1)) if sig.is_signed else 0
+    return (sig.name, start, (1 << n) - 1, sign, scale, offset, linear, lo, hi, integral)
 
 
 class FrameCodec:
@@ -361,6 +590,12 @@ class FrameCodec:
     frames : tuple of frame types
         The typed vocabulary (:mod:`ecu.bus.frames`) bound to the DBC: a message of one of
         these names must have exactly the type's payload signals.
+    compiled : bool
+        Generate, at start-up, a decoder for every non-multiplexed message whose payload
+        signals are Intel integers, and a packer for every typed frame the compiled fields
+        cover: one pass from the payload to the typed frame and back, the same values as
+        cantools (``tests/test_codec.py`` cross-checks both). ``False``: cantools unpacks
+        every frame and typed frames go through the signal mapping (the reference path).
 
     Raises
     ------
@@ -386,6 +621,7 @@ class FrameCodec:
         strict: bool = False,
         e2e: Literal["required", "auto"] = "required",
         frames: tuple[type[Frame], ...] = FRAME_TYPES,
+        compiled: bool = True,
     ) -> None:
         path = Path(dbc_path) if dbc_path is not None else DEFAULT_DBC_PATH
         self._path = path
@@ -413,14 +649,21 @@ class FrameCodec:
                     f"those of the frame type ({sorted(lay.signals)})"
                 )
             self._by_name[cls.NAME] = dataclasses.replace(spec, layout=lay)
-        self._by_id: dict[int, _MessageSpec] = {}
-        for s in self._by_name.values():
-            key = s.frame_id | (0x8000_0000 if s.is_extended else 0)
-            self._by_id[key] = s
         ids = [s.data_id for s in self._by_name.values() if s.e2e]
         if len(set(ids)) != len(ids):
             raise DbcLayoutError(f"{path}: E2E data ids are not distinct: {sorted(ids)}")
         self._next_counter: dict[str, int] = dict.fromkeys(self._by_name, 0)
+        if compiled:
+            for name, spec in self._by_name.items():
+                self._by_name[name] = dataclasses.replace(
+                    spec,
+                    decoder=_make_decoder(spec),
+                    packer=_make_packer(spec, self._clamp, self._next_counter),
+                )
+        self._by_id: dict[int, _MessageSpec] = {}
+        for s in self._by_name.values():
+            key = s.frame_id | (0x8000_0000 if s.is_extended else 0)
+            self._by_id[key] = s
 
     # ------------------------------------------------------------------ lookups
     @property
@@ -500,11 +743,16 @@ class FrameCodec:
     # ------------------------------------------------------------------ encode
     def pack(self, frame: Frame, *, counter: int | None = None) -> can.Message:
         """Encode a typed frame (see :meth:`encode`)."""
-        spec = self._spec(frame.NAME)
-        lay = spec.layout
-        if lay is None:
-            raise UnknownNameError(f"{frame.NAME} is not bound to a frame type in {self._path}")
-        return self._encode(spec, lay.to_signals(frame), counter)
+        spec = self._by_name.get(frame.NAME)
+        packer = spec.packer if spec is not None else None
+        if spec is None or packer is None or counter is not None:
+            spec = self._spec(frame.NAME)
+            lay = spec.layout
+            if lay is None:
+                raise UnknownNameError(f"{frame.NAME} is not bound to a frame type in {self._path}")
+            return self._encode(spec, lay.to_signals(frame), counter)
+        # The generated packer: the same frame as the general path, in one pass.
+        return packer(frame)
 
     def encode(
         self, name: str, signals: Mapping[str, float], *, counter: int | None = None
@@ -689,6 +937,9 @@ class FrameCodec:
                 data, spec.data_id, data_id_mode=_DATA_ID_MODE, offset=spec.e2e_offset
             ):
                 return DecodedFrame(spec.name, arb, DecodeStatus.CRC_ERROR, _EMPTY, None, ts)
+        decoder = spec.decoder
+        if decoder is not None:  # Intel integer signals: one pass, as cantools computes them
+            return decoder(int.from_bytes(data, "little"), arb, ctr, ts)
         try:
             raw_values = spec.message.decode(bytes(data), decode_choices=False)
         except Exception:  # a multiplexer value the DBC does not define, …

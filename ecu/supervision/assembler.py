@@ -13,7 +13,9 @@ calls :meth:`StrokeAssembler.flush` because its wall-time pairing deadline passe
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
+from ecu.bus.codec import fast_frozen_init
 from ecu.bus.frames import STROKE_WRAP as WRAP
 
 HALF = WRAP // 2
@@ -24,6 +26,7 @@ def unwrap(raw: int, reference: int) -> int:
     return reference + ((raw - reference + HALF) % WRAP) - HALF
 
 
+@fast_frozen_init
 @dataclass(frozen=True, slots=True)
 class StrokeRecord:
     """The measurements of stroke k.
@@ -116,13 +119,13 @@ class StrokeAssembler:
         self, raw_index: int, torque: float, cylinder: int | None, t_ns: int
     ) -> list[StrokeRecord]:
         """An ``EngineTorque`` frame (values already validated)."""
-        return self._add(raw_index, t_ns, torque=torque, cylinder=cylinder)
+        return self._put(raw_index, t_ns, True, torque, cylinder)
 
     def add_air(
         self, raw_index: int, air: float, rpm: float | None, t_ns: int
     ) -> list[StrokeRecord]:
         """An ``EngineAir`` frame (values already validated)."""
-        return self._add(raw_index, t_ns, air=air, rpm=rpm)
+        return self._put(raw_index, t_ns, False, air, rpm)
 
     def flush(self) -> list[StrokeRecord]:
         """Emit the oldest open stroke as it is (its pairing deadline has passed), and every
@@ -182,6 +185,62 @@ class StrokeAssembler:
             if (
                 head is not None and head.torque is not None and head.air is not None
             ) or newest - self._next >= self.reorder_window:
+                out.append(self._emit())
+            else:
+                break
+        return out
+
+    def _put(
+        self, raw: int, t_ns: int, torque_frame: bool, value: float, extra: Any
+    ) -> list[StrokeRecord]:
+        """:meth:`_add` for one torque frame (``value``, ``extra`` = cylinder) or air frame
+        (``value``, ``extra`` = rpm), without keyword packing: the hot path."""
+        nxt = self._next
+        if nxt is None:
+            self._next = nxt = raw
+        k = nxt + ((raw - nxt + HALF) % WRAP) - HALF
+        out: list[StrokeRecord] = []
+        if k < nxt:
+            self.stats.late += 1
+            return out
+        pending = self._pending
+        if k - nxt > self.max_gap:
+            # Too far to fill with missing strokes: emit what is open and start again at k.
+            for j in sorted(pending):
+                self._next = j
+                out.append(self._emit())
+            self.stats.resyncs += 1
+            self._next = k
+        for j in pending:
+            if j > k:
+                self.stats.out_of_order += 1
+                break
+        p = pending.get(k)
+        if p is None:
+            p = pending[k] = _Partial()
+        if torque_frame:
+            if p.torque is not None:
+                self.stats.duplicates += 1
+                return out
+            p.torque = value
+            p.cylinder = extra
+        else:
+            if p.air is not None:
+                self.stats.duplicates += 1
+                return out
+            p.air = value
+            p.rpm = extra
+        if p.t_ns is None or t_ns > p.t_ns:
+            p.t_ns = t_ns
+        # Emit in order: complete strokes, and strokes a later frame has overtaken.
+        window = self.reorder_window
+        while pending:
+            nxt = self._next
+            assert nxt is not None
+            head = pending.get(nxt)
+            if (head is not None and head.torque is not None and head.air is not None) or (
+                max(pending) - nxt >= window
+            ):
                 out.append(self._emit())
             else:
                 break

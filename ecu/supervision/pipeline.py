@@ -13,11 +13,11 @@ from typing import Protocol
 
 import can
 
-from ecu.bus.codec import DecodedFrame
+from ecu.bus.codec import DecodedFrame, FrameCodec, fast_frozen_init
 from ecu.bus.frames import EngineAir, EngineTorque, TorqueRequest
 from ecu.config import EcuConfig
 from ecu.supervision.assembler import StrokeAssembler, StrokeRecord
-from ecu.supervision.supervisor import FrameSupervisor
+from ecu.supervision.supervisor import FrameSupervisor, Verdict
 
 _NO_RECORDS: list[StrokeRecord] = []
 
@@ -29,6 +29,7 @@ class InputCodec(Protocol):
     def decode_inputs(self, msg: can.Message) -> tuple[DecodedFrame, ...]: ...
 
 
+@fast_frozen_init
 @dataclass(frozen=True, slots=True)
 class Received:
     """What one received frame gave.
@@ -49,6 +50,11 @@ class Received:
     accepted: bool
     records: list[StrokeRecord]
     request: TorqueRequest | None = None
+
+
+_ACCEPT = Verdict.ACCEPT
+_ACCEPT_AFTER_LOSS = Verdict.ACCEPT_AFTER_LOSS
+assert {v for v in Verdict if v.accepted} == {_ACCEPT, _ACCEPT_AFTER_LOSS}
 
 
 class ReceivePipeline:
@@ -77,9 +83,19 @@ class ReceivePipeline:
         self.received: Counter[str] = Counter()
         self.rejected = 0
         self._watched = frozenset(timeouts)
+        # The project's own matrix: one frame per message, decoded directly (what
+        # FrameCodec.decode_inputs does, without the tuple).
+        self._decode_one = (
+            codec.decode
+            if isinstance(codec, FrameCodec)
+            and type(codec).decode_inputs is FrameCodec.decode_inputs
+            else None
+        )
 
     def push(self, msg: can.Message, t_ns: int) -> Received:
         """Decode, supervise and assemble one frame received at ``t_ns``."""
+        if self._decode_one is not None:
+            return self._one(self._decode_one(msg), t_ns)
         frames = self.codec.decode_inputs(msg)
         if len(frames) == 1:
             return self._one(frames[0], t_ns)
@@ -94,22 +110,24 @@ class ReceivePipeline:
         return Received(frames[-1], accepted, records, request)
 
     def _one(self, frame: DecodedFrame, t_ns: int) -> Received:
-        self.received[frame.name or f"0x{frame.arbitration_id:x}"] += 1
-        if frame.name not in self._watched:
-            return Received(frame, False, _NO_RECORDS)  # not an input (e.g. our own frames)
-        if not self.supervisor.check(frame, self.assembler.next_stroke).accepted:
+        name = frame.name
+        self.received[name or f"0x{frame.arbitration_id:x}"] += 1
+        if name not in self._watched:
+            return Received(frame, False, _NO_RECORDS, None)  # not an input (e.g. our own)
+        verdict = self.supervisor.check(frame, self.assembler.next_stroke)
+        if verdict is not _ACCEPT and verdict is not _ACCEPT_AFTER_LOSS:
             self.rejected += 1
-            return Received(frame, False, _NO_RECORDS)
+            return Received(frame, False, _NO_RECORDS, None)
         value = frame.value
         if isinstance(value, EngineTorque):
             recs = self.assembler.add_torque(value.stroke, value.torque_nm, value.cylinder, t_ns)
-            return Received(frame, True, recs)
+            return Received(frame, True, recs, None)
         if isinstance(value, EngineAir):
             recs = self.assembler.add_air(value.stroke, value.air_mg, value.rpm, t_ns)
-            return Received(frame, True, recs)
+            return Received(frame, True, recs, None)
         if isinstance(value, TorqueRequest):
             return Received(frame, True, _NO_RECORDS, value)
-        return Received(frame, False, _NO_RECORDS)
+        return Received(frame, False, _NO_RECORDS, None)
 
     def flush(self) -> list[StrokeRecord]:
         """Emit the oldest open stroke as it is (its pairing deadline passed)."""

@@ -19,7 +19,7 @@ from collections import deque
 from collections.abc import Iterable, Mapping
 from dataclasses import asdict, dataclass, field
 
-from ecu.bus.codec import P01_COUNTER_MAX, DecodedFrame, DecodeStatus
+from ecu.bus.codec import P01_COUNTER_MAX, DecodedFrame, DecodeStatus, fast_frozen_init
 from ecu.bus.frames import EngineAir, EngineTorque, TorqueRequest
 
 COUNTER_MODULUS = P01_COUNTER_MAX + 1
@@ -98,6 +98,7 @@ class FrameStats:
         return asdict(self)
 
 
+@fast_frozen_init
 @dataclass(frozen=True, slots=True)
 class Health:
     """What the ECU knows about its inputs at stroke k.
@@ -152,6 +153,52 @@ class _Track:
     stats: FrameStats = field(default_factory=FrameStats)
     anomalies: deque[bool] = field(default_factory=lambda: deque(maxlen=SPOOF_WINDOW))
     spoof_strokes: int = 0
+    anomaly_count: int = 0  # sum(anomalies), kept as they are appended
+    timeout_flag: int = 0  # the FaultFlag bit of this message's timeout
+
+    def note(self, anomaly: bool) -> None:
+        """Append to :attr:`anomalies`, keeping :attr:`anomaly_count` equal to their sum."""
+        q = self.anomalies
+        if len(q) == q.maxlen and q[0]:
+            self.anomaly_count -= 1
+        q.append(anomaly)
+        if anomaly:
+            self.anomaly_count += 1
+
+
+# Per verdict, precomputed for the hot path: (the FrameStats counter it increments or "",
+# it used up a counter value (CRC, invalid counter, bad length), accepted, fault-flag bits).
+_PLAN: dict[Verdict, tuple[str, bool, bool, int]] = {
+    v: (
+        {
+            Verdict.CRC_ERROR: "crc_errors",
+            Verdict.INVALID_COUNTER: "invalid_counter",
+            Verdict.BAD_LENGTH: "bad_length",
+            Verdict.OUT_OF_RANGE: "out_of_range",
+            Verdict.REPEATED: "repeated",
+            Verdict.OUT_OF_SEQUENCE: "out_of_sequence",
+        }.get(v, ""),
+        v in (Verdict.CRC_ERROR, Verdict.INVALID_COUNTER, Verdict.BAD_LENGTH),
+        v.accepted,
+        int(_VERDICT_FLAG.get(v, FaultFlag.NONE)),
+    )
+    for v in Verdict
+}
+
+_PLAN_ACCEPT = _PLAN[Verdict.ACCEPT]
+_STATUS_OK = DecodeStatus.OK
+
+_ALL_BITS = 0
+for _f in FaultFlag:
+    _ALL_BITS |= int(_f)
+_FLAGS: tuple[FaultFlag, ...] = tuple(FaultFlag(i) for i in range(_ALL_BITS + 1))
+"""Every FaultFlag value by its integer: the hot path keeps the bits as an int."""
+
+_ACCEPT = Verdict.ACCEPT
+_ACCEPT_AFTER_LOSS = Verdict.ACCEPT_AFTER_LOSS
+_REPEATED = Verdict.REPEATED
+_OUT_OF_SEQUENCE = Verdict.OUT_OF_SEQUENCE
+_INVALID_COUNTER = Verdict.INVALID_COUNTER
 
 
 class FrameSupervisor:
@@ -167,8 +214,11 @@ class FrameSupervisor:
 
     def __init__(self, timeouts: Mapping[str, int], *, max_delta: int = 3) -> None:
         self._tracks = {name: _Track(t) for name, t in timeouts.items()}
+        for name, track in self._tracks.items():
+            track.timeout_flag = int(_TIMEOUT_FLAG.get(name, FaultFlag.NONE))
+        self._track_list = tuple(self._tracks.values())
         self.max_delta = max_delta
-        self._pending = FaultFlag.NONE
+        self._pending = 0  # FaultFlag bits gathered since the last tick
         self.unknown_frames = 0
 
     def check(self, frame: DecodedFrame, stroke: int | None = None) -> Verdict:
@@ -179,66 +229,60 @@ class FrameSupervisor:
             return Verdict.UNKNOWN
         s = track.stats
         s.received += 1
-        verdict = _STATUS_VERDICT.get(frame.status)
+        protected = frame.protected
+        status = frame.status
+        # (Enum members hash in Python: the common case is tested by identity first.)
+        verdict = None if status is _STATUS_OK else _STATUS_VERDICT.get(status)
         if verdict is None:
             # An unprotected frame (someone else's CAN matrix without E2E) has no counter:
             # only its range was checked, and its timeout is watched at every stroke.
-            verdict = self._sequence(track, frame.counter) if frame.protected else Verdict.ACCEPT
-        match verdict:
-            case Verdict.CRC_ERROR:
-                s.crc_errors += 1
-            case Verdict.INVALID_COUNTER:
-                s.invalid_counter += 1
-            case Verdict.BAD_LENGTH:
-                s.bad_length += 1
-            case Verdict.OUT_OF_RANGE:
-                s.out_of_range += 1
-            case Verdict.REPEATED:
-                s.repeated += 1
-            case Verdict.OUT_OF_SEQUENCE:
-                s.out_of_sequence += 1
-            case _:
-                pass
-        if verdict in (Verdict.CRC_ERROR, Verdict.INVALID_COUNTER, Verdict.BAD_LENGTH):
+            verdict = self._sequence(track, frame.counter) if protected else _ACCEPT
+        counter_name, used_up, accepted, flag = (
+            _PLAN_ACCEPT if verdict is _ACCEPT else _PLAN[verdict]
+        )
+        if counter_name:
+            setattr(s, counter_name, getattr(s, counter_name) + 1)
+        if used_up:
             track.failed_since_accept += 1
-        elif frame.protected and frame.counter is not None:
+        elif protected and frame.counter is not None:
             # A frame with a valid CRC: was its counter the next one? A second sender with
             # its own alive counter shows as an anomaly nearly every frame it sends.
-            track.anomalies.append(verdict is not Verdict.ACCEPT)
-        if verdict.accepted:
+            track.note(verdict is not _ACCEPT)
+        if accepted:
             track.failed_since_accept = 0
             s.accepted += 1
             if stroke is not None:
                 track.last_accept_stroke = stroke
             track.timed_out = False
-        self._pending |= _VERDICT_FLAG.get(verdict, FaultFlag.NONE)
+        self._pending |= flag
         return verdict
 
     def _sequence(self, track: _Track, counter: int | None) -> Verdict:
         if counter is None:
-            return Verdict.INVALID_COUNTER
+            return _INVALID_COUNTER
         last = track.last_counter
         track.last_counter = counter
         if last is None:
-            return Verdict.ACCEPT
+            return _ACCEPT
         delta = (counter - last) % COUNTER_MODULUS
         if delta == 1:
-            return Verdict.ACCEPT
+            return _ACCEPT
         if delta == 0:
             track.last_counter = last
-            return Verdict.REPEATED
+            return _REPEATED
         # Failed frames used up counter values; the window stays below half the counter
         # range, or every step would look like a plausible loss.
         if delta <= min(self.max_delta + track.failed_since_accept, COUNTER_MODULUS // 2):
             # Frames that arrived but failed were counted as such, not as lost.
             track.stats.lost += max(0, delta - 1 - track.failed_since_accept)
-            return Verdict.ACCEPT_AFTER_LOSS
-        return Verdict.OUT_OF_SEQUENCE
+            return _ACCEPT_AFTER_LOSS
+        return _OUT_OF_SEQUENCE
 
     def tick(self, stroke: int) -> FaultFlag:
         """Close stroke ``stroke``: timeouts, and the faults gathered since the last tick."""
-        flags, self._pending = self._pending, FaultFlag.NONE
-        for name, track in self._tracks.items():
+        flags = self._pending
+        self._pending = 0
+        for track in self._track_list:
             last = track.last_accept_stroke
             if last is None:
                 track.last_accept_stroke = last = stroke  # start the clock at the first stroke
@@ -246,8 +290,8 @@ class FrameSupervisor:
                 if not track.timed_out:
                     track.stats.timeouts += 1
                     track.timed_out = True
-                flags |= _TIMEOUT_FLAG.get(name, FaultFlag.NONE)
-        return flags
+                flags |= track.timeout_flag
+        return _FLAGS[flags]
 
     def spoof_suspected(self, name: str | None = None) -> bool:
         """A second sender of ``name`` (of any watched message if None) is suspected: at
@@ -255,8 +299,12 @@ class FrameSupervisor:
         CRC broke the alive-counter sequence. The E2E CRC of profile 1 is no authentication
         (anyone who read the DBC computes it); the interleaving of two counters is what
         gives a second sender away."""
-        tracks = self._tracks.values() if name is None else (self._tracks[name],)
-        return any(sum(t.anomalies) >= SPOOF_ANOMALIES for t in tracks)
+        if name is not None:
+            return self._tracks[name].anomaly_count >= SPOOF_ANOMALIES
+        for t in self._track_list:  # noqa: SIM110  (a loop: no generator per stroke)
+            if t.anomaly_count >= SPOOF_ANOMALIES:
+                return True
+        return False
 
     def rebase(self, offset: int) -> None:
         """The stroke count jumped by ``offset`` strokes (a resynchronisation): the strokes of

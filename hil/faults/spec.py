@@ -2,9 +2,9 @@
 (a window in strokes), as ``hil bench --fault`` takes them.
 
 FRAME is a message of ``dbc/engine.dbc`` or its short name (``torque``, ``air``,
-``request``, ``command``, ``ignition``, ``status``); the node faults name their node (``plant-restart:plant``,
-``ecu-restart:ecu``, ``tcu-silent:tcu``). ``delay`` takes its delay in strokes after the
-kind: ``delay=3:torque@200+20``.
+``request``, ``command``, ``ignition``, ``status``); the node faults name their node
+(``plant-restart:plant``, ``ecu-restart:ecu``, ``tcu-silent:tcu``). ``delay`` takes its
+delay in strokes after the kind: ``delay=3:torque@200+20``.
 """
 
 from __future__ import annotations
