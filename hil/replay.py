@@ -59,8 +59,8 @@ class GoldenMismatchError(EcuDobError):
     """The ECU's outputs differ from the stored golden outputs."""
 
 
-def read_log(path: str | Path) -> list[can.Message]:
-    """All frames of a log, in file order. Raises ReplayError with one line."""
+def check_log_path(path: str | Path) -> Path:
+    """A CAN log that exists, in a format python-can reads (else a one-line ReplayError)."""
     p = Path(path)
     if not p.is_file():
         raise ReplayError(f"log {str(p)!r} does not exist")
@@ -69,6 +69,12 @@ def read_log(path: str | Path) -> list[can.Message]:
         raise ReplayError(
             f"log {str(p)!r}: unsupported format {p.suffix!r} (use {', '.join(suffixes)})"
         )
+    return p
+
+
+def read_log(path: str | Path) -> list[can.Message]:
+    """All frames of a log, in file order. Raises ReplayError with one line."""
+    p = check_log_path(path)
     try:
         with can.LogReader(str(p)) as reader:
             msgs = [m for m in reader if not m.is_error_frame]

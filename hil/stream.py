@@ -50,7 +50,7 @@ from ecu.errors import ConfigError
 from ecu.lti import LinearFilter
 from ecu.report import Report
 from hil.config import HilConfig
-from hil.replay import ReplayError
+from hil.replay import ReplayError, check_log_path
 
 __all__ = [
     "CHUNK_STROKES",
@@ -299,18 +299,10 @@ class CanLogSource:
         import can
 
         from ecu.bus.codec import FrameCodec
-        from ecu.io import readable_log_suffixes
         from ecu.supervision.assembler import StrokeRecord
         from ecu.supervision.pipeline import ReceivePipeline
 
-        p = self.path
-        if not p.is_file():
-            raise ReplayError(f"log {str(p)!r} does not exist")
-        suffixes = readable_log_suffixes()
-        if p.suffix.lower() not in suffixes:
-            raise ReplayError(
-                f"log {str(p)!r}: unsupported format {p.suffix!r} (use {', '.join(suffixes)})"
-            )
+        p = check_log_path(self.path)
         pipeline = ReceivePipeline(self.cfg.ecu, FrameCodec(), requests=False)
         segments = _Segments()
         t0: list[float] = []
