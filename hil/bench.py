@@ -122,6 +122,12 @@ class BenchReport(Report):
     recovery_strokes: dict[str, int] = field(default_factory=dict)
     worst_command_step_mg: float = 0.0
     worst_command_step_in_faults_mg: dict[str, float] = field(default_factory=dict)
+    units: dict[str, str] = field(
+        default_factory=lambda: {
+            "torque": "N·m", "air": "mg/stroke", "latency": "µs", "strokes_per_s": "1/s",
+            "counts": "strokes or frames",
+        }
+    )  # fmt: skip
     rms_error_feedforward_only: float | None = optional()
     simulate_rms_error: float | None = optional()
     max_deviation_from_simulate: float | None = optional()
@@ -602,6 +608,8 @@ def _report(
         receive_buffer_bytes=ecu.receive_buffer_bytes,
         processes=processes,
     )
+    if cfg.nominal.Hu == 1.0:
+        report.units["torque"] = "normalised"  # the paper's units (H_u = 1)
     sim = None
     if offline is not None:
         sim = offline.with_observer.torque[:strokes]

@@ -244,6 +244,9 @@ class ReplayReport(Report):
     strokes_invalid: int = 0
     observer_restarts: int = 0
     intervention: InterventionReport | None = optional()
+    units: dict[str, str] = field(
+        default_factory=lambda: {"torque": "N·m", "air": "mg/stroke", "disturbance": "mg/stroke"}
+    )
     spark_efficiency: SparkEfficiencyReport | None = optional()
 
 
@@ -436,6 +439,8 @@ def observe_log(
         strokes_invalid=series.strokes_invalid,
         observer_restarts=restarts,
     )
+    if cfg.nominal.Hu == 1.0:
+        report.units["torque"] = "normalised"  # the paper's units (H_u = 1)
     q_applied = np.full(n, math.nan)
     q = LinearFilter(cfg.observer.q())
     q.reset_steady(float(u[first]))

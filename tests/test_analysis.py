@@ -72,7 +72,9 @@ def test_json_has_the_keys_of_the_command_line_contract(result):
         "nominal_zero_coefficient",
         "frequencies",
         "robust_box",
+        "units",  # the README's promise (issue 12)
     ]
+    assert out["units"]["bandwidth"] == "rad/stroke"
     row = out["sweep"][0]
     assert list(row)[:5] == [
         "K_act",

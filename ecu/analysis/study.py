@@ -260,6 +260,15 @@ class AnalysisReport:
             out["box_source"] = self.box_source
         if self.small_gain_limits is not None:
             out["small_gain_limits"] = [lim.to_json() for lim in self.small_gain_limits]
+        out["units"] = {
+            "bandwidth": "rad/stroke",
+            "omega": "rad/stroke",
+            "gains": "dB",
+            "phase": "deg",
+            "max_abs_q_delta": "-",
+            "torque": "normalised" if self.nominal.Hu == 1.0 else "N·m",
+            "air": "mg/stroke",
+        }
         return out
 
 
