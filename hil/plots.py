@@ -168,7 +168,7 @@ def plot_bench(run: BenchRun) -> Figure:
         a2.legend(fontsize=8, loc="lower left")
         a3.step(k[:n], run.mode, where="post", color="tab:green")
         a3.set_yticks([0, 1, 2, 3], ["active", "held", "ff only", "limp"], fontsize=7)
-    a2.set_ylabel("[mg/stroke]")
+    a2.set_ylabel("air command, estimate d̂ [mg/stroke]")
     a3.set_ylabel("mode")
     a3.set_xlabel("stroke k")
     for ax in axes:
