@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import shutil
+import subprocess
+
 import pytest
 
 from hil.config import HilConfig as Config
@@ -23,3 +26,17 @@ def linear_config(*overrides: str) -> Config:
 @pytest.fixture
 def cfg() -> Config:
     return linear_config()
+
+
+def _netns_available() -> bool:
+    if shutil.which("unshare") is None:
+        return False
+    return (
+        subprocess.run(["unshare", "-n", "true"], capture_output=True, check=False).returncode == 0
+    )
+
+
+needs_netns = pytest.mark.skipif(
+    not _netns_available(), reason="needs `unshare -n` (root) for a private netns"
+)
+"""Tests that make a network namespace of their own (loopback only, no traffic leaves it)."""

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import math
-import shutil
 import signal
 import subprocess
 import sys
@@ -23,6 +22,7 @@ from ecu.node import EcuApplication
 from hil.bench import run_bench
 from hil.cli import main as hil_main
 from hil.config import load_config
+from tests.conftest import needs_netns
 
 # Small sine: no actuator limit is reached, so the loop is linear and the bound applies.
 LINEAR = ["scenario.kind=sine", "scenario.amplitude=5", "scenario.torque=150"]
@@ -185,14 +185,7 @@ def test_bench_refuses_the_papers_idealised_loop(capfd):
     assert "transport_delay must be 1" in capfd.readouterr().err
 
 
-def _netns_available() -> bool:
-    if shutil.which("unshare") is None:
-        return False
-    r = subprocess.run(["unshare", "-n", "true"], capture_output=True, check=False)
-    return r.returncode == 0
-
-
-@pytest.mark.skipif(not _netns_available(), reason="needs `unshare -n` (root) for a private netns")
+@needs_netns
 def test_three_processes_on_a_real_socket_bus(tmp_path: Path):
     """ECU, TCU and plant as processes on python-can's udp_multicast, inside a network
     namespace made for this test (its loopback only: no traffic leaves it)."""
@@ -288,7 +281,7 @@ def test_a_signal_stops_the_bench_and_leaves_nothing(tmp_path: Path, sig: signal
     assert f"stopped by {sig.name}" in err
 
 
-@pytest.mark.skipif(not _netns_available(), reason="needs `unshare -n` (root) for a private netns")
+@needs_netns
 def test_sigterm_to_a_three_process_bench_stops_its_children(tmp_path: Path):
     hil = Path(sys.executable).parent / "hil"
     script = (

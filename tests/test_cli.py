@@ -11,6 +11,7 @@ import pytest
 
 from ecu.cli import main as ecu_main
 from hil.cli import main as hil_main
+from tests.conftest import needs_netns
 
 
 def test_ecu_analyze_json_and_plots(tmp_path: Path, capsys):
@@ -136,15 +137,7 @@ def test_console_scripts_exist():
         assert r.returncode == 0 and "usage" in r.stdout
 
 
-def _netns_available() -> bool:
-    import shutil
-
-    if shutil.which("unshare") is None:
-        return False
-    return subprocess.run(["unshare", "-n", "true"], capture_output=True).returncode == 0
-
-
-@pytest.mark.skipif(not _netns_available(), reason="needs `unshare -n` (root) for a private netns")
+@needs_netns
 def test_ecu_run_stops_cleanly_on_sigterm_with_a_summary(tmp_path: Path):
     """A node of its own, on udp_multicast inside a network namespace made for this test."""
     out = tmp_path / "ecu.json"

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import os
 import re
-import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -21,6 +20,7 @@ from hil.cli import main as hil_main
 from hil.config import load_config
 from hil.faults import FaultInjector, InjectingBus, parse_fault
 from hil.faults.table import CASES, LENGTH, START, fault_rows, markdown
+from tests.conftest import needs_netns
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -128,15 +128,7 @@ def test_the_readme_fault_table_is_what_the_run_gives(rows):
     assert re.search(r"strokes 400–419", table) and START == 400 and LENGTH == 20
 
 
-def _netns_available() -> bool:
-    if shutil.which("unshare") is None:
-        return False
-    return (
-        subprocess.run(["unshare", "-n", "true"], capture_output=True, check=False).returncode == 0
-    )
-
-
-@pytest.mark.skipif(not _netns_available(), reason="needs `unshare -n` (root) for a private netns")
+@needs_netns
 def test_faults_across_three_processes(tmp_path: Path):
     import json
 

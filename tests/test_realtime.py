@@ -16,7 +16,6 @@ import gc
 import inspect
 import json
 import os
-import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -38,6 +37,7 @@ from ecu.node.runner import NodeStats, collect_in_slack, serve
 from ecu.node.step import EcuStep, Outgoing
 from ecu.supervision import Health, StrokeRecord
 from ecu.supervision.pipeline import Received
+from tests.conftest import needs_netns
 
 COMPILED = FrameCodec()
 REFERENCE = FrameCodec(compiled=False)
@@ -304,14 +304,6 @@ def test_ecu_run_bad_realtime_options_exit_2(
     assert args[0] in capsys.readouterr().err
 
 
-def _netns_available() -> bool:
-    if shutil.which("unshare") is None:
-        return False
-    return (
-        subprocess.run(["unshare", "-n", "true"], capture_output=True, check=False).returncode == 0
-    )
-
-
 _FEEDER = r"""
 import json, subprocess, sys, time
 import can
@@ -333,7 +325,7 @@ sys.exit(p.wait(timeout=30))
 """
 
 
-@pytest.mark.skipif(not _netns_available(), reason="needs `unshare -n` (root) for a private netns")
+@needs_netns
 def test_ecu_run_with_the_realtime_options(tmp_path: Path) -> None:
     """``ecu run --rt-priority 1 --cpu N --lock-memory`` as a process (udp_multicast in a
     network namespace made for this test): the JSON says what it got."""

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import json
 import math
-import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -40,6 +39,7 @@ from hil.plants import DemPlant, MvemPlant
 from hil.plants.sensors import SensorParams
 from hil.scenarios import reference_profile
 from hil.simulate import SimulationResult, run_loop, simulate
+from tests.conftest import needs_netns
 
 ROOT = Path(__file__).resolve().parents[1]
 REAL = sorted((ROOT / "tests" / "data" / "real").glob("*.csv"))
@@ -130,14 +130,7 @@ def test_bench_on_the_nonlinear_plant_halves_the_peak_error():
     assert m.max_deviation_from_simulate is not None and m.max_deviation_from_simulate < 0.05
 
 
-def _netns_available() -> bool:
-    if shutil.which("unshare") is None:
-        return False
-    r = subprocess.run(["unshare", "-n", "true"], capture_output=True, check=False)
-    return r.returncode == 0
-
-
-@pytest.mark.skipif(not _netns_available(), reason="needs `unshare -n` (root) for a private netns")
+@needs_netns
 def test_three_processes_meet_the_targets(tmp_path: Path):
     """ECU, TCU and plant as processes on udp_multicast inside a network namespace of this
     test (loopback only), as on the VM's vcan0: the ignition command crosses a real socket."""
