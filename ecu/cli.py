@@ -15,6 +15,7 @@ from ecu.commandline import (
     OneLineParser,
     add_bus_options,
     add_common,
+    add_idle_timeout,
     config_from,
     positive_int,
     run,
@@ -160,12 +161,7 @@ def _identify(args: argparse.Namespace) -> int:
     from ecu.identify.export import nominal_toml
 
     cfg: Config = config_from(args)
-    outputs = Outputs()
-    outputs.check(args.json)
-    if args.toml:
-        outputs.check(args.toml)
-    if args.plot:
-        outputs.directory(args.plot)
+    outputs = _calibration_outputs(args)
 
     def read(path: str) -> StrokeData:
         return read_stroke_log(
@@ -235,12 +231,7 @@ def _tune_q(args: argparse.Namespace) -> int:
     from ecu.tune.report import tune
 
     cfg: Config = config_from(args)
-    outputs = Outputs()
-    outputs.check(args.json)
-    if args.toml:
-        outputs.check(args.toml)
-    if args.plot:
-        outputs.directory(args.plot)
+    outputs = _calibration_outputs(args)
     nominal = cfg.nominal.dem()
     box = _identified_box(cfg, None, None)
     if box is None:
@@ -305,6 +296,18 @@ def _tune_q(args: argparse.Namespace) -> int:
             file=sys.stderr,
         )
     return 0
+
+
+def _calibration_outputs(args: argparse.Namespace) -> Outputs:
+    """The outputs of ``identify`` and ``tune-q`` (JSON, optional TOML and figure
+    directory), checked before any work is done."""
+    outputs = Outputs()
+    outputs.check(args.json)
+    if args.toml:
+        outputs.check(args.toml)
+    if args.plot:
+        outputs.directory(args.plot)
+    return outputs
 
 
 def _write_text(path: Path, text: str) -> None:
@@ -525,14 +528,7 @@ def build(parser: OneLineParser) -> None:
     p = sub.add_parser("run", help="the ECU node on a python-can bus (crank-event driven)")
     add_common(p, plot=False)
     p.add_argument("--strokes", type=positive_int, default=None, help="stop after N strokes")
-    p.add_argument(
-        "--idle-timeout",
-        type=float,
-        default=60.0,
-        metavar="S",
-        help="stop when the bus has been quiet for S seconds after its first frame "
-        "(default 60; 0: never)",
-    )
+    add_idle_timeout(p)
     p.add_argument("--log", metavar="FILE", help="record every frame the ECU receives")
     add_bus_options(p)
     p.add_argument("--dbc", metavar="FILE.dbc", help="run on this CAN matrix (with --mapping)")

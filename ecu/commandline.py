@@ -68,6 +68,18 @@ def add_common(p: argparse.ArgumentParser, *, json: bool = True, plot: bool = Tr
         )
 
 
+def add_idle_timeout(p: argparse.ArgumentParser) -> None:
+    """``--idle-timeout S`` of a node: it stops after S s of a quiet bus (after its first
+    frame); 60 s by default, 0 never."""
+    p.add_argument(
+        "--idle-timeout",
+        type=float,
+        default=60.0,
+        metavar="S",
+        help="stop after S s of a quiet bus, after its first frame (default 60; 0: never)",
+    )
+
+
 def add_bus_options(p: argparse.ArgumentParser) -> None:
     """python-can's own flags (``can.logger``, ``can.player`` and can-utils have them too);
     they override ``bus.*`` of the configuration."""

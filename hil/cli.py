@@ -13,6 +13,7 @@ from ecu.commandline import (
     OneLineParser,
     add_bus_options,
     add_common,
+    add_idle_timeout,
     positive_int,
     run,
     without_mdf_support,
@@ -748,13 +749,7 @@ def build(parser: OneLineParser) -> None:
     p = sub.add_parser("tcu", help="the TCU node on a python-can bus")
     add_common(p, plot=False)
     p.add_argument("--strokes", type=positive_int, default=1200)
-    p.add_argument(
-        "--idle-timeout",
-        type=float,
-        default=60.0,
-        metavar="S",
-        help="stop after S s of a quiet bus, after its first frame (default 60; 0: never)",
-    )
+    add_idle_timeout(p)
     add_bus_options(p)
     _add_fault_options(p)
     p.set_defaults(func=_tcu)

@@ -16,11 +16,6 @@ _NO_BITRATE = ("virtual", "socketcan", "udp_multicast")
 """Interfaces without a bit rate to set (python-can refuses or ignores it)."""
 
 
-def bus_kwargs(cfg: Config, **extra: Any) -> dict[str, Any]:
-    """The keyword arguments of ``can.Bus`` for ``cfg.bus`` (see :func:`resolve_bus`)."""
-    return resolve_bus(cfg, **extra)[0]
-
-
 def resolve_bus(cfg: Config, **extra: Any) -> tuple[dict[str, Any], str]:
     """The keyword arguments of ``can.Bus`` and where they came from.
 
