@@ -36,6 +36,7 @@ from ecu.lti import LinearFilter
 from ecu.model import stroke_period_s
 from ecu.node import EcuApplication
 from ecu.report import Report, optional
+from ecu.segments import segments_of
 from ecu.supervision import unwrap
 from ecu.supervision.pipeline import ReceivePipeline
 from hil.config import HilConfig
@@ -139,13 +140,6 @@ class StrokeSeries:
         return int(self.segment.max()) + 1 if self.segment.size and self.segment.max() >= 0 else 0
 
 
-def _segments(valid: NDArray[np.bool_]) -> NDArray[np.int_]:
-    """Number the runs of consecutive valid strokes 0, 1, …; −1 where invalid."""
-    starts = valid & ~np.concatenate([[False], valid[:-1]])
-    seg = np.cumsum(starts) - 1
-    return np.where(valid, seg, -1).astype(int)
-
-
 def strokes_from_strokelog(log: StrokeLog) -> StrokeSeries:
     """The stroke log of ``hil import`` as a series (invalid strokes: NaN, as missing frames)."""
     nan = math.nan
@@ -206,7 +200,7 @@ def strokes_from_log(msgs: Iterable[can.Message], cfg: HilConfig) -> StrokeSerie
         supervision=inputs.supervisor.stats(),
         assembly=inputs.assembler.stats.as_dict(),
         t_s=t_s - (t_s[np.isfinite(t_s)][0] if np.isfinite(t_s).any() else 0.0),
-        segment=_segments(valid),
+        segment=segments_of(valid),
         valid=valid,
     )
 

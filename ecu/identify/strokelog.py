@@ -21,6 +21,7 @@ from numpy.typing import NDArray
 
 from ecu.errors import EcuDobError
 from ecu.model import MAX_CYLINDERS
+from ecu.segments import segments_of
 
 __all__ = ["METADATA_KEY", "IdentifyError", "StrokeData", "read_stroke_log"]
 
@@ -129,14 +130,6 @@ class StrokeData:
             t_s=np.arange(u.size, dtype=float),
             torque_resolution=torque_resolution,
         )
-
-
-def segments_of(valid: NDArray[np.bool_]) -> NDArray[np.int64]:
-    """Number the runs of consecutive valid strokes 0, 1, …; −1 where invalid."""
-    v = np.asarray(valid, dtype=bool)
-    starts = v & ~np.concatenate([[False], v[:-1]])
-    seg = np.cumsum(starts) - 1
-    return np.where(v, seg, -1).astype(np.int64)
 
 
 def read_stroke_log(

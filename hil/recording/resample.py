@@ -30,6 +30,7 @@ from typing import Final
 import numpy as np
 from numpy.typing import NDArray
 
+from ecu.segments import segments_of
 from hil.recording.mapping import CarrySample, ImportMapping
 from hil.recording.readers import RecordingError, TimeSeriesTable
 from hil.recording.strokelog import StrokeLog
@@ -281,9 +282,7 @@ def resample(table: TimeSeriesTable, mapping: ImportMapping) -> tuple[StrokeLog,
     invalid = ~valid
     for col in (rpm_k, air_k, torque_k, *opt_k.values(), *extra_k.values()):
         col[invalid] = np.nan
-    starts = valid.copy()
-    starts[1:] &= ~valid[:-1]
-    segment = np.where(valid, np.cumsum(starts) - 1, -1).astype(np.int64)
+    segment = segments_of(valid)
 
     units = {"t_s": "s", "rpm": "rpm", "air_mg": "mg/stroke", "torque_nm": "N·m"}
     for name, q in mapping.optional().items():
