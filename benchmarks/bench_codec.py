@@ -15,7 +15,15 @@ Measured (all on ``EngineAir``, the 3-signal plant frame):
   ``strict=True`` (range and signal-set validation) and ``strict=False``, payload only;
 * ``cantools_decode_choices`` / ``cantools_decode_raw_choices`` — ``Message.decode`` with
   ``decode_choices=True`` / ``False``, payload only;
-* ``e2e_protect`` / ``e2e_check`` — the CRC alone.
+* ``e2e_protect`` / ``e2e_check`` — the CRC alone;
+* ``secoc_*`` — authenticated frames (``bus.secoc``, AUTOSAR SecOC profile 1 style:
+  AES-128-CMAC truncated to 24 bits, 8-bit freshness, a 12-byte CAN FD frame):
+  ``secoc_sign`` / ``secoc_verify`` the SecOC step alone (freshness and one CMAC),
+  ``secoc_pack_typed`` / ``secoc_decode`` the whole codec path of a secured frame (each
+  decoded frame a new one: a repeated frame would be a replay), ``secoc_decode_forged`` a
+  frame with a valid CRC and a wrong MAC (the receiver tries every freshness value its
+  window allows: 4 CMACs at the default window of 1024). ``plain_decode_stream`` is the
+  unsecured decode measured the same way (a stream of frames), for the ratio.
 """
 
 from __future__ import annotations
@@ -34,6 +42,7 @@ except ModuleNotFoundError:  # run as a plain script from a checkout without ins
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
     from ecu.bus.codec import FrameCodec
 from ecu.bus.frames import LAYOUTS, EngineAir, ThrottleAirCommand
+from ecu.bus.secoc import SecOCKeys, SecOCSettings
 
 TYPED = EngineAir(4321, 456.78, 1500.25)
 FRAME = EngineAir.NAME
@@ -49,6 +58,71 @@ def _per_call_us(fn: Callable[[], object], number: int, repeat: int) -> float:
             fn()
         best = min(best, (time.perf_counter_ns() - t0) / number)
     return best / 1000.0
+
+
+def _stream_us(make: Callable[[int], Callable[[], object]], number: int, repeat: int) -> float:
+    """As :func:`_per_call_us`, with ``make(number)`` setting up each repeat untimed (a fresh
+    receiver and the frames it will see) and returning the call to time [µs]."""
+    best = float("inf")
+    for _ in range(repeat):
+        fn = make(number)
+        t0 = time.perf_counter_ns()
+        for _ in range(number):
+            fn()
+        best = min(best, (time.perf_counter_ns() - t0) / number)
+    return best / 1000.0
+
+
+def _secoc_cases(number: int, repeat: int) -> dict[str, float]:
+    """The SecOC figures (µs per frame), on ``EngineAir`` as the others."""
+    settings = SecOCSettings(SecOCKeys(default=bytes(range(16))))
+    tx = FrameCodec(secoc=settings)
+    plain = FrameCodec()
+    sec = tx.secoc
+    assert sec is not None
+    authentic = bytearray(plain.pack(TYPED).data)
+
+    def frames(codec: FrameCodec, n: int) -> list[can.Message]:
+        return [codec.pack(TYPED) for _ in range(n)]
+
+    def decoding(
+        codec_of: Callable[[], FrameCodec], sender: FrameCodec
+    ) -> Callable[[int], Callable[[], object]]:
+        def make(n: int) -> Callable[[], object]:
+            rx = codec_of()
+            it = iter(frames(sender, n))
+            decode = rx.decode
+            return lambda: decode(next(it))
+
+        return make
+
+    def verifying(n: int) -> Callable[[], object]:
+        rx = FrameCodec(secoc=settings).secoc
+        assert rx is not None
+        it = iter([bytes(m.data) for m in frames(FrameCodec(secoc=settings), n)])
+        return lambda: rx.verify(FRAME, next(it))
+
+    def forged(n: int) -> Callable[[], object]:
+        rx = FrameCodec(secoc=settings)
+        bad = tx.pack(TYPED)
+        bad.data[-1] ^= 0xFF  # a valid CRC, a wrong MAC: fails at every candidate
+        return lambda: rx.decode(bad)
+
+    check = FrameCodec(secoc=settings)
+    assert check.decode(FrameCodec(secoc=settings).pack(TYPED)).ok
+    res = {
+        "secoc_sign_us": _per_call_us(lambda: sec.secure(FRAME, authentic), number, repeat),
+        "secoc_verify_us": _stream_us(verifying, number, repeat),
+        "secoc_pack_typed_us": _per_call_us(lambda: tx.pack(TYPED), number, repeat),
+        "secoc_decode_us": _stream_us(
+            decoding(lambda: FrameCodec(secoc=settings), FrameCodec(secoc=settings)),
+            number,
+            repeat,
+        ),
+        "plain_decode_stream_us": _stream_us(decoding(FrameCodec, plain), number, repeat),
+        "secoc_decode_forged_us": _stream_us(forged, number, repeat),
+    }
+    return res
 
 
 def run(number: int = 5000, repeat: int = 7) -> dict[str, float]:
@@ -115,6 +189,13 @@ def run(number: int = 5000, repeat: int = 7) -> dict[str, float]:
     )
     res["codec_decode_over_cantools_plus_e2e_ratio"] = res["codec_decode_us"] / (
         res["cantools_decode_raw_choices_us"] + res["e2e_check_us"]
+    )
+    res.update(_secoc_cases(number, repeat))
+    res["secoc_pack_over_plain_pack_ratio"] = (
+        res["secoc_pack_typed_us"] / res["codec_pack_typed_us"]
+    )
+    res["secoc_decode_over_plain_decode_ratio"] = (
+        res["secoc_decode_us"] / res["plain_decode_stream_us"]
     )
     return res
 

@@ -8,6 +8,11 @@ modules before the clock starts (as they would have after their first log). The 
 runs in this process (numpy's BLAS may use every core here) and on LocalClusters of 1 and
 2 workers (one BLAS thread each, Dask's default). On a shared machine the figures move
 with its load: compare the ones of one run.
+
+``split_*``: one stroke log of 10⁶ strokes (a gap of 20 strokes every 2 000, so that the
+observer restarts there) replayed as one task and, with ``split_strokes = 250 000``, as
+ranges on a LocalCluster of 2 workers (the table's row is the same: asserted).
+``python benchmarks/bench_fleet.py --split`` runs that part alone.
 """
 
 from __future__ import annotations
@@ -84,6 +89,60 @@ def run() -> dict[str, float]:
     return out
 
 
+def _big_strokelog(path: Path, n: int = 1_000_000) -> None:
+    import numpy as np
+
+    from ecu.segments import segments_of
+    from hil.recording.strokelog import StrokeLog
+
+    rng = np.random.default_rng(3)
+    k = np.arange(n)
+    air = 300.0 + 50.0 * np.sin(2 * np.pi * k / 500) + rng.normal(0, 2, n)
+    torque = 0.45 * air + rng.normal(0, 1, n)
+    valid = (k % 2000) >= 20
+    StrokeLog(
+        k=k,
+        t_s=k * 0.02,
+        segment=segments_of(valid),
+        valid=valid,
+        rpm=np.full(n, 1500.0),
+        air_mg=np.where(valid, air, np.nan),
+        torque_nm=np.where(valid, torque, np.nan),
+        cylinders=4,
+        source_format="can",
+    ).write_parquet(path)
+
+
+def run_split() -> dict[str, float]:
+    """A large stroke log as one task and as range tasks on 2 workers."""
+    from hil.fleet import expand_logs, load_settings, run_fleet
+    from hil.fleet.engine import _gather, local_cluster
+
+    out: dict[str, float] = {}
+    with tempfile.TemporaryDirectory() as d:
+        path = Path(d) / "big.parquet"
+        _big_strokelog(path)
+        refs = expand_logs([str(path)])
+        whole = load_settings([])
+        split = load_settings([], split_strokes=250_000)
+        serial = run_fleet(refs, whole, workers=0)
+        out["split_serial_one_task_s"] = serial.wall_s
+        with local_cluster(2) as client:
+            client.run(_warm)
+            rows = {}
+            for name, settings in (("one_task", whole), ("ranges", split)):
+                t0 = time.perf_counter()
+                rows[name] = _gather(client, refs, settings, lambda row: None)
+                out[f"split_2_workers_{name}_s"] = time.perf_counter() - t0
+        a, b = (rows[k][0].to_json() for k in ("one_task", "ranges"))
+        a.pop("wall_s")
+        b.pop("wall_s")
+        assert a == b, "the split row differs"
+        out["split_strokes_per_s_ranges"] = 1_000_000 / out["split_2_workers_ranges_s"]
+        out["split_speedup"] = out["split_2_workers_one_task_s"] / out["split_2_workers_ranges_s"]
+    return out
+
+
 if __name__ == "__main__":
-    for k, v in run().items():
+    for k, v in (run_split() if sys.argv[1:] == ["--split"] else {**run(), **run_split()}).items():
         print(f"{k:40s} {v:14.4f}")

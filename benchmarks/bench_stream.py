@@ -9,6 +9,13 @@ logs are written here (a sine of throttle air through a static gain with noise, 
 stroke in a thousand without its torque frame) as .blf, as ``hil bench --log`` writes them.
 The whole-log path (``hil.replay.read_series`` + ``observe_log``) is measured up to 10⁵
 strokes; at 10⁶ it would take some 3 GB.
+
+Time-based recordings (``time_*``): an ME7Logger CSV of 10⁴, 10⁵ and 10⁶ strokes (the real
+log ``log_typical_20171230_102030.csv``, 20 Hz, 45 channels, its rows repeated with the time
+running on; 10⁶ strokes are some 160 000 rows, 90 MB of text), imported to Parquet by the
+streamed path (``hil.recording.import_to_parquet``: chunks of samples, the resampling state
+carried across them) and by the whole-file path (``import_recording`` + ``write_parquet``,
+up to 10⁵), and replayed through the observer straight from the CSV (``replay_stream``).
 """
 
 from __future__ import annotations
@@ -53,6 +60,111 @@ print(json.dumps({"peak_mb": peak, "base_mb": base, "s": wall, "strokes": n, "rm
 """
 
 
+_TIME_CHILD = r"""
+import json, sys, time
+
+def hwm_mb():
+    for line in open("/proc/self/status"):
+        if line.startswith("VmHWM:"):
+            return int(line.split()[1]) / 1024
+
+import pandas, pyarrow.parquet  # noqa: F401  (imported by the readers on first use)
+from hil.recording import import_recording, import_to_parquet, load_mapping
+m = load_mapping("me7logger")
+if sys.argv[2] == "replay":
+    import scipy.signal  # noqa: F401  (the observer's filters)
+    from hil import stream as st
+    from hil.config import load_config
+    cfg = load_config(sys.argv[4])
+base = hwm_mb()
+t0 = time.perf_counter()
+if sys.argv[2] == "stream":
+    n = import_to_parquet(sys.argv[1], m, sys.argv[3]).strokes
+elif sys.argv[2] == "whole":
+    log, s = import_recording(sys.argv[1], m)
+    log.write_parquet(sys.argv[3])
+    n = s.strokes
+else:
+    n = st.replay_stream(sys.argv[1], cfg, mapping=m).strokes
+wall = time.perf_counter() - t0
+print(json.dumps({"peak_mb": hwm_mb(), "base_mb": base, "s": wall, "strokes": n}))
+"""
+
+ME7_LOG = "log_typical_20171230_102030.csv"
+ME7_STROKES_PER_ROW = 44_266 / 7_107
+"""Strokes per 20 Hz sample of that log (its 7 107 rows give 44 266 strokes)."""
+
+
+def make_time_log(path: Path, n: int) -> None:
+    """An ME7Logger CSV of about ``n`` strokes: the real log's rows, repeated with the time
+    running on (its last, incomplete row dropped)."""
+    src = Path("/work/shared/data/real-engine-logs") / ME7_LOG
+    if not src.is_file():
+        src = ROOT / "tests" / "data" / "real" / ME7_LOG
+    lines = src.read_text(encoding="latin-1").splitlines()
+    first = next(i for i, ln in enumerate(lines) if ln.strip().startswith("TimeStamp"))
+    data_at = first + 3  # names, units, descriptions
+    head = lines[:data_at]
+    rows = [ln for ln in lines[data_at:] if ln.strip()]
+    ncol = lines[first].count(",") + 1
+    rows = [r for r in rows if r.count(",") + 1 == ncol]
+    times = [float(r.split(",", 1)[0]) for r in rows]
+    period = (times[-1] - times[0]) + (times[1] - times[0])
+    want = int(np.ceil(n / ME7_STROKES_PER_ROW)) + 2
+    out = list(head)
+    for i in range(want):
+        rep, j = divmod(i, len(rows))
+        t = times[j] + rep * period
+        out.append(f"{t:10.3f}," + rows[j].split(",", 1)[1])
+    path.write_text("\n".join(out) + "\n", encoding="latin-1")
+
+
+def _time_child(path: Path, how: str, out: Path) -> dict[str, float]:
+    res = subprocess.run(
+        [
+            sys.executable,
+            "-c",
+            _TIME_CHILD,
+            str(path),
+            how,
+            str(out),
+            str(ROOT / "configs" / "me7-audi-2.7t.toml"),
+        ],
+        capture_output=True,
+        text=True,
+        check=True,
+        cwd=ROOT,
+    )
+    data: dict[str, float] = json.loads(res.stdout.strip().splitlines()[-1])
+    return data
+
+
+def run_time_based(sizes: tuple[int, ...] = (10_000, 100_000, 1_000_000)) -> dict[str, float]:
+    """Peak resident memory and strokes/s of the streamed import of ME7Logger CSVs (and of
+    the whole-file import up to 10⁵ strokes, and of the streamed replay of the CSV)."""
+    out: dict[str, float] = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for n in sizes:
+            path = Path(tmp) / f"me7-{n}.csv"
+            make_time_log(path, n)
+            pq = Path(tmp) / "s.parquet"
+            tag = f"{n:.0e}".replace("+0", "")
+            new = _time_child(path, "stream", pq)
+            out[f"time_{tag}_strokes"] = new["strokes"]
+            out[f"time_{tag}_import_stream_peak_mb"] = new["peak_mb"]
+            out[f"time_{tag}_import_baseline_mb"] = new["base_mb"]
+            out[f"time_{tag}_import_stream_strokes_per_s"] = new["strokes"] / new["s"]
+            if n <= 100_000:
+                old = _time_child(path, "whole", pq)
+                out[f"time_{tag}_import_whole_peak_mb"] = old["peak_mb"]
+                out[f"time_{tag}_import_whole_strokes_per_s"] = old["strokes"] / old["s"]
+            rep = _time_child(path, "replay", pq)
+            out[f"time_{tag}_replay_stream_peak_mb"] = rep["peak_mb"]
+            out[f"time_{tag}_replay_stream_strokes_per_s"] = rep["strokes"] / rep["s"]
+            path.unlink()
+    return out
+
+
 def make_log(path: Path, n: int, seed: int = 1) -> None:
     """A synthetic CAN log of ``n`` strokes (our matrix), as the bench writes them."""
     from hil.recording.canlog import write_strokelog_can
@@ -94,6 +206,7 @@ def replay_speed(n: int = 1_000_000) -> dict[str, float]:
     """Strokes per second of the observer replay alone (no parsing), new and old path."""
     import scipy.signal  # noqa: F401  (imported before timing: it costs a second)
 
+    from ecu.segments import segments_of
     from hil import replay as rp
     from hil import stream as st
     from hil.config import load_config
@@ -124,7 +237,7 @@ def replay_speed(n: int = 1_000_000) -> dict[str, float]:
         supervision={},
         assembly={},
         t_s=k[:m] * 0.02,
-        segment=rp._segments(valid),
+        segment=segments_of(valid),
         valid=valid,
     )
     t0 = time.perf_counter()
@@ -155,9 +268,11 @@ def run() -> dict[str, float]:
                 out[f"rms_difference_{tag}_mg"] = abs(new["rms"] - old["rms"])
             path.unlink()
     out.update(replay_speed())
+    out.update(run_time_based())
     return out
 
 
 if __name__ == "__main__":
-    for k, v in run().items():
+    only_time = sys.argv[1:] == ["--time-based"]
+    for k, v in (run_time_based() if only_time else run()).items():
         print(f"{k:40s} {v:14.4f}")

@@ -51,7 +51,9 @@ def _identified_box(cfg: Config, path: str | None, widen: float | None) -> Uncer
         raise ConfigError(f"{source!r} is not JSON (an ecu identify --json output)") from None
     try:
         report = IdentificationReport.from_json(data)
-        box = UncertaintyBox.from_identification(report, factor, source=f"identified: {p.name}")
+        box = UncertaintyBox.from_identification(
+            report, factor, source=f"identified: {p.name}", spread=cfg.tune.spread.model_dump()
+        )
     except (ValueError, TypeError) as exc:
         msg = str(exc).splitlines()[0]
         raise ConfigError(f"{source!r}: {msg}") from None
@@ -85,28 +87,37 @@ def _analyze(args: argparse.Namespace) -> int:
     if args.plot:
         outputs.directory(args.plot) if Path(args.plot).suffix == "" else outputs.check(args.plot)
     uncertainty = _identified_box(cfg, args.box, args.widen)
-    report = analyze(cfg, uncertainty)
-    data = report.to_json()
-    sampled = None
-    if args.samples:
-        from ecu.analysis.sampling import sample_study
+    from ecu.progress import BatchProgress
 
-        sampled = sample_study(
-            cfg, args.samples, seed=args.seed, scheduler=args.scheduler, workers=args.workers
-        )
-        data["samples"] = sampled.to_json()
-    elif args.scheduler or args.workers:
-        raise ConfigError("--scheduler and --workers go with --samples N (the random sweep)")
-    from ecu.control.split import torque_split_response
+    # A bar of the stages (stderr, a terminal only); Ctrl-C stops at once, nothing written.
+    stages = BatchProgress.for_command(args, "ecu analyze: frequency study", None,
+                                       stoppable=False)  # fmt: skip
+    with stages:
+        report = analyze(cfg, uncertainty)
+        data = report.to_json()
+        sampled = None
+        if args.samples:
+            from ecu.analysis.sampling import sample_study
 
-    split = torque_split_response(cfg)
-    data["torque_split"] = split.to_json()
-    outputs.add_json(args.json, data)
-    if args.plot:
-        from ecu.analysis.plots import add_figures
+            stages.phase(f"ecu analyze: {args.samples} random plants", None)
+            sampled = sample_study(
+                cfg, args.samples, seed=args.seed, scheduler=args.scheduler, workers=args.workers
+            )
+            data["samples"] = sampled.to_json()
+        elif args.scheduler or args.workers:
+            raise ConfigError("--scheduler and --workers go with --samples N (the random sweep)")
+        from ecu.control.split import torque_split_response
 
-        add_figures(outputs, cfg, args.plot)
-    outputs.commit()
+        stages.phase("ecu analyze: torque split", None)
+        split = torque_split_response(cfg)
+        data["torque_split"] = split.to_json()
+        outputs.add_json(args.json, data)
+        if args.plot:
+            from ecu.analysis.plots import add_figures
+
+            stages.phase("ecu analyze: figures", None)
+            add_figures(outputs, cfg, args.plot)
+        outputs.commit()
     print(
         f"bandwidth {report.bandwidth:.4f} rad/stroke, loop delay {report.loop_delay}, "
         f"K_nom ≤ {report.k_nom_max_minimum_phase:.3g} for minimum phase"
@@ -163,12 +174,19 @@ def _identify(args: argparse.Namespace) -> int:
     cfg: Config = config_from(args)
     outputs = _calibration_outputs(args)
 
+    from ecu.identify.strokelog import MAX_STROKES
+
+    max_strokes = args.max_strokes or MAX_STROKES
+
     def read(path: str) -> StrokeData:
+        # batch by batch, without the extra channels, at most max_strokes valid strokes
         return read_stroke_log(
             path,
             torque_channel=args.torque,
             torque_scale=args.torque_scale,
             torque_resolution=args.torque_resolution,
+            max_strokes=max_strokes,
+            extra=False,
         )
 
     logs = [read(p) for p in args.logs]
@@ -181,6 +199,7 @@ def _identify(args: argparse.Namespace) -> int:
         speed_scheduled=args.speed_scheduled,
         bootstrap=args.bootstrap,
         seed=args.seed,
+        max_strokes=max_strokes,
     )
     report = identify(logs, validation, opts)
     outputs.add_json(args.json, report.to_json())
@@ -252,6 +271,8 @@ def _tune_q(args: argparse.Namespace) -> int:
         frequencies=t.frequencies,
         box_points=t.box_points,
         max_gain=t.max_gain if t.max_gain > 0.0 else math.inf,
+        max_sensitivity=t.max_sensitivity if t.max_sensitivity > 0.0 else math.inf,
+        max_command_gain=t.max_command_gain if t.max_command_gain > 0.0 else math.inf,
     )
     outputs.add_json(args.json, report.to_json())
     if args.toml:
@@ -274,6 +295,8 @@ def _tune_q(args: argparse.Namespace) -> int:
     limit = {
         "margin": "the margin binds",
         "max_gain": f"the noise bound sup|Q| ≤ {report.max_gain or 0.0:g} binds",
+        "sensitivity": f"the bound M_s ≤ {report.max_sensitivity or 0.0:g} binds",
+        "command_gain": f"the command-noise bound {report.max_command_gain or 0.0:g} binds",
         "plateau": "the DC-slope guard binds",
         "structure": "the order binds",
     }[report.binding]
@@ -323,33 +346,57 @@ def _run(args: argparse.Namespace) -> int:
     without_mdf_support(args.log)  # before python-can is imported: a faster node start
     import can
 
-    from ecu.bus.frames import ThrottleAirCommand
+    from ecu.bus.codec import FrameCodec
+    from ecu.bus.frames import EcuStatus, ThrottleAirCommand
+    from ecu.bus.matrix import MappedCodec
     from ecu.node import EcuApplication, serve
     from ecu.node.bus import open_node_bus, refuse_in_process_bus, set_receive_buffer
+    from ecu.node.keepalive import KeepAlive, keep_alive_json
     from ecu.node.process import (
         StopFlag,
         announce_ready,
         check_cpu,
+        ecu_beacon,
         freeze_heap,
         setup_realtime,
     )
     from ecu.node.recorder import FrameRecorder
+    from ecu.node.runner import Application
 
     if args.cpu is not None:
         check_cpu(args.cpu)  # bad input: exit 2 before anything starts
     cfg: Config = config_from(args)
-    codec = None
+    codec: FrameCodec | MappedCodec | None = None
     if args.dbc or args.mapping:
-        from ecu.bus.matrix import MappedCodec, load_matrix_mapping
+        from ecu.bus.matrix import load_matrix_mapping
 
         if not (args.dbc and args.mapping):
             raise ConfigError("--dbc and --mapping go together (the user's DBC and its mapping)")
+        if cfg.bus.secoc.enabled:
+            raise ConfigError(
+                "bus.secoc.enabled with --dbc/--mapping: authenticated frames are defined for "
+                "dbc/engine.dbc only (its SecOC attributes)"
+            )
         codec = MappedCodec(args.dbc, load_matrix_mapping(args.mapping))
+    elif cfg.bus.secoc.enabled:
+        codec = FrameCodec.for_bus(cfg.bus)  # bad keys: one line, before the bus opens
     refuse_in_process_bus(cfg, "ecu run", command_line=args.command_line)
+    if args.monitor:
+        from ecu.monitor import check_dashboard
+
+        check_dashboard(args, "ecu run")
     app = EcuApplication(cfg, codec, keep_log=False)
     outputs = Outputs()
     if args.json:
         outputs.check(args.json)
+    keep = None
+    if args.keep_alive:
+        outputs.check(args.keep_alive)  # its directory: bad input before the bus opens
+        keep = KeepAlive(app, args.keep_alive)
+    node: Application = keep if keep is not None else app
+    # The start-up handshake: an EcuStatus every 0.1 s until the first crank event (for at
+    # most the idle timeout: an ECU and a TCU waiting for a plant must not keep each other up).
+    beacon = ecu_beacon(app, args.idle_timeout or None)
     recorder = FrameRecorder(args.log)  # a bad path fails here, before the bus opens
     stop = StopFlag(args.idle_timeout)
     try:
@@ -367,6 +414,11 @@ def _run(args: argparse.Namespace) -> int:
         freeze_heap(rt)
     announce_ready()
     ok = False
+    live = None
+    if args.monitor:  # the dashboard hears every frame received and sent
+        from ecu.monitor import monitored
+
+        node, live = monitored(node, app.codec, "ecu run")
     try:
 
         def done() -> bool:
@@ -382,17 +434,26 @@ def _run(args: argparse.Namespace) -> int:
 
         stats = serve(
             bus,
-            app,
+            node,
             stop=done,
             measured_id=command_id,
             on_receive=seen,
             gc_in_slack=gc_in_slack,
+            beacon=beacon,
+            in_slack=keep.save if keep is not None else None,
         )
         ok = True
     finally:
+        if live is not None:
+            live.stop()
         bus.shutdown()
         recorder.close(ok)
+        if keep is not None:
+            keep.save(force=True)  # an orderly stop keeps the last point
     report = app.report()
+    if beacon is not None and beacon.sent:  # the announcements are frames sent too
+        name = EcuStatus.NAME
+        report.frames_sent[name] = report.frames_sent.get(name, 0) + beacon.sent
     report.latency = stats.latency_summary()
     report.send_errors = stats.send_errors
     report.stopped_by = stop.reason or "strokes"
@@ -400,11 +461,26 @@ def _run(args: argparse.Namespace) -> int:
     rt.gc_collections = stats.gc_collections
     p999 = stats.latency.percentile(99.9)
     rt.latency_p999_us = None if p999 is None else p999 / 1e3
-    outputs.add_json(args.json, {**report.to_json(), "realtime": rt.to_json()})
+    more: dict[str, object] = {"realtime": rt.to_json()}
+    more["units"] = {"latency": "µs", "counts": "strokes or frames", "air": "mg/stroke",
+                     "torque": "N·m"}  # fmt: skip
+    if keep is not None:
+        more["keep_alive"] = keep_alive_json(keep) or {}
+    outputs.add_json(args.json, {**report.to_json(), **more})
     outputs.commit()
     brief = {"strokes": report.strokes, "final_mode": report.final_mode}
     print(json.dumps({**brief, "latency": report.latency.to_json(), "realtime": rt.to_json()}))
     return 0
+
+
+def _max_strokes(text: str) -> int:
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if n < 1000:
+        raise argparse.ArgumentTypeError(f"expected at least 1000, got {n}")
+    return n
 
 
 def _count(text: str) -> int:
@@ -513,6 +589,14 @@ def build(parser: OneLineParser) -> None:
         help="block-bootstrap refits (0: Jacobian intervals only; default 100)",
     )
     p.add_argument("--seed", type=_count, default=0, help="seed of the bootstrap")
+    p.add_argument(
+        "--max-strokes",
+        type=_max_strokes,
+        default=None,
+        metavar="N",
+        help="most valid strokes read and fitted per log (default 500000; beyond, whole "
+        "segments spread over the log, with a warning): bounds the memory",
+    )
     p.set_defaults(func=_identify)
 
     p = sub.add_parser(
@@ -530,12 +614,23 @@ def build(parser: OneLineParser) -> None:
     p.add_argument("--strokes", type=positive_int, default=None, help="stop after N strokes")
     add_idle_timeout(p)
     p.add_argument("--log", metavar="FILE", help="record every frame the ECU receives")
+    p.add_argument(
+        "--keep-alive",
+        metavar="FILE",
+        help="keep the last operating point in FILE (saved every 50 strokes and at the stop, "
+        "atomically) and start warm from it after a restart",
+    )
     add_bus_options(p)
     p.add_argument("--dbc", metavar="FILE.dbc", help="run on this CAN matrix (with --mapping)")
     p.add_argument(
         "--mapping",
         metavar="FILE.toml",
         help="which Message.Signal of --dbc carries torque, air, speed, request and command",
+    )
+    p.add_argument(
+        "--monitor",
+        action="store_true",
+        help="show the live dashboard of hil monitor on the terminal while the node runs",
     )
 
     def rt_priority(text: str) -> int:

@@ -259,6 +259,37 @@ class EcuConfig(_Section):
     ladder: LadderConfig = Field(default_factory=LadderConfig)
 
 
+class SecOCConfig(_Section):
+    """Authenticated frames, AUTOSAR SecOC profile 1 style (:mod:`ecu.bus.secoc`).
+
+    Attributes
+    ----------
+    enabled : bool
+        Send and verify the secured messages as CAN FD frames Authentic I-PDU ‖ 8-bit
+        freshness ‖ 24-bit AES-128-CMAC (needs ``bus.fd``).
+    keys : str
+        The TOML key file (README "Authenticated frames"): ``key = "<32 hex digits>"`` and/or
+        a ``[messages]`` table of per-message keys. Keep it ``chmod 600``.
+    messages : list of str
+        The secured messages; empty: every message of the DBC with a ``SecOCDataId``.
+    window : int
+        Acceptance window of a receiver, in freshness values (frames): how far a frame may
+        be ahead of the last accepted one, i.e. how many lost frames it resynchronises
+        after. Each 256 of it is one more MAC attempt per frame that fails (at most 16).
+    """
+
+    enabled: bool = False
+    keys: str | None = None
+    messages: list[str] = Field(default_factory=list, max_length=64)
+    window: int = Field(1024, ge=1, le=4096)
+
+    @model_validator(mode="after")
+    def _keys_given(self) -> SecOCConfig:
+        if self.enabled and not self.keys:
+            raise ValueError("enabled needs keys, the key file (README: Authenticated frames)")
+        return self
+
+
 class BusConfig(_Section):
     """python-can bus, passed to ``can.Bus(**...)``.
 
@@ -277,6 +308,8 @@ class BusConfig(_Section):
         CAN FD.
     options : dict
         More keyword arguments of ``can.Bus``.
+    secoc : SecOCConfig
+        Authenticated frames (``bus.secoc.enabled``, ``bus.secoc.keys``).
     """
 
     interface: str = "virtual"
@@ -285,6 +318,7 @@ class BusConfig(_Section):
     fd: bool = False
     data_bitrate: int | None = Field(None, gt=0, le=20_000_000)
     options: dict[str, Any] = Field(default_factory=dict)
+    secoc: SecOCConfig = Field(default_factory=SecOCConfig)
 
 
 _BOX_DOMAIN = {"K": ("[", 0.0, 1.0, "]"), "F": ("[", 0.0, 1.0, ")"),
@@ -346,6 +380,21 @@ class AnalysisConfig(_Section):
         return v
 
 
+class BoxSpread(_Section):
+    """Operating spread of each parameter about the identified model, fraction of its value.
+
+    Attributes
+    ----------
+    K, F, X, eta : float
+        Relative half-width added to the identified box, –.
+    """
+
+    K: float = Field(0.0, ge=0.0, le=10.0)
+    F: float = Field(0.0, ge=0.0, le=10.0)
+    X: float = Field(0.0, ge=0.0, le=10.0)
+    eta: float = Field(0.0, ge=0.0, le=10.0)
+
+
 class TuneConfig(_Section):
     """``ecu tune-q``: the synthesis of Q and the box it is certified over.
 
@@ -367,9 +416,26 @@ class TuneConfig(_Section):
         Path of the ``ecu identify --json`` output (for ``box = "identified"``).
     widen : float
         Factor on the identified 95 % half-widths.
+    spread : BoxSpread
+        What the engine varies in operation that one log does not show (fuel quality, spark
+        and temperature move η; a cold engine's film moves K and F), as a fraction of each
+        identified value, added to the widened half-widths (``tune.spread.eta = 0.06``:
+        ±6 % of the identified η). Identification measures the engine on the day of the
+        log; the certificate must hold for the engine the calibration is shipped to.
     max_gain : float
         Bound of sup |Q(e^{jω})|, the peak amplification of torque-sensor noise into the
         torque (2: 6 dB); 0 for none.
+    max_sensitivity : float
+        Bound of sup |1 − Q(e^{jω}) e^{−jωL}| (M_s), the peak amplification of torque
+        disturbances and sensor noise in the tracking error; 0 for none (default). With a
+        noisy torque measurement a fast Q feeds the noise back above its bandwidth (the
+        waterbed of the delay L); the paper's Q has M_s = 1.46 at L = 3.
+    max_command_gain : float
+        Bound of sup |Q(e^{jω}) G̃_nom⁻¹(e^{jω})| / |G̃_nom⁻¹(1)|, the torque sensor's noise
+        in the air command relative to a steady torque change; 0 for none (default). The
+        inverse of a nominal K near (1+F)/2 peaks at the film's frequencies (×465 for
+        K 0.81, F 0.71): noise the observer passes there reaches the torque through the air
+        limits and the ignition path.
     """
 
     order: int = Field(2, ge=1, le=3)
@@ -379,12 +445,20 @@ class TuneConfig(_Section):
     box: Literal["analysis", "identified"] = "analysis"
     identified: str | None = None
     widen: float = Field(1.0, gt=0.0, le=1000.0)
+    spread: BoxSpread = Field(default_factory=BoxSpread)
     max_gain: float = Field(2.0, ge=0.0, le=1e6)
+    max_sensitivity: float = Field(0.0, ge=0.0, le=1e6)
+    max_command_gain: float = Field(0.0, ge=0.0, le=1e9)
 
     @model_validator(mode="after")
     def _source(self) -> TuneConfig:
         if 0.0 < self.max_gain < 1.0:
             raise ValueError("tune.max_gain must be ≥ 1 (Q(1) = 1), or 0 for no bound")
+        if 0.0 < self.max_sensitivity <= 1.0:
+            raise ValueError(
+                "tune.max_sensitivity must be > 1 (no causal Q with a delay has "
+                "sup|1 − Q e^{−jωL}| ≤ 1), or 0 for no bound"
+            )
         if self.box == "identified" and not self.identified:
             raise ValueError(
                 "tune.box = 'identified' needs tune.identified (the ecu identify JSON)"

@@ -8,9 +8,10 @@ order (deterministic, lockstep or paced in real time). On any other interface (S
 
 from __future__ import annotations
 
+import itertools
 import json
+import math
 import os
-import select
 import subprocess
 import sys
 import tempfile
@@ -39,13 +40,15 @@ from ecu.errors import ConfigError, EcuDobError
 from ecu.model import stroke_period_s
 from ecu.node import EcuApplication, NodeStats
 from ecu.node.bus import open_node_bus as open_bus
-from ecu.node.bus import resolve_bus
+from ecu.node.bus import resolve_bus, set_receive_buffer
 from ecu.node.process import stop_with_parent
 from ecu.node.recorder import FrameRecorder
 from ecu.node.report import EcuReport, LatencySummary
 from ecu.node.runner import send_all
 from ecu.node.step import EcuStep, Outgoing, Step
+from ecu.progress import progress_only
 from ecu.report import Report, optional
+from ecu.supervision import unwrap
 from hil.config import HilConfig
 from hil.faults import FaultInjector, FaultSpec, InjectingBus
 from hil.nodes import PlantApplication, TcuApplication
@@ -137,6 +140,12 @@ class BenchReport(Report):
     peak_error_air_only: float | None = optional()
     fuel_penalty_percent: float | None = optional()
     spark_limited_strokes: int | None = optional()
+    startup_s: float | None = optional()
+    """Three processes: from starting the nodes to the plant's first crank event (the
+    processes' start and the handshake), s."""
+    ecu_restarts: list[dict[str, Any]] | None = optional()
+    """Three processes with ``ecu-restart``: per restart the window, whether the new ECU
+    started warm (``keep_alive``: why or why not) and its first crank event."""
 
 
 @dataclass
@@ -154,6 +163,13 @@ class BenchRun:
     mode_by_stroke: dict[int, int] = field(default_factory=dict)
     spark_efficiency: Array | None = None
     """η_sp the plant applied to each segment's combustion (with the ignition path)."""
+    feedforward_torque: Array | None = None
+    """The offline simulation's torque with feed-forward only (no observer), N·m."""
+    fault_windows: list[tuple[str, int, int]] = field(default_factory=list)
+    """The windowed faults (``--fault KIND:FRAME@START+LENGTH``): (specification, first
+    stroke, end stroke)."""
+    cfg: HilConfig | None = None
+    """The configuration it ran with (for the figure's title)."""
 
     @property
     def metrics(self) -> dict[str, object]:
@@ -198,6 +214,10 @@ def check_bench_config(cfg: HilConfig) -> None:
 
 def _ignore(msg: can.Message) -> None:
     return None
+
+
+def _never() -> bool:
+    return False
 
 
 def _drain(bus: can.BusABC, handle: Callable[[can.Message], object]) -> int:
@@ -275,8 +295,17 @@ def run_in_process(
     faults: Sequence[FaultSpec] = (),
     seed: int = 0,
     series: bool = True,
+    on_stroke: Callable[[int], bool] | None = None,
+    on_phase: Callable[[str, int], None] | None = None,
+    listener: Callable[[can.Message], None] | None = None,
 ) -> BenchRun:
     """The three nodes on a python-can ``virtual`` bus, in this process.
+
+    ``on_stroke(k)`` is asked before each crank event, ``k`` strokes done (progress); a true
+    answer ends the run there, and the report is of the strokes done. ``on_phase(label,
+    total)`` announces the offline simulation after the run (``on_stroke`` then counts its
+    strokes). ``listener`` hears every frame on the bus (e.g. a
+    :class:`~ecu.monitor.BusMonitor`), lockstep frames with their virtual time.
 
     ``series=False`` keeps no per-stroke series (tracking errors, recovery and worst steps
     as running figures, no offline simulation): memory stays flat over a soak of 10⁶ strokes.
@@ -300,10 +329,11 @@ def run_in_process(
     plant = make_plant(cfg)
     u0 = plant.steady_air_for_torque(float(reference[0]))
     plant.reset_steady(u0)
-    plant_app = PlantApplication(plant, u0, FrameCodec(), cfg.faults, keep_series=series)
-    ecu_app = EcuApplication(cfg, FrameCodec(), keep_log=series)
+    codec = FrameCodec.for_bus  # each node its own codec (with bus.secoc: its freshness)
+    plant_app = PlantApplication(plant, u0, codec(cfg.bus), cfg.faults, keep_series=series)
+    ecu_app = EcuApplication(cfg, codec(cfg.bus), keep_log=series)
     retired: list[EcuReport] = []  # the ECUs before an ecu-restart
-    tcu_app = TcuApplication(reference, cfg.preview_horizon, cfg.tcu.lead_strokes, FrameCodec())
+    tcu_app = TcuApplication(reference, cfg.preview_horizon, cfg.tcu.lead_strokes, codec(cfg.bus))
     command_id = ecu_app.codec.frame_id(ThrottleAirCommand)
     injector = FaultInjector(
         faults, FrameCodec(), seed=seed, lead=cfg.tcu.lead_strokes + cfg.preview_horizon
@@ -333,12 +363,13 @@ def run_in_process(
             return Step()
 
     def ecu_sends(step: Step, t_wall: int) -> None:
-        if isinstance(step, EcuStep):
-            book.commands(step.outputs, cur["k"])
         if step.frames:
-            # Latency is wall time from this frame's receipt to the send.
-            send_all(buses["ecu"], [Outgoing(o.msg, t_wall) for o in step.frames], ecu_stats,
+            # Latency is wall time from this frame's receipt to the send; a generator, so the
+            # status frame is packed after the command went out (as ecu run does).
+            send_all(buses["ecu"], (Outgoing(o.msg, t_wall) for o in step.frames), ecu_stats,
                      measured_id=command_id)  # fmt: skip
+        if isinstance(step, EcuStep):  # the bench's bookkeeping, after the send
+            book.commands(step.outputs, cur["k"])
 
     def to_ecu(m: can.Message) -> None:
         if cur["ecu_down"]:
@@ -374,6 +405,8 @@ def run_in_process(
             # epoch), so a player replays them at the real rate and reruns write the same file.
             m.timestamp = LOG_EPOCH_S + clock["t_ns"] / 1e9
         recorder(m)
+        if listener is not None:
+            listener(m)
 
     def serve(until: float, done: Callable[[], bool]) -> None:
         if realtime:
@@ -405,7 +438,7 @@ def run_in_process(
         elif down is None and cur["ecu_down"]:
             # The ECU process starts again: a fresh application, which starts bumpless from
             # the engine's operating point at the first stroke with a valid torque.
-            ecu_app = EcuApplication(cfg, FrameCodec(), keep_log=series)
+            ecu_app = EcuApplication(cfg, codec(cfg.bus, after=ecu_app.codec), keep_log=series)
             cur["ecu_down"] = 0
 
     def event() -> None:
@@ -441,9 +474,10 @@ def run_in_process(
             event=event,
             serve=serve,
             has_command=plant_app.has_command,
+            stop=(lambda: on_stroke(plant_app.plant.k)) if on_stroke is not None else _never,
         )
         pump()
-        ok = True
+        ok = plant_app.plant.k > 0  # stopped before the first stroke: nothing to report
     finally:
         recorder.close(ok)
         for name, bus in raw.items():  # a wrapper's bus is shut down through the wrapper
@@ -467,6 +501,8 @@ def run_in_process(
         {"bench": os.getpid()},
         tracking=track,
         strokes=plant_app.plant.k,
+        on_stroke=on_stroke,
+        on_phase=on_phase,
     )
     rep = run.report
     rep.commands_out_of_limits = book.out_of_limits
@@ -536,15 +572,15 @@ def detected(
         elif f.kind in ("delay", "reorder"):
             n = s("out_of_sequence", "lost") + asm.get("late", 0) + asm.get("out_of_order", 0)
         elif f.kind == "corrupt-crc":
-            n = s("crc_errors")
+            n = s("crc_errors", "auth_errors")
         elif f.kind == "skip-counter":
             n = s("out_of_sequence", "lost")
         elif f.kind == "out-of-range":
             n = s("out_of_range")
         elif f.kind == "babble":
-            n = s("crc_errors", "invalid_counter", "bad_length")
-        elif f.kind == "spoof":
-            n = ecu.faults.get("spoof_suspected", 0)
+            n = s("crc_errors", "auth_errors", "invalid_counter", "bad_length")
+        elif f.kind == "spoof":  # SecOC refuses each forged frame; E2E only sees interleaving
+            n = ecu.faults.get("spoof_suspected", 0) + s("auth_errors")
         elif f.kind == "flood":
             n = sum(v for k, v in ecu.frames_received.items() if k.startswith("0x"))
         elif f.kind == "plant-restart":
@@ -567,6 +603,8 @@ def _report(
     *,
     tracking: _Tracking | None = None,
     strokes: int | None = None,
+    on_stroke: Callable[[int], bool] | None = None,
+    on_phase: Callable[[str, int], None] | None = None,
 ) -> BenchRun:
     if torque is not None:
         strokes = len(torque)
@@ -580,11 +618,12 @@ def _report(
         m = tracking_metrics(r, y, settle)
     else:
         m = tracking.figures()
-    offline = (
-        simulate(cfg, strokes)
-        if torque is not None and strokes > cfg.scenario.settle_strokes
-        else None
-    )
+    offline = None
+    if torque is not None and strokes > cfg.scenario.settle_strokes:
+        if on_phase is not None:
+            on_phase("offline simulation", (2 + cfg.spark.enabled) * strokes)
+        # It covers the strokes the bench ran, also when the run was stopped.
+        offline = simulate(cfg, strokes, on_stroke=progress_only(on_stroke))
     report = BenchReport(
         scenario=cfg.scenario.kind,
         interface=cfg.bus.interface,
@@ -640,7 +679,10 @@ def _report(
         report.fuel_penalty_percent = sp["fuel_penalty_percent"]
         report.spark_limited_strokes = int(sp["spark_limited_strokes"])
     nodes: dict[str, Report] = {"ecu": ecu, "plant": plant, "tcu": tcu}
-    return BenchRun(report, r, y, sim, nodes=nodes, spark_efficiency=eta)
+    run = BenchRun(report, r, y, sim, nodes=nodes, spark_efficiency=eta, cfg=cfg)
+    if offline is not None:
+        run.feedforward_torque = offline.feedforward_only.torque[:strokes]
+    return run
 
 
 def _resolutions() -> dict[str, float]:
@@ -670,7 +712,8 @@ def _spawn(argv: list[str], env: dict[str, str], stderr: Path) -> subprocess.Pop
     with stderr.open("w") as err:
         return subprocess.Popen(
             argv,
-            stdout=subprocess.PIPE,
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.DEVNULL,  # readiness is the handshake on the bus, not a line
             stderr=err,
             text=True,
             env=env,
@@ -680,24 +723,140 @@ def _spawn(argv: list[str], env: dict[str, str], stderr: Path) -> subprocess.Pop
 
 def _last_line(path: Path) -> str:
     lines = path.read_text(encoding="utf-8", errors="replace").strip().splitlines()
-    return lines[-1] if lines else "(no message)"
+    line = lines[-1] if lines else "(no message)"
+    for prefix in ("hil: error: ", "ecu: error: "):
+        line = line.removeprefix(prefix)
+    return line
 
 
-def _wait_ready(proc: subprocess.Popen[str], name: str, timeout_s: float, stderr: Path) -> None:
-    """Wait for the node's ``ready`` line, at most ``timeout_s``."""
-    assert proc.stdout is not None
-    t_end = time.monotonic() + timeout_s
-    while (left := t_end - time.monotonic()) > 0:
-        readable, _, _ = select.select([proc.stdout], [], [], left)
-        if not readable:
-            break
-        line = proc.stdout.readline()
-        if line.strip() == "ready":
+@dataclass(frozen=True)
+class _Life:
+    """One run of the ECU process between ``ecu-restart`` windows: from crank event
+    ``first``, ``strokes`` strokes (its ``--strokes`` budget: it stops by itself before the
+    next window)."""
+
+    first: int
+    strokes: int
+    window: tuple[int, int] | None = None
+    """The window before it, [start, end) (None for the first run)."""
+
+
+def _ecu_lives(faults: Sequence[FaultSpec], strokes: int) -> list[_Life]:
+    """The ECU's runs for the ``ecu-restart`` windows of ``faults`` (one-line
+    :class:`ConfigError` for what a process restart cannot do)."""
+    windows = []
+    for f in faults:
+        if f.kind != "ecu-restart":
+            continue
+        if f.rate is not None:
+            raise ConfigError(
+                f"--fault {f.text}: across processes the ECU restarts in windows "
+                "(ecu-restart:ecu@START+LENGTH), not at random"
+            )
+        if not (f.start >= 1 and f.length >= 1 and f.end < strokes):
+            raise ConfigError(
+                f"--fault {f.text}: the ECU must run before and after the window "
+                f"(1 ≤ START, LENGTH ≥ 1, START + LENGTH < --strokes {strokes})"
+            )
+        windows.append((f.start, f.end))
+    windows.sort()
+    for (_, end), (start, _) in itertools.pairwise(windows):
+        if start <= end:
+            raise ConfigError("--fault ecu-restart: the windows must not touch or overlap")
+    lives, first, before = [], 0, None
+    for start, end in windows:
+        lives.append(_Life(first, start - first, before))
+        first, before = end, (start, end)
+    lives.append(_Life(first, strokes - first, before))
+    return lives
+
+
+class _Watch:
+    """What the bench sees on the bus during a multi-process run: the engine's crank
+    events (the clock of the log and of the fault windows), the ECU's commands (for the
+    limits and the recovery, as the in-process bench counts them) and the log.
+
+    In lockstep the log is stamped on the stroke timing of the configured engine speed, as
+    in the in-process bench: every frame at ``LOG_EPOCH_S + n·T``, n the crank events seen
+    so far (a stroke-index jump of a restarting plant is one event; a late frame of an
+    earlier stroke does not move the clock), so ``can.player`` or ``canplayer`` replay it
+    at the real rate. In real time the frames keep their receive time.
+    """
+
+    _MAX_STEP = 64  # a larger stroke-index jump is the plant restarting its count
+
+    def __init__(
+        self,
+        cfg: HilConfig,
+        recorder: FrameRecorder,
+        book: _FaultBook | None,
+    ) -> None:
+        self.codec = FrameCodec.for_bus(cfg.bus)  # with the keys: it reads secured frames
+        self.recorder = recorder
+        self.book = book
+        self.lockstep = cfg.plant.pacing == "lockstep"
+        self.period_s = stroke_period_s(cfg.plant.rpm, cfg.plant.cylinders)
+        self.events = {self.codec.frame_id(EngineTorque), self.codec.frame_id(EngineAir)}
+        self.command = self.codec.frame_id(ThrottleAirCommand)
+        self.n = -1  # crank events seen, less one
+        self.index: int | None = None  # the newest stroke index (unwrapped)
+        self.last_target: int | None = None
+        self.frames = 0
+
+    def __call__(self, msg: can.Message) -> None:
+        self.frames += 1
+        arb = msg.arbitration_id
+        if arb in self.events:
+            self._event(msg)
+        elif arb == self.command and self.book is not None:
+            self._command(msg)
+        if self.lockstep:
+            msg.timestamp = LOG_EPOCH_S + max(self.n, 0) * self.period_s
+        self.recorder(msg)
+
+    def _event(self, msg: can.Message) -> None:
+        frame = self.codec.decode(msg)
+        if not frame.ok or not isinstance(frame.value, EngineTorque | EngineAir):
             return
-        if not line:  # EOF: the node has exited
-            proc.wait()
-            raise BenchError(f"{name} exited before it was ready: {_last_line(stderr)}")
-    raise BenchError(f"{name} was not ready within {timeout_s:.0f} s")
+        if self.index is None:
+            self.index, self.n = frame.value.stroke, 0
+            return
+        k = unwrap(frame.value.stroke, self.index)
+        step = k - self.index
+        if 0 < step <= self._MAX_STEP:
+            self.n += step
+            self.index = k
+        elif abs(step) > self._MAX_STEP:
+            self.n += 1
+            self.index = k
+
+    def _command(self, msg: can.Message) -> None:
+        frame = self.codec.decode(msg)
+        cmd = frame.value
+        if not frame.ok or not isinstance(cmd, ThrottleAirCommand) or self.book is None:
+            return
+        target = cmd.target_stroke
+        last = self.last_target
+        if last is not None and unwrap(target, last) != last + 1:
+            self.book._last = None  # a command the bench did not see: no step across the gap
+        self.last_target = target
+        mode = Mode(cmd.mode) if cmd.mode in Mode._value2member_map_ else Mode.LIMP
+        out = ControllerOutput(
+            k=max(self.n, 0), target_stroke=target, air_command=float(cmd.air_mg),
+            feedforward=math.nan, disturbance=math.nan, applied_disturbance=math.nan,
+            equivalent_input=math.nan, bumpless_offset=0.0, mode=mode, limited=False,
+        )  # fmt: skip
+        self.book.commands((out,), max(self.n, 0))
+
+
+def _node_json(path: Path, name: str) -> dict[str, Any]:
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError) as exc:
+        raise BenchError(f"{name} wrote no report ({type(exc).__name__})") from None
+    if not isinstance(data, dict):
+        raise BenchError(f"{name} wrote no report (not a JSON object)")
+    return data
 
 
 def run_processes(
@@ -709,16 +868,25 @@ def run_processes(
     seed: int = 0,
     start_timeout_s: float = 120.0,
 ) -> BenchRun:
-    """ECU, TCU and plant as three processes on ``cfg.bus``; this process records the log.
+    """ECU, TCU and plant as three processes on ``cfg.bus``; this process watches the bus.
+
+    The three start at once; readiness is the start-up handshake on the bus, not a line or
+    a sleep: the ECU announces itself (``EcuStatus``) until the first crank event, the TCU
+    answers each announcement with its first requests, and the plant starts when it has
+    heard the ECU and, after it, those requests (at most ``start_timeout_s``; then it stops
+    with one line naming who is missing). In lockstep the plant also paces the TCU: an
+    event waits until the request the ECU needs then is in, so the TCU is never behind.
 
     ``faults`` go to the node that sends the frame (the plant also applies the command's
     faults, on the wire between ECU and plant, and sends the attacker's, babbling and flood
-    frames); ``ecu-restart`` needs the ECU in this process and is refused here.
+    frames). ``ecu-restart:ecu@S+L`` stops the ECU process after stroke S − 1 (its stroke
+    budget) and starts a new one when the engine reaches stroke S + L − 1, warm from the
+    operating point the first one kept (``ecu run --keep-alive``); in lockstep the plant
+    waits for the new ECU to announce itself before event S + L. This process records the
+    log and, with faults, the commands on the bus (limits, recovery), as the in-process
+    bench does.
     """
-    if any(f.kind == "ecu-restart" for f in faults):
-        raise ConfigError(
-            "--fault ecu-restart runs in the in-process bench (bus.interface = virtual)"
-        )
+    lives = _ecu_lives(faults, strokes)
     to_tcu = [f.text for f in faults if f.frame == TorqueRequest.NAME or f.kind == "tcu-silent"]
     to_plant = [f.text for f in faults if f.text not in to_tcu]
     fault_args = {
@@ -727,6 +895,7 @@ def run_processes(
     }
     check_bench_config(cfg)
     reference = reference_profile(cfg.scenario, strokes)
+    book = _FaultBook(cfg, faults, keep=False) if faults else None
     with tempfile.TemporaryDirectory(prefix="ecu-dob-bench-") as tmpdir:
         tmp = Path(tmpdir)
         # Each node is given what it owns: the ECU its own sections, the world all of them.
@@ -736,78 +905,95 @@ def run_processes(
         ecu_cfg_path.write_text(dump_toml(cfg.ecu_only()), encoding="utf-8")
         bindir = Path(sys.executable).parent
         common = ["--config", str(cfg_path), "--strokes", str(strokes)]
-        ecu_common = ["--config", str(ecu_cfg_path), "--strokes", str(strokes)]
         env = dict(os.environ)
-        # A safety net only (the nodes stop after --strokes): generous, because a Python
-        # process can take many seconds to start on a slow machine (the test VM: ~7 s),
-        # and the bus is quiet between the TCU's first requests and the plant's start.
+        # A safety net only (the nodes stop after their strokes): generous, because the bus
+        # is quiet while the plant waits out its command timeout in an ecu-restart window.
         idle = ["--idle-timeout", str(max(120.0, 4 * cfg.plant.command_timeout_ms / 1000.0))]
+        keep = tmp / "ecu-keep-alive.json"
         procs: dict[str, subprocess.Popen[str]] = {}
+        ecus: list[subprocess.Popen[str]] = []
+        err = {name: tmp / f"{name}.err" for name in ("tcu", "plant")}
         ok = False
-        log_bus: can.BusABC | None = None
+        watch_bus: can.BusABC | None = None
         recorder = FrameRecorder(log)
+
+        def spawn_ecu(i: int) -> None:
+            life = lives[i]
+            name = "ecu" if i == 0 else f"ecu.{i + 1}"
+            err[name] = tmp / f"{name}.err"
+            argv = [str(bindir / "ecu"), "run", "--config", str(ecu_cfg_path),
+                    "--strokes", str(life.strokes), *idle, "--keep-alive", str(keep),
+                    "--json", str(tmp / f"{name}.json")]  # fmt: skip
+            procs[name] = _spawn(argv, env, err[name])
+            ecus.append(procs[name])
+
+        def fail_fast() -> None:
+            """A node that failed before the plant finished: its own message, at once."""
+            for name, proc in procs.items():
+                if name != "plant" and proc.poll() not in (None, 0):
+                    raise BenchError(
+                        f"{name} failed (status {proc.returncode}): {_last_line(err[name])}"
+                    )
+
         try:
-            log_bus = open_bus(cfg) if log else None
-            err = {name: tmp / f"{name}.err" for name in ("ecu", "tcu", "plant")}
-            procs["ecu"] = _spawn(
-                [str(bindir / "ecu"), "run", *ecu_common, *idle, "--json", str(tmp / "ecu.json")],
-                env,
-                err["ecu"],
-            )
-            # One at a time: the TCU's first requests must find the ECU listening.
-            _wait_ready(procs["ecu"], "ecu", start_timeout_s, err["ecu"])
+            watch_bus = open_bus(cfg) if (log or faults) else None
+            if watch_bus is not None:
+                set_receive_buffer(watch_bus, cfg.ecu.receive_buffer_bytes)
+            watch = _Watch(cfg, recorder, book)
+            t_spawn = time.monotonic()
+            spawn_ecu(0)
             procs["tcu"] = _spawn(
-                [
-                    str(bindir / "hil"),
-                    "tcu",
-                    *common,
-                    *idle,
-                    *fault_args["tcu"],
-                    "--json",
-                    str(tmp / "tcu.json"),
-                ],
-                env,
-                err["tcu"],
-            )
-            _wait_ready(procs["tcu"], "tcu", start_timeout_s, err["tcu"])
+                [str(bindir / "hil"), "tcu", *common, *idle, *fault_args["tcu"],
+                 "--json", str(tmp / "tcu.json")],
+                env, err["tcu"],
+            )  # fmt: skip
             procs["plant"] = _spawn(
-                [
-                    str(bindir / "hil"),
-                    "plant",
-                    *common,
-                    *fault_args["plant"],
-                    "--json",
-                    str(tmp / "plant.json"),
-                    "--torque-out",
-                    str(tmp / "torque.npy"),
-                ],
-                env,
-                err["plant"],
-            )
-            _wait_ready(procs["plant"], "plant", start_timeout_s, err["plant"])
-            while procs["plant"].poll() is None:
-                if log_bus is not None:
-                    msg = log_bus.recv(timeout=0.05)
+                [str(bindir / "hil"), "plant", *common, *fault_args["plant"],
+                 "--start-timeout", f"{start_timeout_s:g}", "--json", str(tmp / "plant.json"),
+                 "--torque-out", str(tmp / "torque.npy")],
+                env, err["plant"],
+            )  # fmt: skip
+            restarts: list[dict[str, Any]] = []
+            next_check = 0.0
+            while True:
+                if watch_bus is not None:
+                    msg = watch_bus.recv(timeout=0.02)
                     if msg is not None:
-                        recorder(msg)
+                        watch(msg)
                 else:
                     time.sleep(0.05)
-            for name in ("ecu", "tcu"):
-                try:
-                    procs[name].wait(timeout=30.0)
+                if (now := time.monotonic()) < next_check:
+                    continue  # the children are looked at every 50 ms, not at every frame
+                next_check = now + 0.05
+                if procs["plant"].poll() is not None:
+                    break
+                fail_fast()
+                i = len(ecus)
+                # The ECU stopped before its window; it comes back at the window's end.
+                if i < len(lives) and ecus[-1].poll() is not None and watch.n + 1 >= lives[i].first:
+                    spawn_ecu(i)
+                    restarts.append({"window": list(lives[i].window or ())})
+            t_plant_end = time.monotonic()
+            if procs["plant"].returncode != 0:
+                fail_fast()
+                status = procs["plant"].returncode
+                raise BenchError(f"plant failed (status {status}): {_last_line(err['plant'])}")
+            for proc in procs.values():
+                try:  # the others stop after their last stroke; else SIGTERM: in order
+                    proc.wait(timeout=5.0)
                 except subprocess.TimeoutExpired:
-                    procs[name].terminate()
-                    procs[name].wait(timeout=10.0)
-            if log_bus is not None:
-                while (msg := log_bus.recv(timeout=0.2)) is not None:
-                    recorder(msg)
-            reports: dict[str, dict[str, object]] = {}
+                    proc.terminate()
+                    proc.wait(timeout=30.0)
+            if watch_bus is not None:
+                while (msg := watch_bus.recv(timeout=0.2)) is not None:
+                    watch(msg)
+            reports: dict[str, dict[str, Any]] = {}
             for name, proc in procs.items():
                 if proc.returncode != 0:
                     raise BenchError(
                         f"{name} failed (status {proc.returncode}): {_last_line(err[name])}"
                     )
-                reports[name] = json.loads((tmp / f"{name}.json").read_text())
+                reports[name] = _node_json(tmp / f"{name}.json", name)
             torque = np.load(tmp / "torque.npy").tolist()
             plant_report = PlantReport.from_json(reports["plant"])
             assert plant_report.elapsed_s is not None
@@ -823,18 +1009,47 @@ def run_processes(
                         proc.kill()
                         proc.wait()
             recorder.close(ok)
-            if log_bus is not None:
-                log_bus.shutdown()
-    return _report(
+            if watch_bus is not None:
+                watch_bus.shutdown()
+    ecu_names = ["ecu"] + [f"ecu.{i + 1}" for i in range(1, len(ecus))]
+    ecu_report = EcuReport.from_json(reports[ecu_names[-1]])
+    for name in reversed(ecu_names[:-1]):
+        ecu_report = ecu_report.merged(EcuReport.from_json(reports[name]))
+    for entry, name in zip(restarts, ecu_names[1:], strict=True):
+        ka = reports[name].get("keep_alive", {})
+        entry.update(warm=bool(ka.get("restored")), keep_alive=ka.get("reason"),
+                     first_stroke=ka.get("first_stroke"))  # fmt: skip
+    tcu_json = reports["tcu"]
+    run = _report(
         cfg,
         reference,
         torque,
-        EcuReport.from_json(reports["ecu"]),
+        ecu_report,
         plant_report,
-        TcuReport.from_json(reports["tcu"]),
+        TcuReport.from_json(tcu_json),
         elapsed,
         {name: proc.pid for name, proc in procs.items()},
     )
+    rep = run.report
+    rep.startup_s = max(0.0, t_plant_end - t_spawn - elapsed)
+    if restarts:
+        rep.ecu_restarts = restarts
+    if faults and book is not None:
+        book.close(strokes)
+        injected = _merge(plant_report.faults_by_injector or {},
+                          tcu_json.get("faults_injected") or {})  # fmt: skip
+        for life in lives[1:]:
+            assert life.window is not None
+            injected["ecu-restart"] = injected.get("ecu-restart", 0) + (
+                life.window[1] - life.window[0]
+            )
+        rep.faults.injected = injected
+        rep.faults.detected = detected(faults, ecu_report, rep, plant_report)
+        rep.commands_out_of_limits = book.out_of_limits
+        rep.worst_command_step_mg = book.worst_step
+        rep.recovery_strokes = {k: int(v) for k, v in book.per_kind(book.recovery).items()}
+        rep.worst_command_step_in_faults_mg = book.per_kind(book.worst_in)
+    return run
 
 
 def run_bench(
@@ -844,8 +1059,12 @@ def run_bench(
     *,
     faults: Sequence[FaultSpec] = (),
     seed: int = 0,
+    **in_process: Any,
 ) -> BenchRun:
     """``hil bench``: in this process on ``virtual``, else as three processes.
+
+    ``in_process``: the hooks of :func:`run_in_process` (``on_stroke``, ``on_phase``,
+    ``listener``), used when the bench runs in this process (:func:`runs_in_process`).
 
     The bus is resolved first (:func:`ecu.node.bus.resolve_bus`): python-can's own
     configuration counts when the configuration names no bus, and the node processes are
@@ -853,9 +1072,17 @@ def run_bench(
     """
     kwargs, _ = resolve_bus(cfg)
     if kwargs["interface"] == "virtual":
-        return run_in_process(cfg, strokes, log, faults=faults, seed=seed)
-    bus = cfg.bus.model_copy(
-        update={"interface": kwargs["interface"], "channel": kwargs["channel"]}
-    )
-    cfg = cfg.model_copy(update={"bus": bus})
-    return run_processes(cfg, strokes, log, faults=faults, seed=seed)
+        run = run_in_process(cfg, strokes, log, faults=faults, seed=seed, **in_process)
+    else:
+        bus = cfg.bus.model_copy(
+            update={"interface": kwargs["interface"], "channel": kwargs["channel"]}
+        )
+        cfg = cfg.model_copy(update={"bus": bus})
+        run = run_processes(cfg, strokes, log, faults=faults, seed=seed)
+    run.fault_windows = [(f.text, f.start, f.end) for f in faults if f.rate is None]
+    return run
+
+
+def runs_in_process(cfg: HilConfig) -> bool:
+    """``hil bench`` runs the three nodes in this process (the bus resolves to ``virtual``)."""
+    return bool(resolve_bus(cfg)[0]["interface"] == "virtual")

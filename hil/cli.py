@@ -83,15 +83,20 @@ def _throttle_step(args: argparse.Namespace, cfg: HilConfig) -> int:
 
 
 def _simulate(args: argparse.Namespace) -> int:
+    from ecu.progress import BatchProgress, mark_partial
     from hil.simulate import simulate
 
     cfg = config_from(args)
     if cfg.scenario.kind == "throttle-step":
         return _throttle_step(args, cfg)
     outputs = _outputs(args)
-    result = simulate(cfg, args.strokes)
+    runs = 2 + cfg.spark.enabled  # with observer, feed-forward only (, air path only)
+    with BatchProgress.for_command(args, "hil simulate", runs * args.strokes) as progress:
+        result = simulate(cfg, args.strokes, on_stroke=progress)
     m = result.report
-    _commit(args, outputs, m.to_json(), "plot_simulation", result)
+    data = mark_partial(m.to_json(), progress, args.strokes)
+    note = progress.note(m.strokes, args.strokes)
+    _commit(args, outputs, data, "plot_simulation", result, note=note)
     print(
         f"{m.scenario}: {m.strokes} strokes (metrics after {m.settle_strokes}), "
         f"loop delay {m.loop_delay}, preview {'on' if m.preview else 'off'}"
@@ -108,7 +113,7 @@ def _simulate(args: argparse.Namespace) -> int:
             f"{m.peak_error_air_only:.3f}; fuel penalty {m.fuel_penalty_percent or 0:.2f} % "
             f"of the work, {m.spark_limited_strokes} strokes at spark.efficiency_min"
         )
-    return 0
+    return progress.status("hil simulate", m.strokes, args.strokes)
 
 
 def _monitor(args: argparse.Namespace) -> int:
@@ -177,26 +182,42 @@ def _plant(args: argparse.Namespace) -> int:
 
     from ecu.bus.codec import FrameCodec
     from ecu.model import stroke_period_s
+    from ecu.node.bus import resolve_bus
     from ecu.node.process import StopFlag, announce_ready
     from hil.nodes import PlantApplication
-    from hil.nodes.runners import run_plant
+    from hil.nodes.runners import Handshake, PaceCounts, run_plant, wait_for_partners
     from hil.simulate import make_plant
 
     faults = _faults(args)
+    if not 0.0 < args.start_timeout <= 3600.0:  # also NaN
+        raise ConfigError(f"--start-timeout {args.start_timeout:g}: expected 0 < S ≤ 3600 s")
     cfg, reference, bus = _node_setup(args)
     stop = StopFlag()
     plant = make_plant(cfg)
     u0 = plant.steady_air_for_torque(float(reference[0]))
     plant.reset_steady(u0)
-    app = PlantApplication(plant, u0, FrameCodec(), cfg.faults)
+    app = PlantApplication(plant, u0, FrameCodec.for_bus(cfg.bus), cfg.faults)
     injector = None
     if faults:
         from hil.faults import FaultInjector
 
         lead = cfg.tcu.lead_strokes + cfg.preview_horizon
         injector = FaultInjector(faults, FrameCodec(), seed=args.seed, lead=lead)
+    handshake = None
+    if not args.no_handshake:  # wait for the ECU and the TCU to announce themselves
+        handshake = Handshake(
+            args.start_timeout,
+            cfg.tcu.lead_strokes + cfg.preview_horizon,
+            cfg.preview_horizon,
+            restarts=tuple(f.end for f in faults if f.kind == "ecu-restart" and f.rate is None),
+            bus="{interface}:{channel}".format(**resolve_bus(cfg)[0]),
+        )
+    pace = PaceCounts()
     announce_ready()
+    waited = None
     try:
+        if handshake is not None:
+            waited = wait_for_partners(bus, app, handshake, stop=lambda: stop.signalled)
         elapsed = run_plant(
             bus,
             app,
@@ -206,11 +227,20 @@ def _plant(args: argparse.Namespace) -> int:
             command_timeout_s=cfg.plant.command_timeout_ms / 1000.0,
             stop=lambda: stop.signalled,
             injector=injector,
+            handshake=handshake,
+            counts=pace,
         )
     finally:
         bus.shutdown()
     report = app.report()
     report.elapsed_s = elapsed
+    if handshake is not None:
+        report.handshake_s = waited
+        if cfg.plant.pacing == "lockstep":
+            report.tcu_waits, report.tcu_late = pace.tcu_waits, pace.tcu_late
+            report.ecu_restarts_awaited = pace.ecu_restarts
+    if injector is not None:
+        report.faults_by_injector = dict(injector.injected)
     if args.torque_out:
         from ecu.io import write_with
 
@@ -232,12 +262,17 @@ def _tcu(args: argparse.Namespace) -> int:
 
     faults = _faults(args)
     cfg, reference, bus = _node_setup(args)
-    app = TcuApplication(reference, cfg.preview_horizon, cfg.tcu.lead_strokes, FrameCodec())
+    codec = FrameCodec.for_bus(cfg.bus)  # with bus.secoc: signs its requests
+    app = TcuApplication(reference, cfg.preview_horizon, cfg.tcu.lead_strokes, codec)
     if faults:
         from hil.faults import FaultInjector, InjectingBus
+        from hil.nodes.runners import TcuWithFaults
 
         injector = FaultInjector(faults, FrameCodec(), seed=args.seed)
         bus = InjectingBus(bus, injector, lambda: app.events)
+        node: Any = TcuWithFaults(app, bus)  # the injector's own frames once per event
+    else:
+        node = app
     stop = StopFlag(args.idle_timeout)
     stats = NodeStats()
     try:
@@ -249,7 +284,7 @@ def _tcu(args: argparse.Namespace) -> int:
 
         stats = serve(
             bus,
-            app,
+            node,
             stop=lambda: stop.signalled or stop.idle() or app.events >= args.strokes,
             on_receive=seen,
         )
@@ -258,19 +293,52 @@ def _tcu(args: argparse.Namespace) -> int:
     if args.json:
         report = app.report()
         report.send_errors = stats.send_errors
+        if faults:
+            report.faults_injected = dict(injector.injected)
         write_json(args.json, report.to_json())
     return 0
 
 
 def _bench(args: argparse.Namespace) -> int:
-    from hil.bench import run_bench
+    import contextlib
+
+    from ecu.progress import BatchProgress, mark_partial
+    from hil.bench import run_bench, runs_in_process
 
     cfg = config_from(args)
     faults = _faults(args)
+    in_process = runs_in_process(cfg)
+    if args.monitor:
+        from ecu.monitor import check_dashboard
+
+        check_dashboard(args, "hil bench")
+        if not in_process:
+            raise ConfigError(
+                "hil bench --monitor runs with the in-process bench (bus.interface = virtual); "
+                "on a real bus watch it with hil monitor -i … -c … beside the bench"
+            )
     outputs = _outputs(args, args.log)
-    run = run_bench(cfg, args.strokes, args.log, faults=faults, seed=args.seed)
+    # The in-process bench reports its strokes and stops at the next one on a signal; the
+    # three processes stop as before (their children with them), without a bar.
+    progress = BatchProgress.for_command(args, "hil bench", args.strokes, stoppable=in_process)
+    progress.enabled = progress.enabled and in_process
+    hooks: dict[str, Any] = {}
+    dashboard: Any = contextlib.nullcontext()
+    if in_process:
+        hooks = {"on_stroke": progress, "on_phase": progress.phase}
+        if args.monitor:
+            from ecu.monitor import BusMonitor, LiveDashboard
+
+            progress.enabled = False  # the dashboard shows the stroke
+            mon = BusMonitor()
+            dashboard = LiveDashboard(mon, refresh_hz=4.0, title="hil bench")
+            progress.ticks.append(dashboard.tick)
+            hooks["listener"] = mon.on_message_received
+    with progress, dashboard:
+        run = run_bench(cfg, args.strokes, args.log, faults=faults, seed=args.seed, **hooks)
     m = run.report
-    _commit(args, outputs, m.to_json(), "plot_bench", run)
+    data = mark_partial(m.to_json(), progress, args.strokes)
+    _commit(args, outputs, data, "plot_bench", run, note=progress.note(m.strokes, args.strokes))
     lat = m.latency
 
     def num(x: float | None, fmt: str = ".0f") -> str:
@@ -279,6 +347,7 @@ def _bench(args: argparse.Namespace) -> int:
     print(
         f"{m.scenario} on {m.interface} ({m.pacing}): {m.strokes} strokes, "
         f"{num(m.strokes_per_s)} strokes/s, processes {m.processes}"
+        + ("" if m.startup_s is None else f" (start-up {m.startup_s:.1f} s)")
     )
     print(
         f"  rms error {m.rms_error:.3f} with observer, "
@@ -306,8 +375,8 @@ def _bench(args: argparse.Namespace) -> int:
             "the figures are the open-loop plant's, not a result",
             file=sys.stderr,
         )
-        return 1
-    return 0
+        return progress.status("hil bench", m.strokes, args.strokes) or 1
+    return progress.status("hil bench", m.strokes, args.strokes)
 
 
 def _replay(args: argparse.Namespace) -> int:
@@ -383,11 +452,22 @@ def _flag(dest: str) -> str:
 
 
 def _observe(args: argparse.Namespace, cfg: HilConfig) -> int:
+    from ecu.progress import BatchProgress, mark_partial, progress_only
     from hil import replay as rp
 
     outputs = _outputs(args, args.series)
-    series = rp.read_series(args.log, cfg)
-    observed = rp.observe_log(cfg, series, spark_efficiency=args.spark_efficiency)
+    with BatchProgress.for_command(args, "hil replay: reading", None, unit="frames") as progress:
+        progress.defer = False  # reading the file: Ctrl-C stops at once (nothing to report)
+        series = rp.read_series(args.log, cfg, on_frame=progress, on_phase=progress.phase)
+        decoded_all = not progress.stopped
+        progress.phase("hil replay: observer", int(series.k.size), "strokes")
+        observed = rp.observe_log(
+            cfg,
+            series,
+            spark_efficiency=args.spark_efficiency,
+            # stopped while decoding: the observer covers the strokes decoded
+            on_stroke=progress_only(progress) if progress.stopped else progress,
+        )
     m = observed.report
     if args.intervention:
         m.intervention, observed.intervention_mg = rp.intervention(
@@ -395,7 +475,11 @@ def _observe(args: argparse.Namespace, cfg: HilConfig) -> int:
         )
     if args.series:
         outputs.add(args.series, lambda p: rp.write_series(p, observed))
-    _commit(args, outputs, m.to_json(), "plot_replay", observed, title=Path(args.log).name)
+    requested = int(series.k.size) if decoded_all else None  # unknown: the log was not read
+    data = mark_partial(m.to_json(), progress, requested)
+    note = progress.note(m.strokes, requested)
+    title = Path(args.log).name
+    _commit(args, outputs, data, "plot_replay", observed, title=title, note=note, cfg=cfg)
     rms = "n/a" if m.rms_disturbance_mg is None else f"{m.rms_disturbance_mg:.2f}"
     peak = "n/a" if m.max_disturbance_mg is None else f"{m.max_disturbance_mg:.2f}"
     print(
@@ -421,7 +505,7 @@ def _observe(args: argparse.Namespace, cfg: HilConfig) -> int:
             f"{iv.rms_disturbance_mg or 0:.1f} mg (estimate) vs "
             f"{iv.rms_intervention_mg or 0:.1f} mg (intervention), {iv.strokes_used} strokes"
         )
-    return 0
+    return progress.status("hil replay", m.strokes, requested or m.strokes)
 
 
 def _import(args: argparse.Namespace) -> int:
@@ -448,9 +532,22 @@ def _import(args: argparse.Namespace) -> int:
             )
         mapping_name = "me7logger" if fmt == "me7logger" else "ecu-dob"
     mapping = load_mapping(mapping_name, args.overrides)
-    log, summary = import_recording(args.log, mapping, dbc=args.dbc)
+    from ecu.progress import BatchProgress
+
+    name = Path(args.log).name
+    # a stroke log without a figure is streamed: bounded memory, the same file byte for byte
+    streamed = suffix == ".parquet" and not args.plot
+    with BatchProgress.for_command(args, f"hil import {name}", None, stoppable=False):
+        if streamed:
+            from hil.recording.importer import import_committed
+
+            summary = import_committed(outputs, out, args.json, args.log, mapping, args.dbc)
+        else:
+            log, summary = import_recording(args.log, mapping, dbc=args.dbc)
     warnings = list(summary.warnings)
-    if suffix == ".parquet":
+    if streamed:
+        pass  # written and committed
+    elif suffix == ".parquet":
         outputs.add(out, lambda p: log.write_parquet(p))
     else:
         from hil.recording.canlog import write_strokelog_can
@@ -461,7 +558,7 @@ def _import(args: argparse.Namespace) -> int:
         outputs.add(out, write_can)
     data = summary.to_json()
     data["warnings"] = warnings
-    outputs.add_json(args.json, data)
+    outputs.add_json(None if streamed else args.json, data)
     if args.plot:
         from hil import plots
 
@@ -478,6 +575,30 @@ def _import(args: argparse.Namespace) -> int:
     for w in warnings:
         print(f"  warning: {w}", file=sys.stderr)
     return 0
+
+
+def _fleet_progress(base: Any, total: int, args: argparse.Namespace) -> Any:
+    """The fleet's progress (``hil.fleet.Progress``) drawn as the shared bar of
+    :mod:`ecu.progress` (stderr, a terminal only, not with -q)."""
+    from ecu.progress import BatchProgress
+
+    class Bar(base):  # type: ignore[misc]
+        def __init__(self) -> None:
+            super().__init__(total)
+            self.enabled = False  # its own line: replaced by the shared bar
+            self.bar = BatchProgress.for_command(args, "hil fleet", total, unit="logs",
+                                                 stoppable=False)  # fmt: skip
+            self.bar.__enter__()
+
+        def update(self, row: Any) -> None:
+            super().update(row)
+            self.bar(self.done)
+
+        def close(self) -> None:
+            self.bar.redraw()
+            self.bar.close()
+
+    return Bar()
 
 
 def _fleet(args: argparse.Namespace) -> int:
@@ -511,6 +632,7 @@ def _fleet(args: argparse.Namespace) -> int:
         identify=args.identify,
         chunk_strokes=args.chunk_strokes,
         bootstrap=args.bootstrap,
+        split_strokes=args.split_strokes,
     )
     refs = expand_logs(args.logs)
     run = run_fleet(
@@ -518,7 +640,7 @@ def _fleet(args: argparse.Namespace) -> int:
         settings,
         scheduler=args.scheduler,
         workers=args.workers,
-        progress=Progress(len(refs)),
+        progress=_fleet_progress(Progress, len(refs), args),
     )
     summary = summarise(run)
     compare, identify = settings.compare is not None, settings.identify
@@ -569,6 +691,12 @@ def build(parser: OneLineParser) -> None:
     )
     add_bus_options(p)
     _add_fault_options(p)
+    p.add_argument(
+        "--monitor",
+        action="store_true",
+        help="show the live dashboard of hil monitor while the in-process bench runs "
+        "(a terminal only)",
+    )
     p.set_defaults(func=_bench)
 
     p = sub.add_parser(
@@ -728,6 +856,14 @@ def build(parser: OneLineParser) -> None:
         metavar="N",
         help="strokes per chunk of the streaming replay (memory per worker)",
     )
+    p.add_argument(
+        "--split-strokes",
+        type=positive_int,
+        default=None,
+        metavar="N",
+        help="replay a stroke log (.parquet) of more strokes in ranges of at least N strokes, "
+        "a task each, cut where the observer restarts after a gap (not with --identify)",
+    )
     p.set_defaults(func=_fleet)
 
     p = sub.add_parser("monitor", help="a live terminal view of a bus (or of a recorded log)")
@@ -742,6 +878,19 @@ def build(parser: OneLineParser) -> None:
     add_common(p, plot=False)
     p.add_argument("--strokes", type=positive_int, default=1200)
     p.add_argument("--torque-out", metavar="FILE.npy", help="write the plant torque series")
+    p.add_argument(
+        "--start-timeout",
+        type=float,
+        default=60.0,
+        metavar="S",
+        help="wait at most S s for the ECU and the TCU to announce themselves (default 60)",
+    )
+    p.add_argument(
+        "--no-handshake",
+        action="store_true",
+        help="start at once, without waiting for the ECU and the TCU (and without pacing the "
+        "TCU in lockstep)",
+    )
     add_bus_options(p)
     _add_fault_options(p)
     p.set_defaults(func=_plant)

@@ -39,6 +39,12 @@ class PlantConfig(PlantModel):
     (``hil/plants/mvem/``) from the parameter file ``params`` (default the 2AZ-FE class
     set) with nested ``mvem`` overrides (e.g. ``plant.mvem.sensors.seed = 3``), on a
     dynamometer at ``rpm``; both are validated when the configuration loads.
+
+    The DEM plant reports the true torque unless ``torque_noise_rel`` or
+    ``torque_noise_abs_nm`` is set: then a torque sensor (in-cylinder pressure) adds white
+    noise of ``hypot(torque_noise_rel·T, torque_noise_abs_nm)`` rms, seeded by
+    ``noise_seed`` (:class:`hil.plants.sensed.SensedPlant`). The nonlinear plant has its
+    own sensors (``plant.mvem.sensors.*``): these three keys are refused with it.
     """
 
     kind: Literal["dem", "mvem"] = "dem"
@@ -47,9 +53,22 @@ class PlantConfig(PlantModel):
     command_timeout_ms: float = Field(500.0, gt=0.0, le=60_000.0)
     params: str | None = None
     mvem: dict[str, Any] = Field(default_factory=dict)
+    torque_noise_rel: float = Field(0.0, ge=0.0, le=1.0)
+    torque_noise_abs_nm: float = Field(0.0, ge=0.0, le=100.0)
+    noise_seed: int = Field(0, ge=0, le=2**63 - 1)
+
+    @property
+    def torque_noise(self) -> bool:
+        """True if the DEM plant's torque is measured with noise."""
+        return self.torque_noise_rel > 0.0 or self.torque_noise_abs_nm > 0.0
 
     @model_validator(mode="after")
     def _mvem_valid(self) -> PlantConfig:
+        if self.kind == "mvem" and self.torque_noise:
+            raise ValueError(
+                "plant.torque_noise_*: the nonlinear plant has its own torque sensor, "
+                "set plant.mvem.sensors.torque_noise_rel / torque_noise_abs_nm"
+            )
         if self.kind == "mvem" and self.cylinders != CYLINDERS_MVEM:
             raise ValueError(
                 f"plant.cylinders = {self.cylinders}: the nonlinear plant models a "

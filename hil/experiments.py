@@ -3,7 +3,7 @@ the engine's torque against the nominal model's torque for the same throttle air
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
@@ -39,6 +39,14 @@ class ThrottleStepReport(Report):
     rms_nominal_error: float
     peak_nominal_error: float
     peak_nominal_error_stroke: int
+    units: dict[str, str] = field(
+        default_factory=lambda: {
+            "torque": "N·m",
+            "air": "mg/stroke",
+            "throttle": "°",
+            "strokes": "strokes",
+        }
+    )
 
 
 @dataclass

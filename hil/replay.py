@@ -11,7 +11,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -160,8 +160,18 @@ def strokes_from_strokelog(log: StrokeLog) -> StrokeSeries:
     )
 
 
-def read_series(path: str | Path, cfg: HilConfig) -> StrokeSeries:
-    """A CAN log (through the ECU's receive pipeline) or a stroke log (``.parquet``)."""
+def read_series(
+    path: str | Path,
+    cfg: HilConfig,
+    *,
+    on_frame: Callable[[int], bool] | None = None,
+    on_phase: Callable[[str, int], None] | None = None,
+) -> StrokeSeries:
+    """A CAN log (through the ECU's receive pipeline) or a stroke log (``.parquet``).
+
+    ``on_phase("decoding", frames)`` announces the decoding of a CAN log and ``on_frame``
+    follows it (:func:`strokes_from_log`).
+    """
     if Path(path).suffix.lower() == ".parquet":
         from hil.recording import read_strokelog
 
@@ -172,17 +182,31 @@ def read_series(path: str | Path, cfg: HilConfig) -> StrokeSeries:
                 f"nominal.cylinders = {log.cylinders} (and a nominal model for it)"
             )
         return strokes_from_strokelog(log)
-    return strokes_from_log(read_log(path), cfg)
+    msgs = read_log(path)
+    if on_phase is not None:
+        on_phase("decoding", len(msgs))
+    return strokes_from_log(msgs, cfg, on_frame=on_frame)
 
 
-def strokes_from_log(msgs: Iterable[can.Message], cfg: HilConfig) -> StrokeSeries:
+def strokes_from_log(
+    msgs: Iterable[can.Message],
+    cfg: HilConfig,
+    *,
+    on_frame: Callable[[int], bool] | None = None,
+) -> StrokeSeries:
     """Decode, supervise and pair the plant's frames of a log, one record per stroke —
-    through the ECU's own receive pipeline."""
+    through the ECU's own receive pipeline.
+
+    ``on_frame(i)`` after the i-th frame (progress); a true answer ends the decoding there
+    (the series of the frames so far).
+    """
     inputs = ReceivePipeline(cfg.ecu, FrameCodec(), requests=False)
     records = []
-    for msg in msgs:
+    for i, msg in enumerate(msgs, 1):
         t = msg.timestamp
         records += inputs.push(msg, round(t * 1e9) if math.isfinite(t) else 0).records
+        if on_frame is not None and on_frame(i):
+            break
     records += inputs.drain()
     if not records:
         raise ReplayError("the log holds no EngineTorque/EngineAir frames")
@@ -202,6 +226,27 @@ def strokes_from_log(msgs: Iterable[can.Message], cfg: HilConfig) -> StrokeSerie
         t_s=t_s - (t_s[np.isfinite(t_s)][0] if np.isfinite(t_s).any() else 0.0),
         segment=segments_of(valid),
         valid=valid,
+    )
+
+
+def head_of(series: StrokeSeries, n: int) -> StrokeSeries:
+    """The first ``n`` strokes of ``series`` (the counts of the receive pipeline kept)."""
+    if n >= series.k.size:
+        return series
+
+    def cut(a: NDArray[Any]) -> NDArray[Any]:
+        return a[:n] if a.size == series.k.size else a
+
+    return dataclasses.replace(
+        series,
+        k=cut(series.k),
+        torque=cut(series.torque),
+        air=cut(series.air),
+        rpm=cut(series.rpm),
+        t_s=cut(series.t_s),
+        segment=cut(series.segment),
+        valid=cut(series.valid),
+        extra={name: cut(a) for name, a in series.extra.items()},
     )
 
 
@@ -362,6 +407,7 @@ def observe_log(
     series: StrokeSeries,
     *,
     spark_efficiency: str | None = None,
+    on_stroke: Callable[[int], bool] | None = None,
 ) -> ObserverReplay:
     """Run the log open loop through the observer: G̃_nom⁻¹·T against the throttle air.
 
@@ -376,9 +422,12 @@ def observe_log(
     the torque is divided by each stroke's η_sp first, as the ECU's torque split feeds its
     observer: the estimate is then the air path's alone, not the ECU's own spark
     interventions; the report's ``spark_efficiency`` compares it with the replay without.
+
+    ``on_stroke(i)`` after the i-th stroke (progress); a true answer ends the replay there
+    (the result is of the strokes so far).
     """
     if spark_efficiency is not None:
-        return _observe_with_spark(cfg, series, spark_efficiency)
+        return _observe_with_spark(cfg, series, spark_efficiency, on_stroke)
     nominal = cfg.nominal.dem()
     obs = DisturbanceObserver(nominal, cfg.observer.q())
     y, u = series.torque, series.air
@@ -407,6 +456,11 @@ def observe_log(
         if math.isfinite(u[i]):
             last_u = float(u[i])
         obs.record(last_u)
+        if on_stroke is not None and on_stroke(i + 1) and i + 1 < n:
+            n = i + 1
+            series = head_of(series, n)
+            y, u, v, est, u_delayed = series.torque, series.air, v[:n], est[:n], u_delayed[:n]
+            break
     d = est[first:]
     d = d[np.isfinite(d)]
     report = ReplayReport(
@@ -442,12 +496,19 @@ def observe_log(
     return ObserverReplay(series, v, u_delayed, est, report, q_applied)
 
 
-def _observe_with_spark(cfg: HilConfig, series: StrokeSeries, channel: str) -> ObserverReplay:
+def _observe_with_spark(
+    cfg: HilConfig,
+    series: StrokeSeries,
+    channel: str,
+    on_stroke: Callable[[int], bool] | None = None,
+) -> ObserverReplay:
     eta = spark_efficiency_series(series, channel)
-    without = observe_log(cfg, series)
     with np.errstate(invalid="ignore"):
         air_torque = series.torque / eta  # NaN where η_sp is unknown: a missing torque
-    observed = observe_log(cfg, dataclasses.replace(series, torque=air_torque))
+    observed = observe_log(cfg, dataclasses.replace(series, torque=air_torque), on_stroke=on_stroke)
+    n = observed.report.strokes  # fewer when on_stroke stopped the replay
+    series, eta = head_of(series, n), eta[:n]
+    without = observe_log(cfg, series)
     m = observed.report
     m.series.torque = series.torque.tolist()  # the log's torque; the observer saw T/η_sp
     known = eta[np.isfinite(eta)]
@@ -623,6 +684,15 @@ class GoldenReport(Report):
     max_diff_mode: float = 0.0
     max_diff_air_command: float = 0.0
     max_diff_disturbance: float = 0.0
+    units: dict[str, str] = field(
+        default_factory=lambda: {
+            "tolerance_mg": "mg/stroke",
+            "air_command": "mg/stroke",
+            "disturbance": "mg/stroke",
+            "target": "strokes",
+            "mode": "–",
+        }
+    )
 
 
 def load_golden(path: Path) -> dict[str, list[float]]:
@@ -770,6 +840,9 @@ class TakeoverReport(Report):
     final_mode: str
     modes: dict[str, int]
     series: TakeoverSeries
+    units: dict[str, str] = field(
+        default_factory=lambda: {"torque": "N·m", "air": "mg/stroke", "counts": "strokes"}
+    )
 
 
 def takeover(cfg: HilConfig, msgs: Sequence[can.Message], at: int, strokes: int) -> TakeoverReport:

@@ -8,6 +8,7 @@ on the bus), and the report adds the torque split's figures.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
@@ -16,9 +17,11 @@ from numpy.typing import NDArray
 
 from ecu.control import Mode, TorqueController
 from ecu.errors import ConfigError
+from ecu.progress import progress_only
 from ecu.report import Report, optional
 from hil.config import HilConfig
 from hil.plants import DemPlant, MvemPlant, Plant
+from hil.plants.sensed import SensedPlant
 from hil.scenarios import reference_profile
 
 if TYPE_CHECKING:
@@ -31,7 +34,11 @@ Array = NDArray[np.float64]
 def make_plant(cfg: HilConfig) -> Plant:
     """The plant that ``plant.kind`` names; a bad MVEM parameter set is a ConfigError."""
     if cfg.plant.kind == "dem":
-        return DemPlant(cfg.plant.dem(), rpm=cfg.plant.rpm)
+        plant = DemPlant(cfg.plant.dem(), rpm=cfg.plant.rpm)
+        if not cfg.plant.torque_noise:
+            return plant
+        c = cfg.plant
+        return SensedPlant(plant, c.torque_noise_rel, c.torque_noise_abs_nm, c.noise_seed)
     try:
         params = cfg.plant.mvem_parameters()  # validated when the configuration loaded
     except ValueError as exc:
@@ -78,6 +85,7 @@ def run_loop(
     plant: Plant | None = None,
     modes: NDArray[np.int_] | None = None,
     perturb: dict[str, Array] | None = None,
+    on_stroke: Callable[[int], bool] | None = None,
 ) -> LoopTrace:
     """Simulate ``len(reference)`` strokes of the closed loop.
 
@@ -94,6 +102,9 @@ def run_loop(
         Signals added where the bus would quantise them: ``torque`` and ``air`` (what the
         controller measures), ``command`` (what the plant receives), ``reference`` (what the
         feed-forward is fed). Used to bound the bench's deviation from this simulation.
+    on_stroke : callable, optional
+        ``on_stroke(k + 1)`` after stroke k (progress); a true answer ends the run there:
+        the trace then holds the strokes done.
     """
     n = len(reference)
     plant = plant if plant is not None else make_plant(cfg)
@@ -113,44 +124,69 @@ def run_loop(
     plant.reset_steady(u0)
     ctrl.reset(float(reference[0]), u0)
 
-    y = np.empty(n)
-    air = np.empty(n)
-    out_ff = np.empty(n)
-    out_d = np.empty(n)
-    out_v = np.empty(n)
-    mode = np.empty(n, dtype=int)
-    limited = np.zeros(n, dtype=bool)
-    zero = np.zeros(n)
-    p = {key: (perturb or {}).get(key, zero) for key in ("torque", "air", "command", "reference")}
+    # The loop runs on Python floats and lists (arrays once it is done): numpy scalars would
+    # make every operation of the controller a numpy one, and an array's item access costs
+    # more than a list's. The values are the same (IEEE doubles either way).
+    y: list[float] = []
+    air: list[float] = []
+    out_ff: list[float] = []
+    out_d: list[float] = []
+    out_v: list[float] = []
+    mode: list[int] = []
+    limited: list[bool] = []
+    zero = [0.0] * n
+    given = perturb or {}
+    p_torque, p_air, p_command, p_reference = (
+        np.asarray(given[key], dtype=float).tolist() if key in given else zero
+        for key in ("torque", "air", "command", "reference")
+    )
+    r_list: list[float] = r_ahead.tolist()
+    requested_modes: list[int] | None = None if modes is None else [int(m) for m in modes]
+    active = Mode.OBSERVER_ACTIVE
+    step = ctrl.step
+    plant_step = plant.step
+    y_append, air_append, ff_append, d_append = y.append, air.append, out_ff.append, out_d.append
+    v_append, mode_append, limited_append = out_v.append, mode.append, limited.append
     command = u0
     for k in range(n):
-        requested = Mode(int(modes[k])) if modes is not None else Mode.OBSERVER_ACTIVE
-        r = float(r_ahead[k + horizon]) + p["reference"][k]
+        requested = active if requested_modes is None else Mode(requested_modes[k])
+        r = r_list[k + horizon] + p_reference[k]
         if with_spark:
             eta[k] = ignition.pop(k, 1.0)  # none for this combustion: base spark
             plant.set_spark_efficiency(float(eta[k]))
         if lam == 0:
             # The paper's idealisation: T[k] is known before segment k's air is chosen.
-            out = ctrl.step(k, plant.peek_torque() + p["torque"][k], r, mode=requested)
-            sample = plant.step(out.air_command + p["command"][k])
+            out = step(k, plant.peek_torque() + p_torque[k], r, mode=requested)
+            sample = plant_step(out.air_command + p_command[k])
         else:
-            sample = plant.step(command)
-            out = ctrl.step(
-                k, sample.torque + p["torque"][k], r, air=sample.air + p["air"][k], mode=requested
-            )
-            command = out.air_command + p["command"][k]
-        y[k] = sample.torque
-        air[k] = sample.air
-        out_ff[k] = out.feedforward
-        out_d[k] = out.disturbance
-        out_v[k] = out.equivalent_input
-        mode[k] = int(out.mode)
-        limited[k] = out.limited
+            sample = plant_step(command)
+            out = step(k, sample.torque + p_torque[k], r, air=sample.air + p_air[k], mode=requested)
+            command = out.air_command + p_command[k]
+        y_append(sample.torque)
+        air_append(sample.air)
+        ff_append(out.feedforward)
+        d_append(out.disturbance)
+        v_append(out.equivalent_input)
+        mode_append(int(out.mode))
+        limited_append(out.limited)
         if with_spark:
             ignition[out.spark_stroke] = out.spark_efficiency
             air_ref[k] = out.air_reference
             spark_lim[k] = out.spark_limited
-    trace = LoopTrace(reference, y, air, out_ff, out_d, out_v, mode, limited)
+        if on_stroke is not None and on_stroke(k + 1) and k + 1 < n:
+            n = k + 1  # stopped: the strokes done (the lists hold them)
+            reference, eta, air_ref, spark_lim = reference[:n], eta[:n], air_ref[:n], spark_lim[:n]
+            break
+    trace = LoopTrace(
+        reference,
+        np.asarray(y, dtype=float),
+        np.asarray(air, dtype=float),
+        np.asarray(out_ff, dtype=float),
+        np.asarray(out_d, dtype=float),
+        np.asarray(out_v, dtype=float),
+        np.asarray(mode, dtype=int),
+        np.asarray(limited, dtype=bool),
+    )
     if with_spark:
         trace.spark_efficiency = eta
         trace.air_reference = air_ref
@@ -271,8 +307,15 @@ class SimulationResult:
         return plot_simulation(self)
 
 
-def simulate(cfg: HilConfig, strokes: int) -> SimulationResult:
-    """``hil simulate``: the scenario in closed loop, with and without the observer."""
+def simulate(
+    cfg: HilConfig, strokes: int, *, on_stroke: Callable[[int], bool] | None = None
+) -> SimulationResult:
+    """``hil simulate``: the scenario in closed loop, with and without the observer.
+
+    ``on_stroke(done)`` is told the strokes done over all runs (2 × ``strokes``, 3 with the
+    ignition path); a true answer stops the first run there, and the other runs cover the
+    same strokes (the result is of the strokes done).
+    """
     if strokes <= cfg.scenario.settle_strokes:
         raise ConfigError(
             f"--strokes {strokes} must exceed scenario.settle_strokes = "
@@ -283,8 +326,10 @@ def simulate(cfg: HilConfig, strokes: int) -> SimulationResult:
             "scenario.kind = 'throttle-step' is an open-loop experiment, not a tracking run"
         )
     reference = reference_profile(cfg.scenario, strokes)
-    dob = run_loop(cfg, reference)
-    ff = run_loop(cfg, reference, observer_enabled=False)
+    dob = run_loop(cfg, reference, on_stroke=on_stroke)
+    n = strokes = len(dob.torque)  # fewer when on_stroke stopped the run
+    reference = reference[:n]
+    ff = run_loop(cfg, reference, observer_enabled=False, on_stroke=progress_only(on_stroke, n))
     settle = cfg.scenario.settle_strokes
     m_dob = tracking_metrics(reference, dob.torque, settle)
     m_ff = tracking_metrics(reference, ff.torque, settle)
@@ -309,7 +354,9 @@ def simulate(cfg: HilConfig, strokes: int) -> SimulationResult:
     air_only = None
     if cfg.spark.enabled:
         # The same run with the air path alone: what the ignition path buys.
-        air_only = run_loop(cfg, reference, spark_enabled=False)
+        air_only = run_loop(
+            cfg, reference, spark_enabled=False, on_stroke=progress_only(on_stroke, 2 * n)
+        )
         m_air = tracking_metrics(reference, air_only.torque, settle)
         assert dob.spark_efficiency is not None
         sp = spark_figures(dob.torque, dob.spark_efficiency, settle, cfg.spark.efficiency_min)

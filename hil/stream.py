@@ -11,9 +11,8 @@ state carried from one chunk to the next:
   (its supervisor and assembler keep their state across chunks by construction);
 - **stroke logs** (``.parquet``, :class:`StrokeLogSource`): read in record batches;
 - **time-based recordings** (``hil import``'s formats, :class:`RecordingSource`): imported
-  by :func:`hil.recording.import_recording` and then replayed in chunks. The import itself
-  holds the recording's samples (at the logger's rate, e.g. 7 400 samples for the 370 s
-  ME7 log at 20 Hz); it is not chunked yet.
+  as they are read (:class:`hil.recording.ImportStream`: chunks of samples resampled onto
+  crank events with the state carried across chunks) and replayed chunk by chunk.
 
 The observer (:class:`ObserverStream`) is the open loop of :func:`hil.replay.observe_log`
 (same start, the same hold of a missing torque by the model prediction, the same restart
@@ -30,7 +29,11 @@ Against the per-stroke path of :func:`hil.replay.observe_log` they agree to roun
 
 Sums (the rms figures) are taken over fixed blocks of :data:`SUM_BLOCK` strokes counted
 from the start of the log, then added exactly (``math.fsum``), which is what makes them
-independent of the chunking.
+independent of the chunking, and of a split of the log into stroke ranges observed apart:
+:func:`replay_range` gives a range's counts, extremes and block sums (a block a cut runs
+through kept as its values), :func:`merge_ranges` the log's figures from them, exactly as
+one pass gives them, when every range begins where the whole log's observer restarts
+(:func:`restart_points`; ``hil fleet --split-strokes``).
 """
 
 from __future__ import annotations
@@ -49,6 +52,7 @@ from ecu.control import DisturbanceObserver
 from ecu.errors import ConfigError
 from ecu.lti import LinearFilter
 from ecu.report import Report
+from ecu.segments import SegmentCounter
 from hil.config import HilConfig
 from hil.replay import ReplayError, check_log_path
 
@@ -56,7 +60,9 @@ __all__ = [
     "CHUNK_STROKES",
     "CanLogSource",
     "ChunkResult",
+    "ObserverPart",
     "ObserverStream",
+    "RangeResult",
     "RecordingSource",
     "SeriesWriter",
     "StreamReport",
@@ -64,10 +70,13 @@ __all__ = [
     "StrokeLogArraySource",
     "StrokeLogSource",
     "StrokeSource",
+    "merge_ranges",
     "open_source",
     "probe_can_cylinders",
+    "replay_range",
     "replay_source",
     "replay_stream",
+    "restart_points",
 ]
 
 Array = NDArray[np.float64]
@@ -137,26 +146,56 @@ class _Iir:
 
 
 class _BlockSum:
-    """Σx over fixed blocks of :data:`SUM_BLOCK` values counted from the first one, the blocks
-    then added exactly: the same total however the values arrive in pieces."""
+    """Σx over fixed blocks of :data:`SUM_BLOCK` strokes counted from the log's first stroke
+    (each block summed by ``np.sum`` over its values in stroke order), the blocks then added
+    exactly (``math.fsum``): the same total however the strokes arrive in chunks, and when
+    the log is observed in stroke ranges apart and merged (:meth:`merged`: a block cut by a
+    range boundary is summed from its pieces put back together).
 
-    __slots__ = ("blocks", "count", "tail")
+    Parameters
+    ----------
+    start : int
+        First stroke of the range observed (0: the whole log).
+    """
 
-    def __init__(self) -> None:
-        self.blocks: list[float] = []
-        self.tail: Array = np.zeros(0)
+    __slots__ = ("count", "parts", "start", "sums")
+
+    def __init__(self, start: int = 0) -> None:
+        self.sums: list[float] = []  # blocks complete
+        self.parts: dict[int, list[Array]] = {}  # blocks begun before `start`, or still open
         self.count = 0
+        self.start = start
 
-    def add(self, x: Array) -> None:
+    def add(self, x: Array, pos: NDArray[np.int64]) -> None:
+        """Add the values ``x`` of the strokes ``pos`` (increasing, from the log's start)."""
+        if x.size == 0:
+            return
         self.count += int(x.size)
-        buf = np.concatenate([self.tail, x]) if self.tail.size else x
-        full = buf.size // SUM_BLOCK
-        for i in range(full):
-            self.blocks.append(float(np.sum(buf[i * SUM_BLOCK : (i + 1) * SUM_BLOCK])))
-        self.tail = np.array(buf[full * SUM_BLOCK :], dtype=np.float64)
+        blk = pos // SUM_BLOCK
+        cuts = np.flatnonzero(np.diff(blk)) + 1
+        for vals, b in zip(
+            np.split(x, cuts), blk[np.concatenate([[0], cuts])].tolist(), strict=True
+        ):
+            self.parts.setdefault(int(b), []).append(np.array(vals, dtype=np.float64))
+        last = int(blk[-1])
+        for b in [b for b in self.parts if b < last and b * SUM_BLOCK >= self.start]:
+            self.sums.append(float(np.sum(np.concatenate(self.parts.pop(b)))))
+
+    @classmethod
+    def merged(cls, pieces: Sequence[_BlockSum]) -> _BlockSum:
+        """The sums of consecutive stroke ranges, in order, as one."""
+        out = cls()
+        for p in pieces:
+            out.sums.extend(p.sums)
+            out.count += p.count
+            for b, vals in p.parts.items():
+                out.parts.setdefault(b, []).extend(vals)
+        return out
 
     def total(self) -> float:
-        return math.fsum([*self.blocks, float(np.sum(self.tail))])
+        return math.fsum(
+            [*self.sums, *(float(np.sum(np.concatenate(v))) for v in self.parts.values())]
+        )
 
     def rms(self) -> float | None:
         """sqrt(mean) of the values added (the caller adds squares); None without any."""
@@ -211,25 +250,14 @@ class StrokeSource(Protocol):
     def chunks(self) -> Iterator[StrokeChunk]: ...
 
 
-class _Segments:
-    """Numbers runs of valid strokes across chunks as :func:`hil.replay._segments` does over
-    the whole log."""
-
-    __slots__ = ("count", "prev")
-
-    def __init__(self) -> None:
-        self.prev = False
-        self.count = 0
-
-    def __call__(self, valid: NDArray[np.bool_]) -> NDArray[np.int64]:
-        if valid.size == 0:
-            return np.zeros(0, dtype=np.int64)
-        before = np.concatenate([[self.prev], valid[:-1]])
-        starts = valid & ~before
-        seg = np.cumsum(starts) - 1 + self.count
-        self.count += int(np.count_nonzero(starts))
-        self.prev = bool(valid[-1])
-        return np.where(valid, seg, -1).astype(np.int64)
+def _check_cylinders(source: StrokeSource, cfgs: Sequence[HilConfig]) -> None:
+    """The log's engine must have the nominal model's cylinder count (else a ConfigError)."""
+    for cfg in cfgs:
+        if source.cylinders is not None and source.cylinders != cfg.nominal.cylinders:
+            raise ConfigError(
+                f"the log is of a {source.cylinders}-cylinder engine: set nominal.cylinders = "
+                f"{source.cylinders} (and a nominal model for it)"
+            )
 
 
 def _one_line(exc: BaseException) -> str:
@@ -304,7 +332,7 @@ class CanLogSource:
 
         p = check_log_path(self.path)
         pipeline = ReceivePipeline(self.cfg.ecu, FrameCodec(), requests=False)
-        segments = _Segments()
+        segments = SegmentCounter()
         t0: list[float] = []
         records: list[StrokeRecord] = []
         top_cylinder = 0
@@ -395,83 +423,59 @@ class StrokeLogSource:
         The ``.parquet`` stroke log.
     chunk_strokes : int
         Strokes per chunk.
+    start, stop : int, optional
+        Read only the strokes ``start`` … ``stop − 1`` (a range of :func:`replay_range`).
     """
 
     source_format = "strokelog"
 
-    def __init__(self, path: str | Path, chunk_strokes: int = CHUNK_STROKES) -> None:
-        import json
-
-        import pyarrow.parquet as pq
-
+    def __init__(
+        self,
+        path: str | Path,
+        chunk_strokes: int = CHUNK_STROKES,
+        start: int = 0,
+        stop: int | None = None,
+    ) -> None:
+        from ecu.identify.strokelog import StrokeLogFile
         from hil.recording import RecordingError
-        from hil.recording.mapping import CORE_COLUMNS, OPTIONAL_QUANTITIES
-        from hil.recording.strokelog import METADATA_KEY
+        from hil.recording.strokelog import carried_columns
 
         self.path = Path(path)
         self.chunk_strokes = max(1, int(chunk_strokes))
+        self.start, self.stop = int(start), stop
         self.frames_rejected = 0
         self.supervision: dict[str, dict[str, int]] = {}
         self.assembly: dict[str, int] = {}
-        p = self.path
-        if not p.is_file():
-            raise RecordingError(f"stroke log {str(p)!r} does not exist")
-        try:
-            self._file = pq.ParquetFile(str(p))
-        except Exception as exc:
-            raise RecordingError(
-                f"{str(p)!r} is not a Parquet stroke log: {_one_line(exc)[:200]}"
-            ) from None
-        schema = self._file.schema_arrow
-        raw = (schema.metadata or {}).get(METADATA_KEY)
-        header: dict[str, Any] = json.loads(raw.decode("utf-8")) if raw else {}
-        names = list(schema.names)
-        missing = [c for c in CORE_COLUMNS if c not in names]
-        if missing:
-            raise RecordingError(f"{str(p)!r} is not a stroke log: no column {missing[0]!r}")
+        self._file = StrokeLogFile(self.path, error=RecordingError)
+        self.rows = self._file.rows
+        header = self._file.header
         n_cyl = header.get("cylinders")
         if n_cyl is None:
-            raise RecordingError(f"{str(p)!r} does not say how many cylinders the engine has")
+            raise RecordingError(
+                f"{str(self.path)!r} does not say how many cylinders the engine has"
+            )
         self.cylinders: int | None = int(n_cyl)
-        known = set(CORE_COLUMNS) | set(OPTIONAL_QUANTITIES)
-        extra_names = header.get("extra") or [n for n in names if n not in known]
-        self._carried = [n for n in OPTIONAL_QUANTITIES if n in names] + [
-            n for n in extra_names if n in names
-        ]
+        self._carried = carried_columns(self._file)
         self.source_format = "strokelog"
         self.recorded_format = str(header.get("source_format", ""))
 
     def chunks(self) -> Iterator[StrokeChunk]:
         """The strokes, batch by batch."""
-        from hil.recording import RecordingError
         from hil.recording.mapping import CORE_COLUMNS
 
         columns = [*CORE_COLUMNS, *self._carried]
-        try:
-            batches = self._file.iter_batches(batch_size=self.chunk_strokes, columns=columns)
-            for batch in batches:
-
-                def col(name: str, dtype: Any, b: Any = batch) -> NDArray[Any]:
-                    c = b.column(b.schema.get_field_index(name))
-                    return np.asarray(c.to_numpy(zero_copy_only=False), dtype=dtype)
-
-                valid = col("valid", np.bool_)
-                yield StrokeChunk(
-                    k=col("k", np.int64),
-                    t_s=col("t_s", np.float64),
-                    torque=np.where(valid, col("torque_nm", np.float64), math.nan),
-                    air=np.where(valid, col("air_mg", np.float64), math.nan),
-                    rpm=col("rpm", np.float64),
-                    valid=valid,
-                    segment=col("segment", np.int64),
-                    extra={n: col(n, np.float64) for n in self._carried},
-                )
-        except RecordingError:
-            raise
-        except Exception as exc:
-            raise RecordingError(
-                f"{str(self.path)!r}: cannot read the stroke log: {_one_line(exc)}"
-            ) from None
+        for b in self._file.batches(columns, self.chunk_strokes, self.start, self.stop):
+            valid = b["valid"]
+            yield StrokeChunk(
+                k=b["k"],
+                t_s=b["t_s"],
+                torque=np.where(valid, b["torque_nm"], math.nan),
+                air=np.where(valid, b["air_mg"], math.nan),
+                rpm=b["rpm"],
+                valid=valid,
+                segment=b["segment"],
+                extra={n: b[n] for n in self._carried},
+            )
 
 
 class StrokeLogArraySource:
@@ -508,8 +512,10 @@ class StrokeLogArraySource:
             )
 
 
-class RecordingSource(StrokeLogArraySource):
-    """A time-based recording (``hil import``'s formats), imported, then served in chunks.
+class RecordingSource:
+    """A time-based recording (``hil import``'s formats), imported as it is read: chunks of
+    samples are resampled onto crank events as they come (:class:`hil.recording.ImportStream`)
+    and the strokes served in chunks, so that memory stays bounded whatever the length.
 
     Parameters
     ----------
@@ -519,6 +525,8 @@ class RecordingSource(StrokeLogArraySource):
         Channels, units, engine (:func:`hil.recording.load_mapping`).
     dbc : path, optional
         DBC of a CAN log.
+    chunk_strokes : int
+        Strokes per chunk (at most).
     """
 
     def __init__(
@@ -528,11 +536,31 @@ class RecordingSource(StrokeLogArraySource):
         dbc: str | Path | None = None,
         chunk_strokes: int = CHUNK_STROKES,
     ) -> None:
-        from hil.recording import import_recording
+        from hil.recording import ImportStream
 
-        log, summary = import_recording(path, mapping, dbc=dbc)
-        super().__init__(log, chunk_strokes, summary.source_format)
-        self.summary = summary
+        self.path = Path(path)
+        self.mapping = mapping
+        self.dbc = dbc
+        self.chunk_strokes = max(1, int(chunk_strokes))
+        self.cylinders: int | None = int(mapping.engine.cylinders)
+        self.frames_rejected = 0
+        self.supervision: dict[str, dict[str, int]] = {}
+        self.assembly: dict[str, int] = {}
+        self._import = ImportStream(path, mapping, dbc)  # checks the file and the mapping now
+        self.source_format = self._import.recording.table.source_format
+
+    def chunks(self) -> Iterator[StrokeChunk]:
+        """The strokes, chunk by chunk (the recording is read again on every call)."""
+        from hil.recording import ImportStream
+
+        imp = (
+            self._import
+            if not self._import.done
+            else ImportStream(self.path, self.mapping, self.dbc)
+        )
+        self._import = imp
+        for piece in imp.logs():
+            yield from StrokeLogArraySource(piece, self.chunk_strokes).chunks()
 
 
 # -- the observer over chunks ------------------------------------------------------------
@@ -554,9 +582,13 @@ class ObserverStream:
     ----------
     cfg : HilConfig
         ``nominal.*`` and ``observer.*``.
+    start_stroke : int
+        Strokes of the log before the first one pushed (a range of :func:`replay_range`:
+        the positions of the sums' blocks and of the largest |d̂| count from the log's
+        start).
     """
 
-    def __init__(self, cfg: HilConfig) -> None:
+    def __init__(self, cfg: HilConfig, start_stroke: int = 0) -> None:
         self.obs = DisturbanceObserver(cfg.nominal.dem(), cfg.observer.q())
         self.restart_after = cfg.observer.restart_after_strokes
         self.d = cfg.nominal.d
@@ -569,11 +601,11 @@ class ObserverStream:
         self.last_u = math.nan
         self.missing = 0
         self.restarts = 0
-        self.strokes = 0
+        self.strokes = start_stroke  # strokes of the log before the next one pushed
         self.missing_torque = 0
         self.missing_air = 0
-        self._d2 = _BlockSum()
-        self._e2 = _BlockSum()
+        self._d2 = _BlockSum(start_stroke)
+        self._e2 = _BlockSum(start_stroke)
         self.max_abs = -math.inf
         self.max_at = -1  # position in the log (0-based stroke count)
 
@@ -663,8 +695,10 @@ class ObserverStream:
         out_est[s0:] = est_all
         out_v[s0:] = v_all
         # the figures
-        fin = est_all[np.isfinite(est_all)]
-        self._d2.add(fin * fin)
+        first = offset + s0
+        at = np.flatnonzero(np.isfinite(est_all))
+        fin = est_all[at]
+        self._d2.add(fin * fin, first + at)
         if fin.size:
             absd = np.abs(est_all)
             i = int(np.nanargmax(absd))
@@ -672,8 +706,9 @@ class ObserverStream:
                 self.max_abs = float(absd[i])
                 self.max_at = offset + s0 + i
         err = v_all - ud_all
-        err = err[np.isfinite(err)]
-        self._e2.add(err * err)
+        at = np.flatnonzero(np.isfinite(err))
+        err = err[at]
+        self._e2.add(err * err, first + at)
         return ChunkResult(out_ud, out_est, out_v)
 
     @property
@@ -788,22 +823,79 @@ def replay_source(
     ConfigError
         The log's cylinder count is not ``nominal.cylinders``.
     """
-    for cfg in cfgs:
-        if source.cylinders is not None and source.cylinders != cfg.nominal.cylinders:
-            raise ConfigError(
-                f"the log is of a {source.cylinders}-cylinder engine: set nominal.cylinders = "
-                f"{source.cylinders} (and a nominal model for it)"
-            )
-    observers = [ObserverStream(cfg) for cfg in cfgs]
+    _check_cylinders(source, cfgs)
+    return merge_ranges([replay_range(source, cfgs, sinks=sinks)], source)
+
+
+@dataclass
+class ObserverPart:
+    """One observer's figures over a stroke range (see :class:`RangeResult`)."""
+
+    d2: _BlockSum
+    e2: _BlockSum
+    max_abs: float
+    max_k: int | None
+    max_t: float | None
+    missing_torque: int
+    missing_air: int
+    restarts: int
+    started: bool
+    started_at_first: bool
+
+
+@dataclass
+class RangeResult:
+    """What a range of a log's strokes gives through the observers (a Dask task's result):
+    counts, extremes and the block sums of :class:`_BlockSum`, merged exactly into the log's
+    figures by :func:`merge_ranges`.
+
+    A range must begin where the observer of the whole log restarts (a torque after at
+    least ``observer.restart_after_strokes`` strokes without one, the air there too: see
+    :func:`restart_points`): there its state is a function of that stroke alone, so the
+    range observed from it alone gives the same numbers.
+    """
+
+    start: int
+    strokes: int
+    invalid: int
+    chunks: int
+    seg_top: int
+    t_first: float
+    t_last: float
+    rpm_lo: float
+    rpm_hi: float
+    observers: list[ObserverPart]
+
+
+def replay_range(
+    source: StrokeSource,
+    cfgs: Sequence[HilConfig],
+    *,
+    sinks: Sequence[SeriesSink | None] = (),
+    start_stroke: int = 0,
+) -> RangeResult:
+    """The strokes of ``source`` (the whole log, or a range of it from stroke
+    ``start_stroke``) through one observer per configuration.
+
+    Raises
+    ------
+    ReplayError
+        The log is unreadable.
+    ConfigError
+        The log's cylinder count is not ``nominal.cylinders``.
+    """
+    _check_cylinders(source, cfgs)
+    observers = [ObserverStream(cfg, start_stroke) for cfg in cfgs]
     sink_list = list(sinks) + [None] * (len(cfgs) - len(sinks))
     max_k: list[int | None] = [None] * len(cfgs)
     max_t: list[float | None] = [None] * len(cfgs)
+    first_stroke: list[bool] = [False] * len(cfgs)
     strokes = invalid = chunks = 0
     seg_top = -1
     t_first = t_last = math.nan
     rpm_lo, rpm_hi = math.inf, -math.inf
     for chunk in source.chunks():
-        start = strokes
+        start = start_stroke + strokes
         chunks += 1
         strokes += len(chunk)
         invalid += int(chunk.valid.size - np.count_nonzero(chunk.valid))
@@ -821,7 +913,10 @@ def replay_source(
             rpm_hi = max(rpm_hi, float(r.max()))
         for i, (obs, sink) in enumerate(zip(observers, sink_list, strict=True)):
             before = obs.max_at
+            was = obs.started
             res = obs.push(chunk.torque, chunk.air)
+            if not was and obs.started and start == start_stroke:
+                first_stroke[i] = math.isfinite(float(res.disturbance[0]))
             if sink is not None:
                 sink(chunk, res)
             if obs.max_at != before:  # the largest |d̂| so far lies in this chunk
@@ -829,37 +924,133 @@ def replay_source(
                 max_k[i] = int(chunk.k[j])
                 t = float(chunk.t_s[j])
                 max_t[i] = t if math.isfinite(t) else None
+    return RangeResult(
+        start=start_stroke,
+        strokes=strokes,
+        invalid=invalid,
+        chunks=chunks,
+        seg_top=seg_top,
+        t_first=t_first,
+        t_last=t_last,
+        rpm_lo=rpm_lo,
+        rpm_hi=rpm_hi,
+        observers=[
+            ObserverPart(
+                d2=obs._d2,
+                e2=obs._e2,
+                max_abs=obs.max_abs,
+                max_k=max_k[i],
+                max_t=max_t[i],
+                missing_torque=obs.missing_torque,
+                missing_air=obs.missing_air,
+                restarts=obs.restarts,
+                started=obs.started,
+                started_at_first=first_stroke[i],
+            )
+            for i, obs in enumerate(observers)
+        ],
+    )
+
+
+def merge_ranges(parts: Sequence[RangeResult], source: Any) -> list[StreamReport]:
+    """The figures of a log from those of its consecutive stroke ranges (in order), exactly
+    as one pass over the whole log gives them.
+
+    Parameters
+    ----------
+    parts : sequence of RangeResult
+        The ranges, in order, together the whole log.
+    source : StrokeSource-like
+        ``source_format``, ``cylinders``, ``frames_rejected``, ``supervision``, ``assembly``.
+
+    Raises
+    ------
+    ReplayError
+        No strokes, or no stroke with both a torque and an air value.
+    """
+    strokes = sum(p.strokes for p in parts)
     if strokes == 0:
         raise ReplayError("the log holds no strokes")
+    firsts = [p.t_first for p in parts if math.isfinite(p.t_first)]
+    lasts = [p.t_last for p in parts if math.isfinite(p.t_last)]
+    rpm_lo = min(p.rpm_lo for p in parts)
+    rpm_hi = max(p.rpm_hi for p in parts)
     reports = []
-    for i, obs in enumerate(observers):
-        if not obs.started:
+    for i in range(len(parts[0].observers)):
+        obs = [p.observers[i] for p in parts]
+        if not any(o.started for o in obs):
             raise ReplayError("no stroke of the log has both a torque and an air value")
+        # a range that starts the observer at its first stroke is a restart of the whole
+        # log's observer when one before it had started
+        restarts = sum(o.restarts for o in obs)
+        restarts += sum(
+            1
+            for j, o in enumerate(obs)
+            if j and o.started_at_first and any(x.started for x in obs[:j])
+        )
+        best: ObserverPart | None = None
+        for o in obs:
+            if o.d2.count and (best is None or o.max_abs > best.max_abs):
+                best = o
+        d2 = _BlockSum.merged([o.d2 for o in obs])
+        e2 = _BlockSum.merged([o.e2 for o in obs])
+        e_rms = e2.rms()
         reports.append(
             StreamReport(
                 source_format=source.source_format,
                 cylinders=source.cylinders,
                 strokes=strokes,
-                segments=seg_top + 1,
-                strokes_invalid=invalid,
+                segments=max(p.seg_top for p in parts) + 1,
+                strokes_invalid=sum(p.invalid for p in parts),
                 frames_rejected=source.frames_rejected,
-                duration_s=(t_last - t_first) if math.isfinite(t_first) else None,
+                duration_s=(lasts[-1] - firsts[0]) if firsts else None,
                 rpm_min=rpm_lo if math.isfinite(rpm_lo) else None,
                 rpm_max=rpm_hi if math.isfinite(rpm_hi) else None,
-                rms_disturbance_mg=obs.rms_disturbance_mg,
-                max_disturbance_mg=obs.max_disturbance_mg,
-                max_disturbance_k=max_k[i],
-                max_disturbance_t_s=max_t[i],
-                rms_equivalent_input_error_mg=obs.rms_equivalent_input_error_mg,
-                missing_torque_strokes=obs.missing_torque,
-                missing_air_strokes=obs.missing_air,
-                observer_restarts=obs.restarts,
+                rms_disturbance_mg=d2.rms(),
+                max_disturbance_mg=best.max_abs if best is not None else None,
+                max_disturbance_k=best.max_k if best is not None else None,
+                max_disturbance_t_s=best.max_t if best is not None else None,
+                rms_equivalent_input_error_mg=math.nan if e_rms is None else e_rms,
+                missing_torque_strokes=sum(o.missing_torque for o in obs),
+                missing_air_strokes=sum(o.missing_air for o in obs),
+                observer_restarts=restarts,
                 supervision=source.supervision,
                 assembly=source.assembly,
-                chunks=chunks,
+                chunks=sum(p.chunks for p in parts),
             )
         )
     return reports
+
+
+def restart_points(
+    path: str | Path, restart_after: int, every: int, batch_strokes: int = 1 << 16
+) -> list[int]:
+    """Where a stroke log can be cut into ranges observed apart: strokes with a valid torque
+    and air after at least ``restart_after`` strokes without a torque (the observer of the
+    whole log restarts there), the first at least ``every`` strokes from the log's start,
+    each next at least ``every`` after the one before. One pass over three columns.
+    """
+    from ecu.identify.strokelog import StrokeLogFile
+    from hil.recording import RecordingError
+
+    f = StrokeLogFile(path, error=RecordingError)
+    cuts: list[int] = []
+    gap = 0  # strokes without a torque just before the batch
+    pos = 0
+    for b in f.batches(["valid", "torque_nm", "air_mg"], batch_strokes):
+        valid = b["valid"]
+        has_y = valid & np.isfinite(b["torque_nm"])
+        has_u = valid & np.isfinite(b["air_mg"])
+        n = int(valid.size)
+        at_y = np.flatnonzero(has_y)
+        prev = np.concatenate([[-1 - gap], at_y[:-1]])
+        ok = at_y[((at_y - prev - 1) >= restart_after) & has_u[at_y]]
+        for k in (ok + pos).tolist():
+            if k >= (cuts[-1] if cuts else 0) + every:
+                cuts.append(int(k))
+        gap = (n - 1 - int(at_y[-1])) if at_y.size else gap + n
+        pos += n
+    return cuts
 
 
 class SeriesWriter:

@@ -9,6 +9,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import can
 import cantools
@@ -18,10 +19,12 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from ecu.bus.codec import DEFAULT_DBC_PATH, FrameCodec
+from ecu.bus.frames import EngineTorque
 from ecu.node import EcuApplication
-from hil.bench import run_bench
+from hil.bench import LOG_EPOCH_S, run_bench
 from hil.cli import main as hil_main
 from hil.config import load_config
+from hil.faults import parse_faults
 from tests.conftest import needs_netns
 
 # Small sine: no actuator limit is reached, so the loop is linear and the bound applies.
@@ -185,26 +188,29 @@ def test_bench_refuses_the_papers_idealised_loop(capfd):
     assert "transport_delay must be 1" in capfd.readouterr().err
 
 
+def _in_netns(script: str, timeout: float = 300) -> subprocess.CompletedProcess[str]:
+    """Run a shell script in a network namespace of its own, with multicast on loopback."""
+    return subprocess.run(
+        ["unshare", "-n", "bash", "-c",
+         f"set -e; ip link set lo up; ip route add 224.0.0.0/4 dev lo; {script}"],
+        capture_output=True, text=True, timeout=timeout, check=False,
+    )  # fmt: skip
+
+
 @needs_netns
 def test_three_processes_on_a_real_socket_bus(tmp_path: Path):
     """ECU, TCU and plant as processes on python-can's udp_multicast, inside a network
-    namespace made for this test (its loopback only: no traffic leaves it)."""
+    namespace made for this test (its loopback only: no traffic leaves it). The TCU keeps
+    its default lead of 4 strokes: the lockstep plant paces it, so no request is late. The
+    log is on the stroke timing of 1500 rpm, as the in-process bench's."""
     out = tmp_path / "bench.json"
-    log = tmp_path / "bench.asc"
+    log = tmp_path / "bench.blf"  # absolute timestamps (an .asc reads back relative ones)
     hil = Path(sys.executable).parent / "hil"
-    script = (
-        "set -e; ip link set lo up; ip route add 224.0.0.0/4 dev lo; "
+    r = _in_netns(
         f"{hil} bench --strokes 300 --set bus.interface=udp_multicast "
-        "--set bus.channel=239.74.163.2 --set tcu.lead_strokes=30 "
+        "--set bus.channel=239.74.163.2 "
         + " ".join(f"--set {s}" for s in LINEAR)
         + f" --json {out} --log {log}"
-    )
-    r = subprocess.run(
-        ["unshare", "-n", "bash", "-c", script],
-        capture_output=True,
-        text=True,
-        timeout=300,
-        check=False,
     )
     assert r.returncode == 0, r.stderr
     m = json.loads(out.read_text())
@@ -213,11 +219,176 @@ def test_three_processes_on_a_real_socket_bus(tmp_path: Path):
     assert m["strokes"] == 300 and m["final_mode"] == "OBSERVER_ACTIVE"
     assert m["deadline_misses"] == 0
     # the separate processes compute what the in-process bench computes
-    assert m["requests_missed"] == 0
+    assert m["requests_missed"] == 0 and m["supervision"]["TorqueRequest"]["timeouts"] == 0
     assert m["deviation_bound_valid"]
     assert m["max_deviation_from_simulate"] <= m["deviation_bound"]
     assert math.isfinite(m["latency"]["p99_us"])
-    assert sum(1 for _ in can.LogReader(str(log))) >= 4 * 300
+    assert m["startup_s"] > 0
+    msgs = list(can.LogReader(str(log)))
+    assert len(msgs) >= 4 * 300
+    codec, period = FrameCodec(), 60.0 / 1500.0 * 2.0 / 4.0  # 4 cylinders, 1500 rpm: 20 ms
+    torque = [(codec.decode(m).value, m.timestamp) for m in msgs]
+    stamps = {f.stroke: t for f, t in torque if isinstance(f, EngineTorque)}
+    assert len(stamps) >= 295  # the bench's own socket may miss a frame under load
+    for k, t in stamps.items():
+        assert t == pytest.approx(LOG_EPOCH_S + k * period, abs=1e-6), k
+    times = [m.timestamp for m in msgs]
+    assert times == sorted(times)
+
+
+_WATCH_BENCH = r"""
+import json, os, signal, subprocess, sys, time
+import can
+from ecu.bus.codec import FrameCodec
+from ecu.bus.frames import EngineTorque
+hil, channel, action, *extra = sys.argv[1:]
+bus = can.Bus(interface="udp_multicast", channel=channel)
+codec = FrameCodec()
+tid = codec.frame_id(EngineTorque)
+p = subprocess.Popen([hil, "bench", "--set", "bus.interface=udp_multicast",
+                      "--set", f"bus.channel={channel}", *extra],
+                     stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+seen = {"k": -1}
+
+def watch(seconds, until=None):
+    t_end = time.monotonic() + seconds
+    while time.monotonic() < t_end:
+        m = bus.recv(timeout=0.05)
+        if m is not None and m.arbitration_id == tid:
+            seen["k"] = max(seen["k"], codec.decode(m).value.stroke)
+            if until is not None and seen["k"] >= until:
+                return True
+    return until is None
+
+def children(pattern):
+    r = subprocess.run(["pgrep", "-P", str(p.pid), "-f", pattern], capture_output=True, text=True)
+    return [int(x) for x in r.stdout.split()]
+
+res = {}
+if action == "pause-tcu":
+    assert watch(120, until=100), "the bench never reached stroke 100"
+    (tcu,) = children("hil tcu")
+    os.kill(tcu, signal.SIGSTOP)
+    watch(0.05)
+    res["at_stop"] = seen["k"]
+    watch(0.5)
+    res["after_pause"] = seen["k"]
+    res["running"] = p.poll() is None
+    os.kill(tcu, signal.SIGCONT)
+elif action == "sigterm":
+    assert watch(120, until=20), "the bench never reached stroke 20"
+    kids = children(".")
+    res["children"] = len(kids)
+    p.send_signal(signal.SIGTERM)
+out, err = p.communicate(timeout=300)
+res.update(status=p.returncode, stderr=err[-3000:])
+if action == "sigterm":
+    t_end = time.monotonic() + 20
+    alive = kids
+    while alive and time.monotonic() < t_end:
+        alive = [k for k in alive if os.path.exists(f"/proc/{k}")]
+        time.sleep(0.1)
+    res["alive"] = alive
+print(json.dumps(res))
+"""
+
+
+def _watch_bench(tmp_path: Path, channel: str, action: str, *args: str) -> dict[str, Any]:
+    script = tmp_path / "watch.py"
+    script.write_text(_WATCH_BENCH)
+    hil = Path(sys.executable).parent / "hil"
+    r = _in_netns(f"{sys.executable} {script} {hil} {channel} {action} {' '.join(args)}")
+    assert r.returncode == 0, r.stdout + r.stderr
+    res: dict[str, Any] = json.loads(r.stdout.strip().splitlines()[-1])
+    return res
+
+
+@needs_netns
+def test_the_lockstep_plant_paces_the_tcu_so_it_is_never_behind(tmp_path: Path):
+    """The TCU process stopped (SIGSTOP) for 0.5 s mid-run: the lockstep plant runs at
+    most the TCU's lead of strokes on, then waits for its requests; the ECU misses none.
+    (Before the plant paced the TCU it ran on for hundreds of strokes, and the ECU timed
+    out on the requests.)"""
+    out = tmp_path / "bench.json"
+    res = _watch_bench(
+        tmp_path, "239.74.163.4", "pause-tcu", "--strokes", "1500",
+        "--set", "plant.command_timeout_ms=5000", "--json", str(out),
+    )  # fmt: skip
+    assert res["status"] == 0, res["stderr"]
+    assert res["running"]  # the pause was inside the run
+    lead = 4  # tcu.lead_strokes
+    assert res["after_pause"] - res["at_stop"] <= lead + 1, res
+    m = json.loads(out.read_text())
+    assert m["requests_missed"] == 0 and m["supervision"]["TorqueRequest"]["timeouts"] == 0
+    assert m["modes"]["OBSERVER_ACTIVE"] == 1500 and m["deadline_misses"] == 0
+
+
+@needs_netns
+def test_sigterm_to_a_three_process_bench_stops_its_children(tmp_path: Path):
+    """SIGTERM once the engine runs (seen on the bus, not guessed by a sleep): the bench
+    exits 143, its three children stop with it, nothing is left behind."""
+    res = _watch_bench(
+        tmp_path, "239.74.163.3", "sigterm", "--strokes", "1000000", "--log", f"{tmp_path}/x.blf"
+    )
+    assert res["status"] == 143, res["stderr"]
+    assert res["children"] == 3
+    assert res["alive"] == []
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["watch.py"]
+
+
+@needs_netns
+def test_a_plant_alone_names_who_is_missing(tmp_path: Path):
+    """The plant waits for the ECU and the TCU to announce themselves; after
+    --start-timeout it stops with one line naming who did not (exit 2)."""
+    b = Path(sys.executable).parent
+    bus = "-i udp_multicast -c 239.74.163.6"
+    r = _in_netns(
+        f"set +e; {b}/hil plant {bus} --strokes 10 --start-timeout 1 2>{tmp_path}/none.err; "
+        f"echo none=$?; {b}/ecu run {bus} --idle-timeout 5 --strokes 1 >{tmp_path}/ecu.out "
+        f"2>/dev/null & for i in $(seq 600); do grep -q ready {tmp_path}/ecu.out && break; "
+        f"sleep 0.05; done; {b}/hil plant {bus} --strokes 10 --start-timeout 2 "
+        f"2>{tmp_path}/ecu.err; echo ecu=$?; kill %1 2>/dev/null; wait"
+    )
+    assert "none=2" in r.stdout and "ecu=2" in r.stdout, r.stdout + r.stderr
+
+    def error(name: str) -> str:
+        lines = (tmp_path / name).read_text().strip().splitlines()
+        errors = [line for line in lines if not line.startswith("bus: ")]
+        assert len(errors) == 1, lines
+        return errors[0]
+
+    none, only_ecu = error("none.err"), error("ecu.err")
+    assert "the ECU" in none and "the TCU" in none and "waited 1 s" in none
+    assert "the ECU" not in only_ecu and "the TCU" in only_ecu
+
+
+@needs_netns
+def test_ecu_restart_across_processes_comes_back_warm(tmp_path: Path):
+    """``--fault ecu-restart:ecu@150+10`` with three processes: the ECU process stops after
+    stroke 149, a new one starts warm from the operating point the first kept and answers
+    from stroke 160; counted as in the in-process bench (the same deadline misses, modes
+    and recovery), no command out of the limits."""
+    out = tmp_path / "bench.json"
+    hil = Path(sys.executable).parent / "hil"
+    fault = ["--fault", "ecu-restart:ecu@150+10", "--set", "plant.command_timeout_ms=50"]
+    r = _in_netns(
+        f"{hil} bench --strokes 300 --set bus.interface=udp_multicast "
+        "--set bus.channel=239.74.163.8 " + " ".join(fault) + f" --json {out}"
+    )
+    assert r.returncode == 0, r.stderr
+    m = json.loads(out.read_text())
+    assert set(m["processes"]) == {"ecu", "ecu.2", "plant", "tcu"}
+    (restart,) = m["ecu_restarts"]
+    assert restart == {"window": [150, 160], "warm": True, "keep_alive": "restored",
+                       "first_stroke": 160}  # fmt: skip
+    ref = run_bench(load_config(overrides=["plant.command_timeout_ms=50"]), 300,
+                    faults=parse_faults(fault[1:2])).metrics  # fmt: skip
+    for key in ("deadline_misses", "modes", "final_mode", "recovery_strokes", "strokes"):
+        assert m[key] == ref[key], key
+    assert m["final_mode"] == "OBSERVER_ACTIVE" and m["deadline_misses"] == 10
+    assert m["faults"]["injected"] == {"ecu-restart": 10}
+    assert m["faults"]["detected"]["ecu-restart"] >= 10
+    assert m["commands_out_of_limits"] == 0 and m["unhandled_exceptions"] == 0
 
 
 def test_lockstep_bench_is_the_same_on_any_machine():
@@ -262,7 +433,10 @@ def test_a_bench_whose_ecu_never_commanded_fails(tmp_path: Path, capfd):
 
 
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGHUP, signal.SIGINT])
-def test_a_signal_stops_the_bench_and_leaves_nothing(tmp_path: Path, sig: signal.Signals):
+def test_a_signal_stops_the_bench_and_leaves_all_or_nothing(tmp_path: Path, sig: signal.Signals):
+    """A stop signal ends the run at the next stroke: the outputs of the strokes done, all
+    of them and marked partial (tests/test_progress.py), or — stopped before a stroke could
+    be evaluated — none; never a temporary file."""
     log, out = tmp_path / "run.blf", tmp_path / "run.json"
     hil = Path(sys.executable).parent / "hil"
     p = subprocess.Popen(
@@ -277,23 +451,77 @@ def test_a_signal_stops_the_bench_and_leaves_nothing(tmp_path: Path, sig: signal
     p.send_signal(sig)
     _, err = p.communicate(timeout=60)
     assert p.returncode == 128 + sig
-    assert list(tmp_path.iterdir()) == []  # no log, no JSON, no temporary file
+    left = sorted(q.name for q in tmp_path.iterdir())
+    assert left in ([], ["run.blf", "run.json"]), left  # no temporary file, all or none
+    if left:
+        m = json.loads(out.read_text())
+        assert m["partial"] is True and m["stopped_by"] == sig.name
+        assert 0 < m["strokes"] < m["strokes_requested"] == 2000000
     assert f"stopped by {sig.name}" in err
 
 
-@needs_netns
-def test_sigterm_to_a_three_process_bench_stops_its_children(tmp_path: Path):
-    hil = Path(sys.executable).parent / "hil"
-    script = (
-        "ip link set lo up; ip route add 224.0.0.0/4 dev lo; "
-        f"{hil} bench --strokes 1000000 --set bus.interface=udp_multicast "
-        f"--set bus.channel=239.74.163.3 --log {tmp_path}/x.blf & B=$!; "
-        "for i in $(seq 120); do pgrep -f 'hil plant' >/dev/null && break; sleep 0.5; done; "
-        "sleep 1; kill -TERM $B; wait $B; echo status=$?; sleep 2; "
-        "pgrep -f '(ecu run|hil tcu|hil plant) --config' || echo children=none"
-    )
-    r = subprocess.run(["unshare", "-n", "bash", "-c", script], capture_output=True, text=True,
-                       timeout=240, check=False)  # fmt: skip
-    assert "status=143" in r.stdout, r.stdout + r.stderr
-    assert "children=none" in r.stdout, r.stdout
-    assert list(tmp_path.iterdir()) == []
+def test_the_tcu_answers_the_ecus_announcement_with_its_first_requests():
+    from ecu.bus.frames import EcuStatus, TorqueRequest
+    from hil.nodes import TcuApplication
+
+    codec = FrameCodec()
+    tcu = TcuApplication(np.full(50, 120.0), horizon=3, lead=4, codec=FrameCodec())
+    hello = codec.pack(EcuStatus(0, 0.0, 3, 3))
+    for _ in range(2):  # each announcement: the requests for strokes 0 … lead + h − 1 again
+        got = [codec.decode(o.msg).value for o in tcu.on_message(hello).frames]
+        assert [r.target_stroke for r in got if isinstance(r, TorqueRequest)] == list(range(7))
+    tcu.on_message(codec.pack(EngineTorque(0, 100.0, 1)))
+    assert tcu.on_message(hello).frames == ()  # once the engine runs: statuses are per stroke
+    assert tcu.report().hellos_answered == 2
+
+
+def test_the_plant_counts_only_requests_heard_after_the_ecu():
+    from hil.nodes.pacing import Partners
+
+    p = Partners()
+    for t in range(7):
+        p.request(t)  # sent before the ECU was there: it may not have them
+    assert not p.ready(0, 7) and "the ECU" in " ".join(p.missing(0, 7))
+    p.status()
+    assert not p.ready(0, 7) and "after the ECU" in " ".join(p.missing(0, 7))
+    for t in range(6):
+        p.request(t)
+    assert not p.ready(0, 7)
+    p.request(6)
+    assert p.ready(0, 7) and p.missing(0, 7) == [] and p.request_up_to == 6
+    p.started()
+    assert p.ready(100, 7)  # the handshake is over
+
+
+def test_the_tcu_process_sends_what_its_injector_delays_or_adds():
+    """``hil tcu --fault delay=3:request@2+2 --fault spoof:request@6+1``: the delayed
+    requests go out three crank events later, the spoofer's at its event (on the wire, not
+    through the faults again)."""
+    from ecu.bus.frames import TorqueRequest
+    from hil.faults import FaultInjector, InjectingBus
+    from hil.nodes import TcuApplication
+    from hil.nodes.runners import TcuWithFaults
+
+    codec = FrameCodec()
+    faults = parse_faults(["delay=3:request@2+2", "spoof:request@6+1"])
+    app = TcuApplication(np.full(50, 120.0), horizon=3, lead=4, codec=FrameCodec())
+    wire = can.Bus(interface="virtual", channel="tcu-faults")
+    rx = can.Bus(interface="virtual", channel="tcu-faults")
+    bus = InjectingBus(wire, FaultInjector(faults, FrameCodec(), seed=1), lambda: app.events)
+    node = TcuWithFaults(app, bus)
+    got: list[tuple[int, int, float]] = []  # (event, target, torque)
+    try:
+        for j in range(9):
+            for o in node.on_message(codec.pack(EngineTorque(j, 100.0, 1)), 0).frames:
+                bus.send(o.msg)
+            while (m := rx.recv(timeout=0.01)) is not None:
+                r = codec.decode(m).value
+                if isinstance(r, TorqueRequest):
+                    got.append((j, r.target_stroke, r.torque_nm))
+    finally:
+        bus.shutdown()
+        rx.shutdown()
+    # event j asks for j + 7; the window @2+2 is on the TCU's clock (events seen: j + 1)
+    by_target = {t: j for j, t, v in got if v == 120.0 and t >= 7}
+    assert by_target == {t: t - 7 + (3 if t in (8, 9) else 0) for t in range(7, 16)}
+    assert [v for _, _, v in got].count(350.0) == 1  # the spoofer's request, once

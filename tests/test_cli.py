@@ -265,7 +265,46 @@ def test_ecu_run_bad_log_is_one_line(tmp_path: Path, capfd):
 
 
 def test_the_complete_example_config_is_every_default():
+    from ecu.config import dump_toml
     from hil.config import HilConfig, load_config
 
     path = Path(__file__).resolve().parents[1] / "configs" / "example-full.toml"
     assert load_config(path) == HilConfig()
+    # and complete: every key --print-config knows (regenerate with hil simulate --print-config)
+    body = "".join(path.read_text(encoding="utf-8").splitlines(keepends=True)[2:])  # header
+    assert body == dump_toml(HilConfig(), defaults=HilConfig())
+
+
+def test_every_json_report_has_units():
+    """The README's promise: every command's JSON carries a ``units`` object."""
+    import dataclasses
+
+    from ecu.identify.report import IdentificationReport
+    from ecu.tune.report import TuneReport
+    from hil.bench import BenchReport
+    from hil.experiments import ThrottleStepReport
+    from hil.fleet.summary import FleetSummary
+    from hil.replay import GoldenReport, ReplayReport, TakeoverReport
+    from hil.simulate import SimulationReport
+
+    for cls in (
+        IdentificationReport, TuneReport, BenchReport, ThrottleStepReport, FleetSummary,
+        GoldenReport, ReplayReport, TakeoverReport, SimulationReport,
+    ):  # fmt: skip
+        units = {f.name: f for f in dataclasses.fields(cls)}.get("units")
+        assert units is not None, cls.__name__
+        if units.default_factory is not dataclasses.MISSING:
+            default = units.default_factory()
+            assert cls is SimulationReport or default, cls.__name__  # simulate fills its own
+            assert all(isinstance(v, str) and v for v in default.values()), cls.__name__
+
+
+def test_units_in_the_throttle_step_and_takeover_json(tmp_path: Path):
+    step = tmp_path / "step.json"
+    argv = ["simulate", "--set", "scenario.kind='throttle-step'", "--json", str(step)]
+    assert hil_main(argv) == 0
+    assert json.loads(step.read_text())["units"]["torque"] == "N·m"
+    take = tmp_path / "take.json"
+    log = Path(__file__).resolve().parent / "data" / "mvem_gearshift.blf"
+    assert hil_main(["replay", str(log), "--takeover", "200", "--json", str(take)]) == 0
+    assert json.loads(take.read_text())["units"]["air"] == "mg/stroke"

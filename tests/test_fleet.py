@@ -3,6 +3,7 @@ and on a LocalCluster of 2 workers, the comparison and the summary."""
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 import shutil
@@ -329,3 +330,97 @@ def test_a_running_scheduler_is_used_with_scheduler(fleet_dir: Path):
     assert remote.scheduler == cluster.scheduler_address and remote.workers == 1
     strip = [_comparable(r.to_json()) for r in serial.rows]
     assert [_comparable(r.to_json()) for r in remote.rows] == strip
+
+
+# -- large stroke logs in ranges ------------------------------------------------------------
+
+
+def _gappy_strokelog(path: Path, n: int = 40_000, seed: int = 2) -> Path:
+    """A stroke log with gaps of 1…40 strokes (many longer than the observer's restart
+    threshold) and missing air values."""
+    from ecu.segments import segments_of
+    from hil.recording.strokelog import StrokeLog
+
+    rng = np.random.default_rng(seed)
+    k = np.arange(n)
+    air = 300 + 50 * np.sin(2 * np.pi * k / 500) + rng.normal(0, 2, n)
+    torque = 0.45 * air + rng.normal(0, 1, n)
+    valid = np.ones(n, dtype=bool)
+    for start in rng.integers(0, n - 40, 60):
+        valid[start : start + int(rng.integers(1, 40))] = False
+    air[rng.integers(0, n, 30)] = np.nan
+    StrokeLog(
+        k=k,
+        t_s=k * 0.02,
+        segment=segments_of(valid),
+        valid=valid,
+        rpm=np.full(n, 1500.0),
+        air_mg=np.where(valid, air, np.nan),
+        torque_nm=np.where(valid, torque, np.nan),
+        cylinders=4,
+        source_format="can",
+    ).write_parquet(path)
+    return path
+
+
+def test_ranges_replayed_apart_merge_into_the_whole_log_exactly(tmp_path: Path):
+    import dataclasses
+
+    path = _gappy_strokelog(tmp_path / "g.parquet")
+    cfgs = [load_config(), load_config(None, ["observer.restart_after_strokes=9"])]
+    whole = st.replay_source(st.StrokeLogSource(path, 4096), cfgs)
+    assert whole[0].observer_restarts > 20
+    after = max(c.observer.restart_after_strokes for c in cfgs)
+    for every in (1, 3000, 20_000):
+        cuts = st.restart_points(path, after, every, batch_strokes=777)
+        assert cuts and all(b - a >= every for a, b in zip([0, *cuts], cuts, strict=False))
+        bounds = [0, *cuts, whole[0].strokes]
+        parts = [
+            st.replay_range(st.StrokeLogSource(path, 1000, a, b), cfgs, start_stroke=a)
+            for a, b in itertools.pairwise(bounds)
+        ]
+        merged = st.merge_ranges(parts, st.StrokeLogSource(path))
+        for w, m in zip(whole, merged, strict=True):
+            dw, dm = dataclasses.asdict(w), dataclasses.asdict(m)
+            assert dw.pop("chunks") <= dm.pop("chunks")
+            assert dw == dm  # every figure, bit for bit
+
+
+def test_a_large_stroke_log_is_split_into_range_tasks_with_the_same_row(tmp_path: Path, q2: Path):
+    d = tmp_path / "logs"
+    d.mkdir()
+    _gappy_strokelog(d / "big.parquet")
+    _gappy_strokelog(d / "small.parquet", n=3000, seed=5)
+    shutil.copy(DATA / "mvem_gearshift.blf", d / "mvem_gearshift.blf")
+    (d / "corrupt.parquet").write_bytes(b"PAR1" + bytes(range(200)))
+    common = [str(d), "--compare", str(q2), "--split-strokes", "5000", "--chunk-strokes", "999"]
+    tables = {}
+    for workers in ("0", "2"):
+        out = tmp_path / f"t{workers}.parquet"
+        assert hil_main(["fleet", *common, "--workers", workers, "--out", str(out)]) == 0
+        tables[workers] = sorted((_comparable(r) for r in read_table(out)), key=str)
+    assert tables["0"] == tables["2"] and len(tables["0"]) == 4
+    by_name = {Path(str(r["file"])).name: r for r in tables["2"]}
+    assert by_name["corrupt.parquet"]["error"]
+    big = by_name["big.parquet"]
+    assert big["strokes"] == 40_000 and big["compare_config"] and big["delta_rms_disturbance_mg"]
+    # it was split: at least 4 ranges of at least 5000 strokes
+    settings = load_settings([], [], compare=str(q2), split_strokes=5000)
+    from hil.fleet.task import plan_log
+
+    ranges = plan_log(LogRef(str(d / "big.parquet")), settings)
+    assert ranges is not None and len(ranges) >= 4
+    assert all(b - a >= 5000 for a, b in ranges) and ranges[-1][1] == 40_000
+    assert plan_log(LogRef(str(d / "small.parquet")), settings) is None
+    # and the local cluster ran the ranges as tasks of their own
+    run = run_fleet(expand_logs([str(d)]), settings, workers=2)
+    assert run.range_tasks == len(ranges)
+    rows = sorted((_comparable(r.to_json()) for r in run.rows), key=str)
+    serial = sorted(
+        (
+            _comparable(r.to_json())
+            for r in run_fleet(expand_logs([str(d)]), settings, workers=0).rows
+        ),
+        key=str,
+    )
+    assert rows == serial

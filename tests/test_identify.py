@@ -423,3 +423,102 @@ def test_no_convergence_says_so_and_writes_no_toml():
     assert math.isfinite(r.fit_percent)  # the best fit found
     with pytest.raises(IdentifyError, match="did not converge"):
         nominal_toml(r)
+
+
+# -- bounded memory: batches and max_strokes ------------------------------------------------
+
+
+def _holed_log(tmp_path: Path, n: int = 6000, seed: int = 4) -> Path:
+    """A DEM log with dropouts (invalid runs) and a NaN torque: many segments."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    from ecu.segments import segments_of
+
+    d = dem_log(n, seed=seed)
+    rng = np.random.default_rng(seed)
+    valid = np.ones(n, dtype=bool)
+    for start in rng.integers(0, n - 30, 25):
+        valid[start : start + int(rng.integers(1, 30))] = False
+    torque = np.where(valid, d.torque_nm, np.nan)
+    torque[rng.integers(0, n, 10)] = np.nan  # the torque missing where the log says valid
+    table = pa.table(
+        {
+            "k": np.arange(n),
+            "t_s": np.arange(n) * 0.02,
+            "segment": segments_of(valid),
+            "valid": valid,
+            "rpm": np.full(n, 1500.0),
+            "air_mg": np.where(valid, d.air_mg, np.nan),
+            "torque_nm": torque,
+            "lambda": np.ones(n),
+        }
+    )
+    meta = {b"ecu-dob.strokelog": json.dumps({"cylinders": 4}).encode()}
+    path = tmp_path / "holed.parquet"
+    pq.write_table(table.replace_schema_metadata(meta), path, row_group_size=1000)
+    return path
+
+
+def test_reading_in_batches_is_reading_whole(tmp_path):
+    path = _holed_log(tmp_path)
+    whole = read_stroke_log(path, batch_strokes=1 << 20)
+    assert whole.segment.max() > 20
+    for batch in (1, 7, 999, 4096):
+        got = read_stroke_log(path, batch_strokes=batch, max_strokes=10**6)
+        assert got.note == ""
+        for name in ("segment", "valid", "rpm", "air_mg", "torque_nm", "t_s"):
+            assert np.array_equal(getattr(got, name), getattr(whole, name), equal_nan=True)
+        assert list(got.extra) == ["lambda"]
+    assert read_stroke_log(path, extra=False).extra == {}
+
+
+def test_max_strokes_keeps_whole_segments_spread_over_the_log(tmp_path):
+    from ecu.identify.strokelog import spread_segments
+
+    path = _holed_log(tmp_path)
+    whole = read_stroke_log(path)
+    lengths = np.bincount(whole.segment[whole.valid])
+    for batch in (13, 1 << 20):
+        part = read_stroke_log(path, max_strokes=2500, batch_strokes=batch)
+        assert part.valid.all() and 2000 <= len(part) <= 2500
+        assert "valid strokes read (max_strokes 2500)" in part.note
+        ids = np.unique(part.segment)
+        # whole segments, the one that reaches the budget cut; the original values
+        got = np.bincount(part.segment)[ids]
+        assert np.array_equal(got[:-1], lengths[ids[:-1]]) and got[-1] <= lengths[ids[-1]]
+        for s, n in zip(ids, got, strict=True):
+            at = whole.valid & (whole.segment == s)
+            assert np.array_equal(part.air_mg[part.segment == s], whole.air_mg[at][:n])
+        # spread: from the first to the last fifth of the log
+        assert ids.min() < lengths.size // 5 and ids.max() > 4 * lengths.size // 5
+    # a segment that reaches the budget is cut to it; a single long one too
+    assert spread_segments(np.array([10, 5000, 10, 10]), 100).tolist() == [10, 90, 0, 0]
+    assert spread_segments(np.array([5000]), 100).tolist() == [100]
+    assert spread_segments(np.array([3, 4]), 10).tolist() == [3, 4]
+
+
+def test_identify_within_max_strokes_warns_and_stays_close(tmp_path):
+    path = _holed_log(tmp_path, n=4000)
+    opts = IdentifyOptions(bootstrap=0, delays=(1, 2, 3))
+    full = identify([read_stroke_log(path)], options=opts)
+    part = identify(
+        [read_stroke_log(path)],
+        options=IdentifyOptions(bootstrap=0, delays=(1, 2, 3), max_strokes=2000),
+    )
+    assert full.strokes_used > 2000 >= part.strokes_used > 1000
+    assert not any("max_strokes" in w for w in full.warnings)
+    assert any("max_strokes 2000" in w for w in part.warnings)
+    assert part.d == full.d == TRUTH.d
+    # half the data, whole segments: the truth within the intervals (with the bootstrap's)
+    boot = identify(
+        [read_stroke_log(path)],
+        options=IdentifyOptions(bootstrap=20, delays=(1, 2, 3), max_strokes=2000),
+    )
+    assert boot.strokes_used == part.strokes_used
+    for name in NAMES:
+        err = abs(boot.parameters[name] - getattr(TRUTH, name))
+        assert err <= boot.confidence_95[name].half_width, name
+    # the reader's limit is reported too
+    read = identify([read_stroke_log(path, max_strokes=2000)], options=opts)
+    assert any("holed.parquet: " in w and "max_strokes 2000" in w for w in read.warnings)

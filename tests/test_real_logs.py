@@ -218,3 +218,22 @@ def test_import_bad_input_is_one_line_and_leaves_nothing(tmp_path: Path, capfd):
     hil_main(["import", str(tmp_path / "me7.csv"), "--out", str(out),
               "--set", "mapping.torque.source=nope_w"])  # fmt: skip
     assert "mifa_w" in capfd.readouterr().err  # the channels the log has are listed
+
+
+@pytest.mark.skipif(not FULL, reason="the full real logs are in ../shared/data/real-engine-logs")
+@pytest.mark.parametrize("src", FULL, ids=lambda p: p.stem)
+def test_full_logs_import_streamed_to_the_same_file(tmp_path: Path, src: Path):
+    """7 100–7 400 rows (past the lines searched for the layout), a truncated last row:
+    the streamed import writes the whole-file import's Parquet byte for byte."""
+    from hil.recording import import_recording, import_to_parquet, load_mapping
+
+    mapping = load_mapping("me7logger")
+    log, summary = import_recording(src, mapping)
+    ref = tmp_path / "whole.parquet"
+    log.write_parquet(ref)
+    for chunk in (333, 100_000):
+        out = tmp_path / f"s{chunk}.parquet"
+        s = import_to_parquet(src, mapping, out, chunk_samples=chunk)
+        assert out.read_bytes() == ref.read_bytes()
+        assert s.to_json() == summary.to_json()
+    assert any("incomplete" in w for w in summary.warnings)

@@ -27,10 +27,11 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from ecu.bus.codec import DecodedFrame, DecodeStatus, FrameCodec, fast_frozen_init
+from ecu.bus.codec import DecodedFrame, DecodeStatus, FrameCodec
 from ecu.bus.frames import EcuStatus, EngineAir, EngineTorque, ThrottleAirCommand, TorqueRequest
 from ecu.cli import main as ecu_main
 from ecu.config import load_config
+from ecu.frozen import fast_frozen_init
 from ecu.node import EcuApplication
 from ecu.node import process as proc
 from ecu.node.runner import NodeStats, collect_in_slack, serve
@@ -365,3 +366,101 @@ def test_decode_status_is_what_the_reference_path_says_for_broken_frames() -> No
     for m in cases:
         assert COMPILED.decode(m) == REFERENCE.decode(m)
     assert COMPILED.decode(cases[0]).status is DecodeStatus.OK
+
+
+# --------------------------------------------------------------- keep-alive and handshake
+def _drive(app: Any, codec: FrameCodec, strokes: range, torque: float) -> list[Any]:
+    """Requests, torque and air of each stroke into ``app`` (an ECU application or its
+    keep-alive wrapper); the commands it made."""
+    cmds = []
+    for k in strokes:
+        app.on_message(codec.pack(TorqueRequest(k + 6, torque)), 0)
+        app.on_message(codec.pack(EngineTorque(k, torque, 1)), 0)
+        out = app.on_message(codec.pack(EngineAir(k, 250.0, 1500.0)), 0)
+        cmds += list(out.outputs)
+    return cmds
+
+
+def test_keep_alive_restores_the_operating_point_at_the_first_crank_event(tmp_path: Path) -> None:
+    from ecu.node.keepalive import KeepAlive
+
+    cfg, codec = load_config(), FrameCodec()
+    path = tmp_path / "nvm.json"
+    first = KeepAlive(EcuApplication(cfg, codec), path)
+    assert first.report.reason == "no file"
+    before = _drive(first, codec, range(60), 120.0)
+    first.save(force=True)
+    assert first.report.saves == 1 and path.exists()
+    assert not list(tmp_path.glob(".nvm*"))  # written atomically: no temporary file left
+    last = before[-1]
+
+    again = KeepAlive(EcuApplication(cfg, FrameCodec()), path)
+    assert again.report.stored_stroke == 59 and not again.app.initialised
+    # the engine ran on for 10 strokes on the held command; the first event restores
+    after = _drive(again, codec, range(70, 72), 120.0)
+    assert again.report.restored and again.report.reason == "restored"
+    assert again.report.first_stroke == 70
+    # the last request it kept (for stroke 59 + 6) holds until the TCU's next ones come
+    assert 65 in again.app.schedule.requests and again.app.schedule.missed == 2
+    # bumpless: the first command is rate-limited from the one the engine holds
+    assert abs(after[0].air_command - last.air_command) <= cfg.actuator.rate_max_mg + 1e-9
+    assert after[0].disturbance == pytest.approx(last.disturbance, abs=1.0)
+
+
+@pytest.mark.parametrize("damage", ["edited", "garbage", "too old", "other format"])
+def test_a_bad_or_old_keep_alive_memory_means_a_cold_start(tmp_path: Path, damage: str) -> None:
+    from ecu.node.keepalive import KeepAlive
+
+    cfg, codec = load_config(), FrameCodec()
+    path = tmp_path / "nvm.json"
+    k = KeepAlive(EcuApplication(cfg, codec), path)
+    _drive(k, codec, range(30), 120.0)
+    k.save(force=True)
+    start = 40
+    if damage == "edited":
+        data = json.loads(path.read_text())
+        data["point"]["air_mg"] += 50.0
+        path.write_text(json.dumps(data))
+    elif damage == "garbage":
+        path.write_bytes(b"\xff\xfe not json")
+    elif damage == "other format":
+        path.write_text(json.dumps({"format": "something else"}))
+    else:
+        start = 29 + 501  # beyond MAX_AGE_STROKES
+    cold = KeepAlive(EcuApplication(cfg, FrameCodec()), path)
+    _drive(cold, codec, range(start, start + 3), 120.0)
+    assert not cold.report.restored
+    expected = {"edited": "checksum mismatch", "garbage": "unreadable",
+                "other format": "not a keep-alive file", "too old": "too old"}[damage]  # fmt: skip
+    assert cold.report.reason.startswith(expected)
+    assert cold.app.initialised  # started cold, from the engine's operating point
+
+
+def test_the_ecu_announces_itself_until_the_first_crank_event() -> None:
+    from ecu.control import Mode
+    from ecu.supervision import FaultFlag
+
+    app = EcuApplication(load_config(), FrameCodec())
+    beacon = proc.ecu_beacon(app)
+    assert beacon is not None
+    bus = can.Bus(interface="virtual", channel="beacon-test")
+    rx = can.Bus(interface="virtual", channel="beacon-test")
+    try:
+        stats = NodeStats()
+        beacon.tick(bus, 0, stats)
+        beacon.tick(bus, 50_000_000, stats)  # not due yet (every 0.1 s)
+        beacon.tick(bus, 100_000_000, stats)
+        got = [COMPILED.decode(m) for m in iter(lambda: rx.recv(timeout=0.1), None)]
+    finally:
+        bus.shutdown()
+        rx.shutdown()
+    assert beacon.sent == 2 and [f.name for f in got] == ["EcuStatus", "EcuStatus"]
+    status = got[0].value
+    assert isinstance(status, EcuStatus) and got[0].ok
+    assert status.mode == Mode.LIMP
+    assert status.fault_flags == FaultFlag.TORQUE_TIMEOUT | FaultFlag.AIR_TIMEOUT
+    assert got[1].counter != got[0].counter  # each announcement a fresh frame
+    beacon.heard(COMPILED.pack(TorqueRequest(3, 100.0)))
+    assert beacon.active  # a request is not the engine
+    beacon.heard(COMPILED.pack(EngineAir(0, 250.0, 1500.0)))
+    assert not beacon.active

@@ -34,6 +34,7 @@ from hil.recording import (
     resample,
 )
 from hil.recording.mapping import CORE_COLUMNS
+from hil.recording.readers import TimeSeriesTable
 from hil.recording.resample import event_times, segment_mean, value_at, value_held
 
 DATA = Path(__file__).parent / "data"
@@ -993,3 +994,300 @@ def test_csv_with_a_text_column(tmp_path):
     log, summary = import_recording(path, mapping())
     np.testing.assert_allclose(log.air_mg, 250.0, rtol=1e-9)
     assert summary.strokes_invalid == 0
+
+
+# --------------------------------------------------------------------------- streamed import
+
+
+def _nasty_table(n: int = 3000) -> TimeSeriesTable:
+    """Jittered 100 Hz samples with dropouts, a stopped engine, a negative speed and NaNs."""
+    rng = np.random.default_rng(1)
+    t = np.cumsum(np.where(rng.random(n) < 0.01, 0.2, 0.01) * (1 + 0.05 * rng.random(n)))
+    rpm = 1500 + 800 * np.sin(t / 3) + 50 * rng.normal(size=n)
+    rpm[(t > 8) & (t < 9)] = 0.0
+    rpm[(t > 12) & (t < 12.5)] = -30.0
+    rpm[rng.random(n) < 0.01] = np.nan
+    maf = 10 + 5 * np.sin(t)
+    maf[rng.random(n) < 0.01] = np.nan
+    tq = 80 + 20 * np.cos(t / 2)
+    tq[rng.random(n) < 0.005] = np.nan
+    g = rng.normal(size=n)
+    chans = {
+        "rpm": rpm,
+        "maf": maf,
+        "tq": tq,
+        "thr": 20 + 10 * np.sin(t / 5),
+        "gear": np.floor(t / 7) % 5,
+        "g": g,
+        "h": -g,
+    }
+    return TimeSeriesTable(time=t, channels=chans, units={}, source_format="csv")
+
+
+def _same_log(a: object, b: object) -> None:
+    ca, cb = a.columns(), b.columns()  # type: ignore[attr-defined]
+    assert list(ca) == list(cb)
+    for k in ca:
+        assert ca[k].dtype == cb[k].dtype, k
+        assert np.array_equal(ca[k], cb[k], equal_nan=ca[k].dtype.kind == "f"), k
+
+
+@pytest.mark.parametrize(
+    "sections",
+    [
+        {},
+        {"air": {"sample": "interpolate"}},
+        {"air": {"unit": "kg/h", "sample": "interpolate"}, "torque": {"sample": "interpolate"}},
+        {"speed": {"sample": "mean"}, "engine": {"cylinders": 1}},
+        {
+            "throttle": {"source": "thr", "unit": "%", "sample": "mean"},
+            "gear": {"source": "gear", "sample": "hold"},
+            "extra": {"channels": ["g", "h"], "sample": "mean"},
+        },
+    ],
+    ids=["mean", "interpolate", "kg/h", "one-cylinder", "optional+extra"],
+)
+def test_resampling_in_chunks_is_bit_identical_for_any_chunking(sections):
+    """Interpolation across a chunk edge, strokes longer than a chunk (one-sample chunks),
+    dropouts, stops and NaNs straddling edges: the state carried gives the same bits."""
+    table = _nasty_table()
+    m = mapping(**sections)
+    whole, stats = resample(table, m)
+    assert whole.strokes_invalid > 0 and whole.segments > 5  # the hard cases are there
+    for chunk in (1, 2, 7, 100, 1000):
+        log, st = resample(table, m, chunk)
+        _same_log(log, whole)
+        assert st == stats
+
+
+def _write_nasty_csv(path: Path, n: int = 6000) -> Path:
+    """A semicolon CSV with decimal commas, a banner, a units row, CRLF, ISO-8859-1, a text
+    column, an empty cell, a time that repeats and one that is missing, dropouts, a stop and
+    an incomplete last line; longer than the lines searched for the layout."""
+    rng = np.random.default_rng(3)
+    t = np.round(np.cumsum(np.where(rng.random(n) < 0.01, 0.3, 0.01)), 4)
+    t[100] = t[99]
+    rpm = 1500 + 700 * np.sin(t / 2)
+    rpm[(t > 10) & (t < 11)] = 0
+    lines = ["# Prüfstand", "Logged: today", "t;rpm;status;maf;tq", "s;1/min;-;g/s;Nm"]
+    for i in range(n):
+        ts = "" if i == 200 else f"{t[i]:.4f}"
+        maf = "" if i % 211 == 0 else f"{10 + 3 * np.sin(i / 50):.5f}"
+        row = [
+            ts,
+            f"{rpm[i]:.3f}",
+            "OK" if i % 97 else "ERR",
+            maf,
+            f"{80 + 5 * np.cos(i / 30):.4f}",
+        ]
+        lines.append(";".join(x.replace(".", ",") for x in row))
+    lines.append("123,45;1500")
+    path.write_bytes(("\r\n".join(lines) + "\r\n").encode("latin-1"))
+    return path
+
+
+@pytest.mark.parametrize("name", [*REAL_LOGS, "nasty.csv"])
+def test_streamed_import_writes_the_same_parquet_byte_for_byte(tmp_path, name):
+    from hil.recording import import_to_parquet, open_recording, read_recording
+
+    if name == "nasty.csv":
+        src = _write_nasty_csv(tmp_path / name)
+        m = mapping(extra={"channels": ["status"]})
+    else:
+        src, m = REAL / name, load_mapping("me7logger")
+    log, summary = import_recording(src, m)
+    ref = tmp_path / "whole.parquet"
+    log.write_parquet(ref)
+    table = read_recording(src, m)
+    # tiny chunks (a row or two) cost a pandas call each: 2 rows on the short logs
+    for chunk in (2, 64, 100_000) if name != "nasty.csv" else (7, 500, 100_000):
+        rec = open_recording(src, m, chunk_samples=chunk)
+        assert rec.chunked and rec.samples == len(table)
+        parts = list(rec.chunks())
+        assert max(len(t) for t, _ in parts) <= chunk
+        assert np.array_equal(np.concatenate([t for t, _ in parts]), table.time)
+        for k, v in table.channels.items():
+            got = np.concatenate([c[k] for _, c in parts])
+            assert np.array_equal(got, v, equal_nan=True), k
+        assert rec.table.warnings == table.warnings
+        out = tmp_path / f"streamed-{chunk}.parquet"
+        s = import_to_parquet(src, m, out, chunk_samples=chunk)
+        assert out.read_bytes() == ref.read_bytes()
+        assert s.to_json() == summary.to_json()
+    assert summary.strokes == len(log) > 1000
+
+
+def test_streamed_import_of_a_file_whose_layout_is_past_its_first_lines(tmp_path):
+    """A banner longer than the lines searched for the layout: read whole, the same log."""
+    from hil.recording import import_to_parquet, open_recording
+
+    src = constant_log(tmp_path)
+    text = src.read_text()
+    long = tmp_path / "long-banner.csv"
+    long.write_text("".join(f"# note {i}\n" for i in range(5000)) + text)
+    assert not open_recording(long, mapping()).chunked
+    log, summary = import_recording(src, mapping())
+    out = tmp_path / "s.parquet"
+    s = import_to_parquet(long, mapping(), out, chunk_samples=5)
+    _same_log(read_strokelog(out), log)
+    assert s.strokes == summary.strokes == len(log)
+
+
+@pytest.mark.parametrize("cap", [4, 1 << 16])
+def test_exact_median_of_pieces_is_numpys(cap):
+    from hil.recording import exact_median
+
+    rng = np.random.default_rng(5)
+    for x in (
+        rng.normal(size=10_001),
+        rng.normal(size=10_000),
+        np.repeat(rng.normal(size=7), 1000),
+        np.full(5000, 3.25),
+        np.array([1.0, np.nextafter(1.0, 2.0)] * 500),
+    ):
+        pieces = np.array_split(x, 13)
+        assert exact_median(lambda p=pieces: iter(p), cap=cap) == float(np.median(x))
+    assert math.isnan(exact_median(lambda: iter([np.zeros(0)])))
+
+
+def test_hil_import_streams_a_parquet_and_leaves_nothing_on_bad_input(tmp_path, capfd):
+    from hil.cli import main as hil_main
+
+    src = _write_nasty_csv(tmp_path / "nasty.csv")
+    tree = tmp_path / "m.toml"
+    tree.write_text(
+        'format = "csv"\n[engine]\ncylinders = 4\n[time]\nsource = "t"\n'
+        '[speed]\nsource = "rpm"\nunit = "rpm"\n[air]\nsource = "maf"\nunit = "g/s"\n'
+        '[torque]\nsource = "tq"\nunit = "N·m"\n'
+    )
+    out, js = tmp_path / "s.parquet", tmp_path / "s.json"
+    argv = ["import", str(src), "--mapping", str(tree), "--out", str(out), "--json", str(js)]
+    assert hil_main(argv) == 0
+    log, summary = import_recording(src, load_mapping(str(tree)))
+    ref = tmp_path / "ref.parquet"
+    log.write_parquet(ref)
+    assert out.read_bytes() == ref.read_bytes()
+    assert json.loads(js.read_text())["strokes"] == summary.strokes
+    # a file cut in the middle of a row: one line, exit 2, nothing written (no temporary)
+    bad = tmp_path / "bad.csv"
+    rows = src.read_bytes().split(b"\r\n")
+    rows[3000] = b"1;2;3"
+    bad.write_bytes(b"\r\n".join(rows))
+    capfd.readouterr()
+    out2 = tmp_path / "o2.parquet"
+    argv2 = ["import", str(bad), "--mapping", str(tree), "--out", str(out2), "--json", str(js)]
+    assert hil_main(argv2) == 2
+    err = capfd.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "line 3001 has 3 fields" in err[0]
+    assert not out2.exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(
+        ["bad.csv", "m.toml", "nasty.csv", "ref.parquet", "s.json", "s.parquet"]
+    )
+
+
+def _write_jittered_can_log(path: Path, dbc: Path, *, back: bool = False) -> Path:
+    """Engine1 at 100 Hz with jitter and a repeated time stamp, MuxAir at 50 Hz with a
+    0.5 s dropout; with ``back`` one Engine1 time stamp goes back."""
+    dbc.write_text(TEST_DBC, encoding="ascii")
+    db = cantools.database.load_file(str(dbc))
+    e1, mx = db.get_message_by_name("Engine1"), db.get_message_by_name("MuxAir")
+    rng = np.random.default_rng(7)
+    prev_t = 0.0
+    with can.Logger(str(path)) as logger:
+        for i in range(3000):
+            t = 1.7e9 + i * 0.01 + float(rng.uniform(0, 0.002))
+            if i == 500:
+                t = prev_t  # a repeated time stamp
+            if back and i == 1500:
+                t -= 0.05
+            prev_t = t
+            speed = 1500 + 400 * np.sin(i / 300)
+            data = e1.encode({"Speed": speed, "Torque": -42.5 + 10 * np.cos(i / 200)})
+            logger.on_message_received(
+                can.Message(
+                    timestamp=t, arbitration_id=e1.frame_id, is_extended_id=False, data=data
+                )
+            )
+            if i % 2 == 0 and not 1200 <= i < 1250:
+                page = (i // 2) % 2
+                sig = (
+                    {"Page": 0, "Maf": 10.0 + i / 300}
+                    if page == 0
+                    else {"Page": 1, "Pedal": i / 60}
+                )
+                logger.on_message_received(
+                    can.Message(
+                        timestamp=t + 0.001,
+                        arbitration_id=mx.frame_id,
+                        is_extended_id=True,
+                        data=mx.encode(sig),
+                    )
+                )
+    return path
+
+
+@pytest.mark.parametrize("suffix", [".blf", ".asc", ".log"])
+def test_can_logs_are_read_in_chunks_as_read_whole(tmp_path, suffix):
+    from hil.recording import import_to_parquet, open_recording, read_recording
+
+    dbc = tmp_path / "m.dbc"
+    path = _write_jittered_can_log(tmp_path / f"j{suffix}", dbc)
+    m = build_mapping({**CAN_MAPPING, "pedal": {"source": "MuxAir.Pedal", "sample": "hold"}})
+    table = read_recording(path, m, dbc)
+    log, summary = import_recording(path, m, dbc=dbc)
+    ref = tmp_path / "whole.parquet"
+    log.write_parquet(ref)
+    assert summary.strokes_invalid > 0  # the dropout
+    assert any("does not increase" in w for w in table.warnings)
+    for chunk in (1, 7, 500):
+        rec = open_recording(path, m, dbc, chunk_samples=chunk)
+        assert rec.chunked and rec.period == table.sample_period_s
+        parts = list(rec.chunks())
+        assert np.array_equal(np.concatenate([t for t, _ in parts]), table.time)
+        for k, v in table.channels.items():
+            got = np.concatenate([c[k] for _, c in parts])
+            assert np.array_equal(got, v, equal_nan=True), k
+        assert rec.table.warnings == table.warnings and rec.table.header == table.header
+        out = tmp_path / f"s{chunk}.parquet"
+        s = import_to_parquet(path, m, out, dbc, chunk_samples=chunk)
+        assert out.read_bytes() == ref.read_bytes() and s.to_json() == summary.to_json()
+
+
+def test_a_can_log_whose_time_goes_back_is_read_whole(tmp_path):
+    from hil.recording import import_to_parquet, open_recording
+
+    dbc = tmp_path / "m.dbc"
+    path = _write_jittered_can_log(tmp_path / "b.log", dbc, back=True)
+    m = build_mapping(CAN_MAPPING)
+    assert not open_recording(path, m, dbc).chunked
+    log, summary = import_recording(path, m, dbc=dbc)
+    out = tmp_path / "s.parquet"
+    assert import_to_parquet(path, m, out, dbc).to_json() == summary.to_json()
+    _same_log(read_strokelog(out), log)
+
+
+@pytest.mark.parametrize("gap", [False, True], ids=["plain", "gap"])
+def test_mdf_files_are_read_in_chunks_as_read_whole(tmp_path, monkeypatch, gap):
+    import hil.recording.readers as readers
+    from hil.recording import import_to_parquet, open_recording, read_recording
+
+    monkeypatch.setattr(readers, "_MDF_FRAGMENT", 512)  # asammdf's blocks: ~21 samples
+    path = write_mf4(tmp_path / "r.mf4", gap=gap)
+    m = build_mapping(MDF_MAPPING)
+    table = read_recording(path, m)
+    log, summary = import_recording(path, m)
+    ref = tmp_path / "whole.parquet"
+    log.write_parquet(ref)
+    for chunk in (1, 7, 100_000):
+        rec = open_recording(path, m, chunk_samples=chunk)
+        assert rec.chunked and rec.period == table.sample_period_s
+        parts = list(rec.chunks())
+        assert len(parts) > 10 and max(len(t) for t, _ in parts) <= chunk
+        assert np.array_equal(np.concatenate([t for t, _ in parts]), table.time)
+        for k, v in table.channels.items():
+            got = np.concatenate([c[k] for _, c in parts])
+            assert np.array_equal(got, v, equal_nan=True), k
+        assert rec.table.units == table.units and rec.table.header == table.header
+        out = tmp_path / f"s{chunk}.parquet"
+        s = import_to_parquet(path, m, out, chunk_samples=chunk)
+        assert out.read_bytes() == ref.read_bytes() and s.to_json() == summary.to_json()

@@ -227,6 +227,58 @@ def test_richer_structure_is_never_slower():
     assert d2.bandwidth >= d1.bandwidth
 
 
+def test_sensitivity_bound_holds_and_costs_bandwidth():
+    """``max_sensitivity`` bounds M_s = sup|1 − Q e^{−jωL}| (checked on an independent dense
+    grid, not the search's); the fast Q of the narrow box violates it, the bounded one is
+    slower, still certified, and the paper's Q (M_s 1.46) is within 1.5."""
+    w = np.linspace(0.0, math.pi, 20001)
+
+    def ms(q: TransferFunction) -> float:
+        return float(np.max(np.abs(1.0 - q.freqresp(w) * np.exp(-1j * w * L))))
+
+    assert ms(PAPER_Q) == pytest.approx(1.461, abs=1e-3)
+    free = synthesise(NOMINAL, NARROW_BOX, loop_delay=L, order=2, margin=0.9)
+    assert ms(free.q) > 1.5
+    bounded = synthesise(
+        NOMINAL, NARROW_BOX, loop_delay=L, order=2, margin=0.9, max_sensitivity=1.5
+    )
+    _check_q(bounded.q)
+    assert ms(bounded.q) <= 1.5 + 1e-3
+    assert bounded.certificate.upper <= 0.9
+    assert rejection_bandwidth(PAPER_Q, L) <= bounded.bandwidth < free.bandwidth
+
+
+def test_command_gain_bound_holds_against_eq_4():
+    """``max_command_gain`` bounds sup|Q G̃⁻¹| / |G̃⁻¹(1)|, checked against G̃ of eq. 4 written
+    out here (not the model's transfer function), for an identified-like nominal with K near
+    (1+F)/2 whose inverse peaks ~×465 at the film's frequencies: the bounded Q notches them."""
+    nominal = DemParameters(K=0.806, F=0.71, X=0.0724, eta=0.35)
+    b = UncertaintyBox.from_ranges(
+        RangeBox(K=(0.79, 0.82), F=(0.68, 0.74), X=(0.065, 0.08), eta=(0.33, 0.37)), nominal
+    )
+    w = np.linspace(0.0, math.pi, 20001)
+    zi = np.exp(-1j * w)
+    K, F, X = nominal.K, nominal.F, nominal.X
+    g = ((1 - K) - (F - K) * zi**4) / ((1 - zi / (1 + X)) * (1 - F * zi**4))
+    inv = np.abs(g[0] / g)  # |G̃⁻¹(e^{jω})| / |G̃⁻¹(1)|
+
+    def gain(q: TransferFunction) -> float:
+        return float(np.max(np.abs(q.freqresp(w)) * inv))
+
+    assert float(np.max(inv)) > 400.0
+    paper = gain(PAPER_Q)
+    assert paper == pytest.approx(88.5, rel=0.01)
+    free = synthesise(nominal, b, loop_delay=L, order=2, margin=0.9, max_gain=2.0)
+    assert gain(free.q) > 2.0 * paper
+    bounded = synthesise(
+        nominal, b, loop_delay=L, order=2, margin=0.9, max_gain=2.0, max_command_gain=paper
+    )
+    _check_q(bounded.q)
+    assert gain(bounded.q) <= paper * (1.0 + 1e-3)
+    assert bounded.certificate.upper <= 0.9
+    assert rejection_bandwidth(PAPER_Q, L) < bounded.bandwidth < free.bandwidth
+
+
 # -- the identified box and the command line ------------------------------------------------------
 
 
@@ -254,6 +306,21 @@ def test_identified_box_is_the_widened_intervals_clipped():
     assert b.base.Hu == 44.0 and b.base.d == 2
     wider = b.widened(1.5)
     assert wider.ranges["X"] == (pytest.approx(0.04), pytest.approx(0.1))
+
+
+def test_identified_box_adds_the_operating_spread():
+    """``tune.spread``: a fraction of the identified value added to the widened half-width."""
+    b = UncertaintyBox.from_identification(
+        _report(eta=0.002), widen=2.0, spread={"eta": 0.06, "F": 0.1}
+    )
+    assert b.ranges["eta"] == (pytest.approx(0.35 - 0.004 - 0.021), pytest.approx(0.375))
+    assert b.ranges["F"] == (pytest.approx(0.7 - 0.02 - 0.07), pytest.approx(0.79))
+    assert b.ranges["K"] == (pytest.approx(0.78), pytest.approx(0.82))  # no spread
+    assert "spread" in b.source and "eta ±6 %" in b.source
+    with pytest.raises(ValueError, match="spread"):
+        UncertaintyBox.from_identification(_report(), spread={"eta": -0.1})
+    with pytest.raises(ValueError, match="spread"):
+        UncertaintyBox.from_identification(_report(), spread={"Hu": 0.1})
 
 
 def test_cli_tune_q_json_and_toml(tmp_path: Path):

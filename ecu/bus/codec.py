@@ -24,6 +24,13 @@ about twice as fast as cantools' ``encode`` and covers every Intel integer signa
 packs the rest. The tests cross-check both against cantools; ``benchmarks/bench_codec.py``
 measures them.
 
+Optionally (``secoc=``, :meth:`FrameCodec.for_bus` with ``bus.secoc.enabled``) messages are
+authenticated in the style of AUTOSAR SecOC (:mod:`ecu.bus.secoc`): the packer appends the
+truncated freshness value and MAC to the E2E-protected frame (a 12-byte CAN FD frame), and
+the decoder checks length, E2E, then the MAC and freshness (:attr:`DecodeStatus.AUTH_FAILED`).
+The secured messages are looked up only where an unknown id would be, so the path of an
+unsecured frame is the same code with or without SecOC.
+
 Receiving never raises: :meth:`FrameCodec.decode` turns every defect into a
 :class:`DecodeStatus`. Sending may raise :class:`EncodeError`: a bad value on the sending side
 of a node is a programming error.
@@ -37,7 +44,7 @@ import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Final, Literal, TypeVar
+from typing import TYPE_CHECKING, Any, Final, Literal
 
 import can
 import cantools
@@ -45,7 +52,22 @@ import e2e
 from cantools.database.conversion import BaseConversion, IdentityConversion
 
 from ecu.bus.frames import FRAME_TYPES, LAYOUTS, STROKE_WRAP, Frame, FrameLayout, layout
-from ecu.errors import EcuDobError
+from ecu.bus.secoc import (
+    DATA_ID_ATTRIBUTE as SECOC_DATA_ID_ATTRIBUTE,
+)
+from ecu.bus.secoc import (
+    FRESHNESS_LENGTH_ATTRIBUTE,
+    MAC_LENGTH_ATTRIBUTE,
+    SecOC,
+    SecOCSettings,
+    SecuredLayout,
+    load_keys,
+)
+from ecu.errors import ConfigError, EcuDobError
+from ecu.frozen import fast_frozen_init
+
+if TYPE_CHECKING:
+    from ecu.config import BusConfig
 
 __all__ = [
     "COUNTER_SIGNAL_SUFFIX",
@@ -119,42 +141,12 @@ class DecodeStatus(enum.Enum):
     """Alive counter 15, which E2E profile 1 never sends."""
     CRC_ERROR = "crc_error"
     """E2E profile 1 CRC mismatch."""
+    AUTH_FAILED = "auth_failed"
+    """SecOC (a secured message, :mod:`ecu.bus.secoc`): the truncated MAC does not verify
+    for any freshness value the receiver accepts — a forged, replayed, old or tampered
+    frame, or one without its authenticator (the plain 8-byte frame)."""
     OUT_OF_RANGE = "out_of_range"
     """CRC valid but at least one signal outside its DBC min/max (named in ``out_of_range``)."""
-
-
-_T = TypeVar("_T")
-
-
-def fast_frozen_init(cls: type[_T]) -> type[_T]:
-    """Give a frozen, slotted dataclass an ``__init__`` that sets its fields through the slot
-    descriptors: the same signature, defaults and instance as the generated one, in about
-    half the time (the generated ``__init__`` of a frozen dataclass calls
-    ``object.__setattr__`` per field). For the classes the receive path builds per frame.
-    """
-    params: list[str] = []
-    env: dict[str, Any] = {}
-    body: list[str] = []
-    for f in dataclasses.fields(cls):  # type: ignore[arg-type]
-        if not f.init or f.kw_only or f.default_factory is not dataclasses.MISSING:
-            raise TypeError(f"{cls.__name__}.{f.name}: not a plain positional field")
-        if f.default is dataclasses.MISSING:
-            params.append(f.name)
-        else:
-            env[f"_D_{f.name}"] = f.default
-            params.append(f"{f.name}=_D_{f.name}")
-        env[f"_S_{f.name}"] = cls.__dict__[f.name].__set__
-        body.append(f"    _S_{f.name}(self, {f.name})")
-    if "__post_init__" in cls.__dict__ or not body:
-        raise TypeError(f"{cls.__name__}: no __post_init__ and at least one field expected")
-    exec(f"def __init__(self, {', '.join(params)}):\n" + "\n".join(body), env)
-    init = env["__init__"]
-    init.__qualname__ = f"{cls.__qualname__}.__init__"
-    init.__doc__ = cls.__init__.__doc__
-    init.__annotations__ = dict(cls.__init__.__annotations__)
-    init.__module__ = cls.__module__
-    setattr(cls, "__init__", init)  # noqa: B010  (mypy: assigning a method)
-    return cls
 
 
 @fast_frozen_init
@@ -247,6 +239,7 @@ class _MessageSpec:
     decode_plan: tuple[_DecodeField, ...] | None = None  # None: cantools unpacks
     decoder: _Decoder | None = None  # generated from decode_plan when the codec is built
     packer: _Packer | None = None  # generated from fields and the layout (typed frames)
+    secured_length: int = 0  # SecOC: the Secured I-PDU's length on the wire; 0: not secured
 
 
 def _is_integral(x: float) -> bool:
@@ -483,11 +476,15 @@ def _make_decoder(spec: _MessageSpec) -> _Decoder | None:
 
 
 def _make_packer(
-    spec: _MessageSpec, clamp: Callable[..., float], counters: dict[str, int]
+    spec: _MessageSpec,
+    clamp: Callable[..., float],
+    counters: dict[str, int],
+    secure: Callable[[bytearray], can.Message] | None = None,
 ) -> _Packer | None:
     """The packer of a typed frame with the rolling counter of ``counters`` (the compiled
     fields, the E2E protection and the ``can.Message``, constants bound at start-up);
-    ``None`` when cantools packs the message or no frame type is bound."""
+    ``None`` when cantools packs the message or no frame type is bound. ``secure`` (a
+    SecOC-secured message) turns the E2E-protected Authentic I-PDU into the message sent."""
     lay, fields = spec.layout, spec.fields
     if lay is None or fields is None:
         return None
@@ -499,6 +496,7 @@ def _make_packer(
         "_protect": _p01_protect,
         "_MODE": _DATA_ID_MODE,
         "_Message": can.Message,
+        "_secure": secure,
     }
     attr_of = {sig: (attr, wrap) for attr, sig, wrap in lay.fields}
     lines = ["def pack(frame):"]
@@ -537,13 +535,83 @@ def _make_packer(
             " increment_counter=False)",
             f"    _NEXT[_NAME] = 0 if ctr >= {P01_COUNTER_MAX} else ctr + 1",
         ]
-    lines.append(
-        f"    return _Message(arbitration_id={spec.frame_id}, is_extended_id={spec.is_extended},"
-        f" dlc={spec.length}, data=data)"
-    )
+    if secure is not None:
+        lines.append("    return _secure(data)")
+    else:
+        lines.append(
+            f"    return _Message(arbitration_id={spec.frame_id}, is_extended_id="
+            f"{spec.is_extended}, dlc={spec.length}, data=data)"
+        )
     exec("\n".join(lines), env)  # our own source, built from the DBC
     fn: _Packer = env["pack"]
     return fn
+
+
+def _secoc_layout(msg: Any, definitions: Mapping[str, Any]) -> SecuredLayout | None:
+    """The secured layout of a message from its DBC attributes (``SecOCDataId`` set, the
+    lengths given or their defaults), ``None`` without ``SecOCDataId``."""
+    attrs = msg.dbc.attributes if msg.dbc is not None else {}
+    if SECOC_DATA_ID_ATTRIBUTE not in attrs:
+        return None
+
+    def value(name: str, fallback: int) -> int:
+        if name in attrs:
+            return int(attrs[name].value)
+        d = definitions.get(name)
+        return int(d.default_value) if d is not None and d.default_value is not None else fallback
+
+    try:
+        return SecuredLayout(
+            name=msg.name,
+            data_id=int(attrs[SECOC_DATA_ID_ATTRIBUTE].value),
+            authentic_length=int(msg.length),
+            freshness_bits=value(FRESHNESS_LENGTH_ATTRIBUTE, 8),
+            mac_bits=value(MAC_LENGTH_ATTRIBUTE, 24),
+        )
+    except (TypeError, ValueError) as exc:
+        raise DbcLayoutError(str(exc)) from None
+
+
+def _build_secoc(db: Any, path: Path, settings: SecOCSettings) -> SecOC:
+    """The SecOC of a codec: the layouts of the messages ``settings`` secures, keyed."""
+    definitions = db.dbc.attribute_definitions if db.dbc is not None else {}
+    layouts: dict[str, SecuredLayout] = {}
+    for msg in db.messages:
+        lay = _secoc_layout(msg, definitions)
+        if lay is not None:
+            layouts[msg.name] = lay
+    if settings.messages:
+        names = [m.name for m in db.messages]
+        for name in settings.messages:
+            if name not in names:
+                raise ConfigError(
+                    f"bus.secoc.messages: no message {name!r} in {path} (it has {', '.join(names)})"
+                )
+            if name not in layouts:
+                raise ConfigError(
+                    f"bus.secoc.messages: {name} has no {SECOC_DATA_ID_ATTRIBUTE} attribute "
+                    f"in {path}: its secured layout is not defined"
+                )
+        layouts = {n: layouts[n] for n in layouts if n in settings.messages}
+    if not layouts:
+        raise ConfigError(f"bus.secoc: no message of {path} has a {SECOC_DATA_ID_ATTRIBUTE}")
+    ids = [lay.data_id for lay in layouts.values()]
+    if len(set(ids)) != len(ids):
+        raise DbcLayoutError(f"{path}: {SECOC_DATA_ID_ATTRIBUTE}s are not distinct: {sorted(ids)}")
+    return SecOC(layouts, settings.keys, window=settings.window, state=settings.freshness)
+
+
+def _secured_sender(spec: _MessageSpec, secoc: SecOC) -> Callable[[bytearray], can.Message]:
+    """Authentic I-PDU (E2E-protected) → the CAN FD frame of the Secured I-PDU."""
+    sign = secoc.secure
+    name, fid, ext, length = spec.name, spec.frame_id, spec.is_extended, spec.secured_length
+
+    def send(data: bytearray) -> can.Message:
+        return can.Message(
+            arbitration_id=fid, is_extended_id=ext, is_fd=True, dlc=length, data=sign(name, data)
+        )
+
+    return send
 
 
 def _decode_field(sig: Any, length_bytes: int, integral: bool) -> _DecodeField | None:
@@ -596,6 +664,12 @@ class FrameCodec:
         cover: one pass from the payload to the typed frame and back, the same values as
         cantools (``tests/test_codec.py`` cross-checks both). ``False``: cantools unpacks
         every frame and typed frames go through the signal mapping (the reference path).
+    secoc : SecOCSettings, optional
+        Authenticated frames (:mod:`ecu.bus.secoc`, AUTOSAR SecOC profile 1 style): the
+        secured messages are sent as CAN FD frames Authentic I-PDU ‖ FV ‖ MAC, and a
+        received one whose MAC does not verify is :attr:`DecodeStatus.AUTH_FAILED`. The
+        codec then keeps this node's freshness counters (:attr:`secoc`): one codec per node.
+        :meth:`for_bus` builds it from ``bus.secoc``.
 
     Raises
     ------
@@ -610,8 +684,9 @@ class FrameCodec:
     compiled packer (one little-endian integer per frame) for the messages it covers and
     cantools for the rest (big-endian, float, multiplexed); ``benchmarks/bench_codec.py``
     measures both. The codec keeps one rolling alive counter per message for
-    :meth:`encode`; it is not thread-safe. :meth:`decode` is stateless: sequence checks
-    belong to the receiver.
+    :meth:`encode`; it is not thread-safe. :meth:`decode` is stateless (sequence checks
+    belong to the receiver) except for SecOC's freshness: a secured frame accepted once is
+    refused as a replay the second time.
     """
 
     def __init__(
@@ -622,6 +697,7 @@ class FrameCodec:
         e2e: Literal["required", "auto"] = "required",
         frames: tuple[type[Frame], ...] = FRAME_TYPES,
         compiled: bool = True,
+        secoc: SecOCSettings | None = None,
     ) -> None:
         path = Path(dbc_path) if dbc_path is not None else DEFAULT_DBC_PATH
         self._path = path
@@ -652,20 +728,76 @@ class FrameCodec:
         ids = [s.data_id for s in self._by_name.values() if s.e2e]
         if len(set(ids)) != len(ids):
             raise DbcLayoutError(f"{path}: E2E data ids are not distinct: {sorted(ids)}")
+        self._secoc: SecOC | None = None
+        self._senders: dict[str, Callable[[bytearray], can.Message]] = {}
+        if secoc is not None:
+            self._secoc = _build_secoc(db, path, secoc)
+            for name, sec in self._secoc.layouts.items():
+                spec = dataclasses.replace(self._by_name[name], secured_length=sec.secured_length)
+                self._by_name[name] = spec
+                self._senders[name] = _secured_sender(spec, self._secoc)
         self._next_counter: dict[str, int] = dict.fromkeys(self._by_name, 0)
         if compiled:
             for name, spec in self._by_name.items():
                 self._by_name[name] = dataclasses.replace(
                     spec,
                     decoder=_make_decoder(spec),
-                    packer=_make_packer(spec, self._clamp, self._next_counter),
+                    packer=_make_packer(
+                        spec, self._clamp, self._next_counter, self._senders.get(name)
+                    ),
                 )
+        # Secured messages are looked up only where an unknown id would be: the unsecured
+        # receive path is the same code as without SecOC.
         self._by_id: dict[int, _MessageSpec] = {}
+        self._secured_by_id: dict[int, _MessageSpec] = {}
         for s in self._by_name.values():
             key = s.frame_id | (0x8000_0000 if s.is_extended else 0)
-            self._by_id[key] = s
+            (self._secured_by_id if s.secured_length else self._by_id)[key] = s
+
+    @classmethod
+    def for_bus(
+        cls, bus: BusConfig, dbc_path: str | Path | None = None, *, after: object = None
+    ) -> FrameCodec:
+        """The codec of a node on the configured bus: the plain one, or with
+        ``bus.secoc.enabled`` the one that signs and verifies the secured messages with the
+        keys of ``bus.secoc.keys`` (each node has its own freshness counters).
+
+        ``after``: the codec of the node this one restarts (a warm restart): its freshness
+        counters are carried over, as an AUTOSAR ECU keeps them in non-volatile memory, so
+        the restarted node neither reuses its values nor is refused by its receivers.
+
+        Raises
+        ------
+        ConfigError
+            SecOC on a classic CAN bus (secured frames are CAN FD), no key file, a key file
+            that cannot be read or is malformed, a secured message it has no key for, or a
+            ``bus.secoc.messages`` entry the DBC does not secure.
+        """
+        sc = bus.secoc
+        if not sc.enabled:
+            return cls(dbc_path)
+        if not bus.fd:
+            raise ConfigError(
+                "bus.secoc.enabled: secured frames are CAN FD frames; set bus.fd = true (--fd)"
+            )
+        if sc.keys is None:
+            raise ConfigError("bus.secoc.enabled needs bus.secoc.keys, the key file")
+        state = None
+        if isinstance(after, FrameCodec) and after.secoc is not None:
+            state = after.secoc.freshness.state()
+        settings = SecOCSettings(load_keys(sc.keys), tuple(sc.messages), sc.window, state)
+        return cls(dbc_path, secoc=settings)
 
     # ------------------------------------------------------------------ lookups
+    @property
+    def secoc(self) -> SecOC | None:
+        """The node's SecOC (keys, layouts, freshness), ``None`` without SecOC."""
+        return self._secoc
+
+    def secured(self, name: str) -> bool:
+        """Whether message ``name`` is sent and received as a SecOC Secured I-PDU."""
+        return self._spec(name).secured_length > 0
+
     @property
     def dbc_path(self) -> Path:
         """Path of the loaded DBC file."""
@@ -817,6 +949,8 @@ class FrameCodec:
             )
             if counter is None:  # advance only once the frame exists
                 self._next_counter[name] = 0 if ctr >= P01_COUNTER_MAX else ctr + 1
+        if spec.secured_length:  # SecOC: Authentic I-PDU ‖ FV ‖ MAC, a CAN FD frame
+            return self._senders[name](data)
         return can.Message(
             arbitration_id=spec.frame_id,
             is_extended_id=spec.is_extended,
@@ -912,6 +1046,20 @@ class FrameCodec:
                 _EMPTY, None, _safe_float(getattr(msg, "timestamp", 0.0)),
             )  # fmt: skip
 
+    def inspect(self, msg: can.Message) -> DecodedFrame:
+        """Check and decode like :meth:`decode`, the MAC of a secured frame included, but
+        leave the receiver's freshness as it was, so that the frame's own :meth:`decode`
+        still accepts it: for a decision taken before a frame is processed (the keep-alive's
+        first crank event). Never raises."""
+        secoc = self._secoc
+        if secoc is None:
+            return self.decode(msg)
+        before = secoc.freshness.state()
+        try:
+            return self.decode(msg)
+        finally:
+            secoc.freshness.restore(before)
+
     def _decode(self, msg: can.Message) -> DecodedFrame:
         arb = msg.arbitration_id
         ts = msg.timestamp
@@ -919,6 +1067,9 @@ class FrameCodec:
             return DecodedFrame("", arb, DecodeStatus.INVALID_FRAME, _EMPTY, None, ts)
         spec = self._by_id.get(arb | 0x8000_0000 if msg.is_extended_id else arb)
         if spec is None:
+            secured = self._secured_by_id.get(arb | 0x8000_0000 if msg.is_extended_id else arb)
+            if secured is not None:
+                return self._decode_secured(secured, msg)
             return DecodedFrame("", arb, DecodeStatus.UNKNOWN_ID, _EMPTY, None, ts)
         data = msg.data
         n = spec.length
@@ -940,6 +1091,47 @@ class FrameCodec:
         decoder = spec.decoder
         if decoder is not None:  # Intel integer signals: one pass, as cantools computes them
             return decoder(int.from_bytes(data, "little"), arb, ctr, ts)
+        return self._decode_cantools(spec, arb, ctr, ts, data)
+
+    def _decode_secured(self, spec: _MessageSpec, msg: can.Message) -> DecodedFrame:
+        """A frame of a SecOC-secured message: its length, the E2E check of its Authentic
+        I-PDU (corruption is a CRC error, as without SecOC), then the MAC and freshness."""
+        arb = msg.arbitration_id
+        ts = msg.timestamp
+        data = msg.data
+        n = spec.length
+        e2e = spec.e2e
+        if len(data) != spec.secured_length or msg.dlc != spec.secured_length:
+            # The plain frame, without its authenticator, is what a sender without the key
+            # sends: an authentication failure, not a wiring fault.
+            status = DecodeStatus.AUTH_FAILED if len(data) == n else DecodeStatus.BAD_LENGTH
+            return DecodedFrame(spec.name, arb, status, _EMPTY, None, ts, (), None, e2e)
+        authentic = data[:n]
+        if type(authentic) is not bytearray:
+            authentic = bytearray(authentic)  # e2e_p01_check wants a writable buffer
+        ctr: int | None = None
+        if e2e:
+            ctr = authentic[spec.counter_byte] & _COUNTER_MASK
+            if ctr == _P01_COUNTER_INVALID:
+                return DecodedFrame(spec.name, arb, DecodeStatus.INVALID_COUNTER, _EMPTY, None, ts)
+            if not _p01_check(
+                authentic, spec.data_id, data_id_mode=_DATA_ID_MODE, offset=spec.e2e_offset
+            ):
+                return DecodedFrame(spec.name, arb, DecodeStatus.CRC_ERROR, _EMPTY, None, ts)
+        secoc = self._secoc
+        if secoc is None or not secoc.verify(spec.name, data):
+            return DecodedFrame(
+                spec.name, arb, DecodeStatus.AUTH_FAILED, _EMPTY, None, ts, (), None, e2e
+            )
+        decoder = spec.decoder
+        if decoder is not None:
+            return decoder(int.from_bytes(authentic, "little"), arb, ctr, ts)
+        return self._decode_cantools(spec, arb, ctr, ts, authentic)
+
+    def _decode_cantools(
+        self, spec: _MessageSpec, arb: int, ctr: int | None, ts: float, data: Any
+    ) -> DecodedFrame:
+        """cantools unpacks (big-endian, float, multiplexed signals), the codec checks."""
         try:
             raw_values = spec.message.decode(bytes(data), decode_choices=False)
         except Exception:  # a multiplexer value the DBC does not define, …

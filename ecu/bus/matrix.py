@@ -248,6 +248,10 @@ class MappedCodec:
         """The user's frame as the codec decodes it (not mapped)."""
         return self.codec.decode(msg)
 
+    def inspect(self, msg: can.Message) -> DecodedFrame:
+        """:meth:`decode` (a user's matrix has no receiver state to keep)."""
+        return self.decode(msg)
+
     def decode_inputs(self, msg: can.Message) -> tuple[DecodedFrame, ...]:
         """The ECU inputs one received frame carries, each as a frame of the ECU's
         vocabulary (a message may carry torque, air and speed at once). Never raises."""

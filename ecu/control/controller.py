@@ -43,6 +43,7 @@ from ecu.control.feedforward import Feedforward
 from ecu.control.limits import ActuatorLimits
 from ecu.control.observer import DisturbanceObserver
 from ecu.control.spark import IgnitionPath
+from ecu.frozen import frozen_builder
 from ecu.lti import TransferFunction
 from ecu.model import DemParameters
 
@@ -122,6 +123,16 @@ class ControllerOutput:
     measured_efficiency: float = 1.0
 
 
+_output = frozen_builder(ControllerOutput)
+"""``ControllerOutput(*fields)`` in field order, without the frozen ``__init__``."""
+
+_isfinite = math.isfinite
+_OBSERVING = (Mode.OBSERVER_ACTIVE, Mode.OBSERVER_HELD)
+_HELD = Mode.OBSERVER_HELD
+_LIMP = Mode.LIMP
+_FEEDFORWARD_ONLY = Mode.FEEDFORWARD_ONLY
+
+
 class TorqueController:
     """Stroke-synchronous torque controller; pure: no clock, no I/O.
 
@@ -179,6 +190,7 @@ class TorqueController:
         self._missing = 0
         self.feedforward = Feedforward(nominal)
         self.observer = DisturbanceObserver(nominal, q)
+        self._feedforward_step = self.feedforward.inverse.step  # Feedforward.step, bound
         self.reset(0.0, 0.0)
         self._started = False  # step() before reset() starts at its first operating point
 
@@ -280,12 +292,13 @@ class TorqueController:
         measured air — instead of from zero, which would saturate the command at once.
         """
         if not self._started:
-            start = torque if torque is not None and math.isfinite(torque) else reference
-            if math.isfinite(start):
-                ok_air = air is not None and math.isfinite(air)
+            start = torque if torque is not None and _isfinite(torque) else reference
+            if _isfinite(start):
+                ok_air = air is not None and _isfinite(air)
                 self.reset(start, air if ok_air else None, mode)
-        mode = self._effective(mode)
-        if not math.isfinite(reference):
+        if not self.observer_enabled and mode in _OBSERVING:  # _effective
+            mode = _FEEDFORWARD_ONLY
+        if not _isfinite(reference):
             reference = self._last_reference
         self._last_reference = reference
         spark = self.spark
@@ -296,67 +309,60 @@ class TorqueController:
             if torque is not None:
                 torque = torque / eta_measured
 
-        torque_ok = torque is not None and math.isfinite(torque)
+        observer = self.observer
+        last_command = self._last_command
+        torque_ok = torque is not None and _isfinite(torque)
         if torque_ok and self._missing >= self.restart_after:
             assert torque is not None
-            now_air = air if air is not None and math.isfinite(air) else self._last_command
-            self.observer.reset(now_air, torque)
+            now_air = air if air is not None and _isfinite(air) else last_command
+            observer.reset(now_air, torque)
             self.restarts += 1
         self._missing = 0 if torque_ok else self._missing + 1
-        estimate = self.observer.observe(
-            torque, freeze=(mode is Mode.OBSERVER_HELD) or not torque_ok
-        )
+        estimate = observer.observe(torque, (mode is _HELD) or not torque_ok)  # freeze
         if self.transport_delay == 1:
-            applied = air if air is not None and math.isfinite(air) else self._last_command
-            self.observer.record(applied)
+            observer.record(air if air is not None and _isfinite(air) else last_command)
 
-        subtracted = self._subtracted(mode, estimate)
+        subtracted = estimate if mode in _OBSERVING else 0.0  # _subtracted
         air_reference = reference
         if spark is not None:
             air_reference = self._air_reference(reference, mode, subtracted)
-        c = self.feedforward.step(air_reference)
-        raw = self._raw(mode, c, subtracted)
+        c = self._feedforward_step(air_reference)
+        raw = self.limp_air if mode is _LIMP else c - subtracted  # _raw
 
-        if mode is not self._mode:
+        previous = self._mode
+        if mode is not previous:
             # What the old mode would command now, including any ramp still running.
-            old = self._raw(self._mode, c, self._applied_estimate) + self._offset
-            self._ramp_total = old - raw
+            old_raw = self.limp_air if previous is _LIMP else c - self._applied_estimate
+            self._ramp_total = old_raw + self._offset - raw
             self._ramp_left = self.reengage_strokes
-        if self._ramp_left > 0:
-            self._offset = self._ramp_total * self._ramp_left / self.reengage_strokes
-            self._ramp_left -= 1
+        left = self._ramp_left
+        if left > 0:
+            offset = self._ramp_total * left / self.reengage_strokes
+            self._ramp_left = left - 1
         else:
-            self._offset = 0.0
+            offset = 0.0
+        self._offset = offset
 
-        command, limited = self.limits.apply(raw + self._offset, self._last_command)
+        command, limited = self.limits.apply(raw + offset, last_command)
         if self.transport_delay == 0:
-            self.observer.record(command)
+            observer.record(command)
         self._last_command = command
         self._mode = mode
         self._applied_estimate = subtracted
-        spark_stroke, eta, spark_limited, t_air = -1, 1.0, False, math.nan
-        if spark is not None:
-            spark_stroke = k + spark.delay
-            t_air = self.observer.predict(spark.delay)
-            eta, spark_limited = spark.decide(spark.target_reference(reference), t_air)
-        return ControllerOutput(
-            k=k,
-            target_stroke=k + self.transport_delay,
-            air_command=command,
-            feedforward=c,
-            disturbance=estimate,
-            applied_disturbance=subtracted,
-            equivalent_input=self.observer.equivalent_input,
-            bumpless_offset=self._offset,
-            mode=mode,
-            limited=limited,
-            air_reference=air_reference,
-            spark_stroke=spark_stroke,
-            spark_efficiency=eta,
-            spark_limited=spark_limited,
-            air_torque_predicted=t_air,
-            measured_efficiency=eta_measured,
-        )
+        if spark is None:
+            return _output(
+                k, k + self.transport_delay, command, c, estimate, subtracted,
+                observer.equivalent_input, offset, mode, limited, air_reference,
+                -1, 1.0, False, math.nan, eta_measured,
+            )  # fmt: skip
+        spark_stroke = k + spark.delay
+        t_air = observer.predict(spark.delay)
+        eta, spark_limited = spark.decide(spark.target_reference(reference), t_air)
+        return _output(
+            k, k + self.transport_delay, command, c, estimate, subtracted,
+            observer.equivalent_input, offset, mode, limited, air_reference,
+            spark_stroke, eta, spark_limited, t_air, eta_measured,
+        )  # fmt: skip
 
     # -- helpers -------------------------------------------------------------------------
     def _effective(self, mode: Mode) -> Mode:

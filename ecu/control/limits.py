@@ -5,6 +5,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+_isfinite = math.isfinite
+
 
 @dataclass(frozen=True, slots=True)
 class ActuatorLimits:
@@ -35,11 +37,21 @@ class ActuatorLimits:
         limited : bool
             True if the desired value was changed.
         """
-        if not math.isfinite(desired):
+        if not _isfinite(desired):
             desired = previous
-        lo = max(self.air_min, previous - self.rate_max)
-        hi = min(self.air_max, previous + self.rate_max)
+        # max()/min() spelt out (the same result, NaN included: max(a, b) is b only if
+        # b > a), at a third of the builtins' cost.
+        air_min = self.air_min
+        air_max = self.air_max
+        lo = previous - self.rate_max
+        if not lo > air_min:
+            lo = air_min
+        hi = previous + self.rate_max
+        if not hi < air_max:
+            hi = air_max
         if lo > hi:  # previous outside the range: the range wins
-            lo, hi = self.air_min, self.air_max
-        command = min(max(desired, lo), hi)
+            lo, hi = air_min, air_max
+        command = lo if lo > desired else desired
+        if hi < command:
+            command = hi
         return command, command != desired

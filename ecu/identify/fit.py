@@ -43,7 +43,7 @@ from ecu.identify.report import (
     SpeedSchedule,
 )
 from ecu.identify.simulate import retention_from_speed, simulate_segment
-from ecu.identify.strokelog import IdentifyError, StrokeData
+from ecu.identify.strokelog import MAX_STROKES, IdentifyError, StrokeData, spread_segments
 from ecu.model import AFR_STOICH, k_max_minimum_phase
 from ecu.model.dem import HU_GASOLINE_MJ_PER_KG
 
@@ -84,6 +84,11 @@ class IdentifyOptions:
         Fewest strokes in the cost for an identification.
     max_nfev : int
         Evaluations per start of the optimiser.
+    max_strokes : int
+        Most strokes in the cost (:data:`~ecu.identify.strokelog.MAX_STROKES`): the fit
+        holds its residuals, Jacobian and series over them (some 80 bytes per stroke);
+        beyond, whole segments spread evenly over the logs are used
+        (:func:`~ecu.identify.strokelog.spread_segments`), with a warning.
     """
 
     Hu: float = HU_GASOLINE_MJ_PER_KG
@@ -96,6 +101,7 @@ class IdentifyOptions:
     seed: int = 0
     min_strokes: int = 200
     max_nfev: int = 400
+    max_strokes: int = MAX_STROKES
 
 
 def fit_percent(y: FloatArray, y_hat: FloatArray) -> float:
@@ -121,8 +127,11 @@ class _Segment:
 def _segments(log: StrokeData, burn_in: int) -> list[_Segment]:
     out: list[_Segment] = []
     seg = np.where(log.valid, log.segment, -1)
-    for s in np.unique(seg[seg >= 0]):
-        idx = np.flatnonzero(seg == s)
+    at = np.flatnonzero(seg >= 0)
+    # by segment number, then position (one sort: a log of many segments stays linear)
+    at = at[np.argsort(seg[at], kind="stable")]
+    groups = np.split(at, np.flatnonzero(np.diff(seg[at]) != 0) + 1) if at.size else []
+    for idx in groups:
         # a segment is contiguous by definition; guard against a log that is not
         runs = np.split(idx, np.flatnonzero(np.diff(idx) != 1) + 1)
         for run in runs:
@@ -366,6 +375,24 @@ def _blocks(segs: Sequence[_Segment], block: int) -> NDArray[np.int64]:
 # -- the identification ------------------------------------------------------------------
 
 
+def _within(segs: list[_Segment], max_strokes: int, burn: int) -> tuple[list[_Segment], str]:
+    """At most ``max_strokes`` strokes in the cost: whole segments spread over the logs
+    (one longer than that cut to it after its burn-in); and the warning ("" if all)."""
+    used = np.array([int(np.count_nonzero(s.used)) for s in segs], dtype=np.int64)
+    if int(used.sum()) <= max_strokes:
+        return segs, ""
+    take = spread_segments(used, max_strokes)
+    out = []
+    for s, t in zip(segs, take.tolist(), strict=True):
+        if t:
+            m = burn + t
+            out.append(_Segment(s.u[:m], s.y[:m], s.rpm[:m], s.used[:m]))
+    return out, (
+        f"{int(take.sum())} of {int(used.sum())} strokes in the cost (max_strokes "
+        f"{max_strokes}): {len(out)} of {len(segs)} segments, spread over the logs"
+    )
+
+
 def _check_excitation(names: str, segs: Sequence[_Segment], min_strokes: int, burn: int) -> None:
     n = int(sum(np.count_nonzero(s.used) for s in segs))
     if n < min_strokes:
@@ -426,10 +453,13 @@ def identify(
     names = ", ".join(log.name for log in logs)
     segs = [s for log in logs for s in _segments(log, burn)]
     _check_excitation(names, segs, opts.min_strokes, burn)
+    segs, limited = _within(segs, opts.max_strokes, burn)
     y = _measured(segs)
     rpm_used = np.concatenate([s.rpm[s.used] for s in segs])
     rpm_ref = float(np.median(rpm_used))
-    warn: list[str] = []
+    warn: list[str] = [f"{log.name}: {log.note}" for log in logs if log.note]
+    if limited:
+        warn.append(limited)
 
     # the delay: the best fit over the candidates (same strokes in every cost)
     by_delay: dict[int, _Fit] = {}

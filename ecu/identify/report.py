@@ -201,6 +201,20 @@ class IdentificationReport(Report):
     speed_schedule: SpeedSchedule | None = optional()
     series: dict[str, Any] = field(default_factory=dict, repr=False)
     """Measured and simulated torque of the fit (for the plots; not in the JSON)."""
+    units: dict[str, str] = field(
+        default_factory=lambda: {
+            "K": "–",
+            "X": "–",
+            "F": "–",
+            "eta": "–",
+            "d": "strokes",
+            "Hu": "MJ/kg (1: normalised)",
+            "afr": "–",
+            "torque": "N·m",
+            "air": "mg/stroke",
+            "fit_percent": "%",
+        }
+    )
 
     def to_json(self) -> dict[str, Any]:
         """The JSON of ``ecu identify`` (the per-stroke series are left out)."""

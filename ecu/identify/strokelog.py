@@ -4,14 +4,16 @@ A stroke log is the Parquet file that ``hil import --out X.parquet`` writes: one
 crank event with the columns ``k``, ``t_s``, ``segment``, ``valid``, ``rpm``, ``air_mg``,
 ``torque_nm`` and any extra channels, and a JSON header in the schema metadata under the key
 ``ecu-dob.strokelog`` (``cylinders``, ``source_format``, ``units``, ``extra``). The layers
-rule that ``ecu`` never imports ``hil``, so this module reads that format itself with
-pyarrow; it is the same format, and a test reads the same file with both readers.
+rule that ``ecu`` never imports ``hil``, so the one reader of the format lives here
+(:class:`StrokeLogFile`: the header, the columns whole or in record batches) and
+``hil.recording.read_strokelog`` and ``hil.stream.StrokeLogSource`` use it.
 """
 
 from __future__ import annotations
 
 import json
 import math
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Final
@@ -23,7 +25,16 @@ from ecu.errors import EcuDobError
 from ecu.model import MAX_CYLINDERS
 from ecu.segments import segments_of
 
-__all__ = ["METADATA_KEY", "IdentifyError", "StrokeData", "read_stroke_log"]
+__all__ = [
+    "COLUMNS",
+    "MAX_STROKES",
+    "METADATA_KEY",
+    "IdentifyError",
+    "StrokeData",
+    "StrokeLogFile",
+    "read_stroke_log",
+    "spread_segments",
+]
 
 METADATA_KEY: Final[bytes] = b"ecu-dob.strokelog"
 """Parquet schema metadata key of the stroke log's JSON header (DESIGN §5)."""
@@ -68,6 +79,8 @@ class StrokeData:
         The other numeric channels of the log.
     torque_resolution : float
         Step of the torque's quantisation, N·m (a CAN signal's resolution; 0: none known).
+    note : str
+        What the reader left out (``max_strokes``), for the report's warnings ("" if nothing).
     """
 
     name: str
@@ -82,6 +95,7 @@ class StrokeData:
     t_s: FloatArray = field(default_factory=lambda: np.zeros(0))
     extra: dict[str, FloatArray] = field(default_factory=dict)
     torque_resolution: float = 0.0
+    note: str = ""
 
     def __len__(self) -> int:
         return int(self.air_mg.size)
@@ -132,6 +146,217 @@ class StrokeData:
         )
 
 
+BATCH_STROKES: Final[int] = 65_536
+"""Strokes per record batch of :class:`StrokeLogFile` (some 3 MB of the core columns)."""
+
+DTYPES: Final[dict[str, Any]] = {"k": np.int64, "segment": np.int64, "valid": np.bool_}
+"""The dtypes of the integer and boolean core columns (every other column is float64)."""
+
+Columns = dict[str, NDArray[Any]]
+"""Columns of a stroke log by name."""
+
+
+class StrokeLogFile:
+    """An open Parquet stroke log (DESIGN §5): its header and columns, read whole or in
+    record batches (the one reader of the format; ``hil`` uses it too).
+
+    Parameters
+    ----------
+    path : path
+        The ``.parquet`` file.
+    error : type of EcuDobError
+        Raised with one line for a missing or unreadable file, a header that is not JSON,
+        or a core column missing (``hil`` passes its ``RecordingError``).
+
+    Attributes
+    ----------
+    header : dict
+        The JSON header (``cylinders``, ``source_format``, ``units``, ``extra`` …; empty for
+        a Parquet file with the columns but without this project's metadata).
+    names : list of str
+        The columns, in order.
+    rows : int
+        Strokes in the file.
+    """
+
+    def __init__(self, path: str | Path, *, error: type[EcuDobError] = IdentifyError) -> None:
+        import pyarrow.parquet as pq
+
+        self.path = Path(path)
+        self.error = error
+        p = self.path
+        if not p.is_file():
+            raise error(f"stroke log {str(p)!r} does not exist")
+        try:
+            # no pre-buffering: it reads ahead whole row groups of every column asked for
+            self._file = pq.ParquetFile(str(p), pre_buffer=False, buffer_size=1 << 20)
+            schema = self._file.schema_arrow
+        except Exception as exc:
+            raise error(
+                f"{str(p)!r} is not a Parquet stroke log ({_one_line(exc)[:160]}); "
+                "make one with hil import"
+            ) from None
+        raw = (schema.metadata or {}).get(METADATA_KEY)
+        try:
+            header = json.loads(raw.decode("utf-8")) if raw else {}
+        except (ValueError, UnicodeDecodeError):
+            raise error(f"{str(p)!r}: the stroke log header is not valid JSON") from None
+        self.header: dict[str, Any] = header if isinstance(header, dict) else {}
+        self.schema = schema
+        self.names: list[str] = list(schema.names)
+        self.rows = int(self._file.metadata.num_rows)
+        missing = [c for c in COLUMNS if c not in self.names]
+        if missing:
+            raise error(f"{str(p)!r} is not a stroke log: no column {missing[0]!r}")
+
+    def numeric(self, name: str) -> bool:
+        """Column ``name`` holds numbers (or booleans)."""
+        return _numeric(self.schema.field(name).type)
+
+    def _arrays(self, batch: Any, columns: Sequence[str], dtypes: dict[str, Any]) -> Columns:
+        out: Columns = {}
+        for name in columns:
+            c = batch.column(batch.schema.get_field_index(name))
+            try:
+                out[name] = np.asarray(
+                    c.to_numpy(zero_copy_only=False), dtype=dtypes.get(name, np.float64)
+                )
+            except (TypeError, ValueError):
+                raise self.error(f"{str(self.path)!r}: column {name!r} is not numeric") from None
+        return out
+
+    def batches(
+        self,
+        columns: Sequence[str],
+        batch_size: int = BATCH_STROKES,
+        start: int = 0,
+        stop: int | None = None,
+    ) -> Iterator[Columns]:
+        """The ``columns`` as numpy arrays, ``batch_size`` strokes at a time (``k`` and
+        ``segment`` int64, ``valid`` bool, the others float64); the strokes ``start`` to
+        ``stop`` only (reading only the row groups that hold them)."""
+        cols = list(dict.fromkeys(columns))
+        end = self.rows if stop is None else min(int(stop), self.rows)
+        meta = self._file.metadata
+        sizes = [meta.row_group(i).num_rows for i in range(meta.num_row_groups)]
+        edges = np.concatenate([[0], np.cumsum(sizes, dtype=np.int64)]).astype(np.int64)
+        groups = [i for i in range(len(sizes)) if edges[i] < end and edges[i + 1] > start]
+        try:
+            if not groups:
+                return
+            it = self._file.iter_batches(
+                batch_size=max(1, int(batch_size)), columns=cols, row_groups=groups
+            )
+            pos = int(edges[groups[0]])
+            for batch in it:
+                n = batch.num_rows
+                a, b = max(start - pos, 0), min(end - pos, n)
+                pos += n
+                if b <= a:
+                    continue
+                if a > 0 or b < n:
+                    batch = batch.slice(a, b - a)
+                yield self._arrays(batch, cols, DTYPES)
+        except EcuDobError:
+            raise
+        except Exception as exc:
+            raise self.error(
+                f"{str(self.path)!r}: cannot read the stroke log: {_one_line(exc)}"
+            ) from None
+
+    def read(self, columns: Sequence[str]) -> Columns:
+        """The ``columns`` of the whole file (see :meth:`batches`)."""
+        parts: dict[str, list[NDArray[Any]]] = {c: [] for c in dict.fromkeys(columns)}
+        for b in self.batches(columns):
+            for c, v in b.items():
+                parts[c].append(v)
+        return {
+            c: np.concatenate(v) if v else np.zeros(0, dtype=DTYPES.get(c, np.float64))
+            for c, v in parts.items()
+        }
+
+
+def _one_line(exc: BaseException) -> str:
+    return " ".join((str(exc).strip() or type(exc).__name__).split())[:300]
+
+
+class _Renumber:
+    """Segments split where the chosen torque is missing too, renumbered 0, 1, … over the
+    whole log, one batch at a time (the same numbers as over the whole log at once)."""
+
+    def __init__(self) -> None:
+        self.prev_segment = -1
+        self.prev_valid = False
+        self.count = 0
+
+    def __call__(self, segment: NDArray[np.int64], valid: NDArray[np.bool_]) -> NDArray[np.int64]:
+        seg = np.where(valid, segment, -1)
+        if seg.size == 0:
+            return seg.astype(np.int64)
+        prev_seg = np.concatenate([[self.prev_segment], seg[:-1]])
+        prev_ok = np.concatenate([[self.prev_valid], valid[:-1]])
+        breaks = (seg != prev_seg) | ~prev_ok
+        starts = breaks & valid
+        out = np.where(valid, np.cumsum(starts) - 1 + self.count, -1).astype(np.int64)
+        self.count += int(np.count_nonzero(starts))
+        self.prev_segment = int(seg[-1])
+        self.prev_valid = bool(valid[-1])
+        return out
+
+
+MAX_STROKES: Final[int] = 500_000
+"""Most valid strokes an identification holds by default (``--max-strokes``): some 20 MB
+of log and 40 MB of residuals, Jacobian and series in the fit."""
+
+
+def spread_segments(lengths: NDArray[np.int64], budget: int) -> NDArray[np.int64]:
+    """How many strokes to take from the start of each segment: all of them when they fit
+    in ``budget``, else whole segments spread evenly over the log (segment i is taken when
+    the strokes taken before it are fewer than the budget's share of the strokes up to
+    its end), the one that reaches the budget cut to it.
+
+    Parameters
+    ----------
+    lengths : ndarray of int64
+        Strokes of each segment, in log order.
+    budget : int
+        Most strokes in all.
+    """
+    lengths = np.asarray(lengths, dtype=np.int64)
+    if int(lengths.sum()) <= budget:
+        return lengths.copy()
+    clipped = np.minimum(lengths, budget)
+    share = budget / float(clipped.sum())
+    take = np.zeros_like(clipped)
+    kept = 0
+    for i, (n, c) in enumerate(zip(clipped.tolist(), np.cumsum(clipped).tolist(), strict=True)):
+        if kept < share * c and kept < budget:
+            take[i] = min(n, budget - kept)
+            kept += int(take[i])
+    return take
+
+
+class _Position:
+    """Position of every valid stroke in its segment, counted across batches."""
+
+    def __init__(self) -> None:
+        self.seg = -1
+        self.count = 0
+
+    def __call__(self, ids: NDArray[np.int64]) -> NDArray[np.int64]:
+        m = ids.size
+        if m == 0:
+            return np.zeros(0, dtype=np.int64)
+        ar = np.arange(m, dtype=np.int64)
+        starts = np.concatenate([[True], ids[1:] != ids[:-1]])
+        pos = ar - np.maximum.accumulate(np.where(starts, ar, 0))
+        if int(ids[0]) == self.seg:
+            pos[ids == self.seg] += self.count
+        self.seg = int(ids[-1])
+        self.count = int(pos[-1]) + 1
+        return pos
+
+
 def read_stroke_log(
     path: str | Path,
     *,
@@ -139,8 +364,19 @@ def read_stroke_log(
     torque_scale: float = 1.0,
     cylinders: int | None = None,
     torque_resolution: float | None = None,
+    batch_strokes: int = BATCH_STROKES,
+    max_strokes: int | None = None,
+    extra: bool = True,
 ) -> StrokeData:
-    """Read a Parquet stroke log (DESIGN §5) into :class:`StrokeData`.
+    """Read a Parquet stroke log (DESIGN §5) into :class:`StrokeData`, batch by batch.
+
+    The file is read in record batches of ``batch_strokes``: what is held is the arrays of
+    :class:`StrokeData` (air, torque, speed, time: 8 bytes each per stroke, segment 8,
+    validity 1, and the extra channels), never the Parquet table besides them. With
+    ``max_strokes`` and a log of more valid strokes, it is read twice: first the segments'
+    lengths, then only the strokes of the segments :func:`spread_segments` keeps (the
+    arrays then hold those strokes only, and ``note`` says what was left out): memory
+    bounded whatever the log's length.
 
     Parameters
     ----------
@@ -155,72 +391,105 @@ def read_stroke_log(
         Quantisation step of the torque, N·m. By default the resolution of
         ``EngineTorque.IndicatedTorque`` in ``dbc/engine.dbc`` for a log imported from our
         CAN frames (``source_format = "can"``), else 0.
+    batch_strokes : int
+        Strokes per record batch read.
+    max_strokes : int, optional
+        Most valid strokes kept (None: all).
+    extra : bool
+        Read the extra channels too (the fit does not use them).
 
     Raises
     ------
     IdentifyError
         Not a Parquet stroke log, a column missing, or the cylinder count unknown (one line).
     """
-    import pyarrow.parquet as pq
-
     p = Path(path)
     if not p.is_file():
         raise IdentifyError(f"stroke log {str(p)!r} does not exist")
     if not math.isfinite(torque_scale) or torque_scale == 0.0:
         raise IdentifyError(f"--torque-scale must be finite and non-zero, got {torque_scale!r}")
-    try:
-        table = pq.read_table(str(p))
-    except Exception as exc:
-        msg = " ".join(str(exc).split())[:160]
-        raise IdentifyError(
-            f"{str(p)!r} is not a Parquet stroke log ({msg}); make one with hil import"
-        ) from None
-    raw = (table.schema.metadata or {}).get(METADATA_KEY)
-    try:
-        header: dict[str, Any] = json.loads(raw.decode("utf-8")) if raw else {}
-    except (ValueError, UnicodeDecodeError):
-        raise IdentifyError(f"{str(p)!r}: the stroke log header is not valid JSON") from None
-    names = list(table.column_names)
-    missing = [c for c in COLUMNS if c not in names]
-    if missing:
-        raise IdentifyError(f"{str(p)!r} is not a stroke log: no column {missing[0]!r}")
+    f = StrokeLogFile(p)
+    header, names = f.header, f.names
     n_cyl = header.get("cylinders", cylinders)
     if not isinstance(n_cyl, int) or not 1 <= n_cyl <= MAX_CYLINDERS:
         raise IdentifyError(
             f"{str(p)!r} does not say how many cylinders the engine has (1…{MAX_CYLINDERS})"
         )
-
-    def col(name: str, dtype: Any) -> NDArray[Any]:
-        try:
-            return np.asarray(table.column(name).to_numpy(zero_copy_only=False), dtype=dtype)
-        except (TypeError, ValueError):
-            raise IdentifyError(f"{str(p)!r}: column {name!r} is not numeric") from None
-
     source = "torque_nm"
-    torque = col("torque_nm", np.float64)
     if torque_channel is not None:
         if torque_channel not in names:
             have = ", ".join(n for n in names if n not in COLUMNS) or "none"
             raise IdentifyError(
                 f"{str(p)!r} has no channel {torque_channel!r} (extra channels: {have})"
             )
-        torque = col(torque_channel, np.float64) * torque_scale
         source = torque_channel if torque_scale == 1.0 else f"{torque_channel}×{torque_scale:g}"
-    valid = col("valid", np.bool_)
-    air = col("air_mg", np.float64)
-    rpm = col("rpm", np.float64)
-    valid = valid & np.isfinite(air) & np.isfinite(torque) & np.isfinite(rpm)
-    segment = col("segment", np.int64)
-    # A torque channel of our choosing may be missing where the log's own torque is not:
-    # split the log's segments there too, so that no state is carried across a gap.
-    segment = np.where(valid, segment, -1)
-    breaks = np.concatenate([[True], (segment[1:] != segment[:-1]) | ~valid[:-1]])
-    renumbered = np.where(valid, np.cumsum(breaks & valid) - 1, -1).astype(np.int64)
-    extra = {
-        n: col(n, np.float64)
-        for n in names
-        if n not in COLUMNS and n != torque_channel and _numeric(table.schema.field(n).type)
+    extra_names = [
+        n for n in names if extra and n not in COLUMNS and n != torque_channel and f.numeric(n)
+    ]
+    wanted = ["t_s", "segment", "valid", "rpm", "air_mg", "torque_nm", *extra_names]
+    if torque_channel is not None:
+        wanted.append(torque_channel)
+    parts: dict[str, list[NDArray[Any]]] = {
+        n: [] for n in ("segment", "valid", "rpm", "air_mg", "torque", "t_s", *extra_names)
     }
+
+    def batches(columns: Sequence[str]) -> Iterator[tuple[Columns, FloatArray, Any, Any]]:
+        renumber = _Renumber()
+        for b in f.batches(columns, batch_strokes):
+            torque = b["torque_nm"]
+            if torque_channel is not None:
+                torque = b[torque_channel] * torque_scale
+            valid = b["valid"] & np.isfinite(b["air_mg"]) & np.isfinite(torque)
+            valid &= np.isfinite(b["rpm"])
+            # A torque channel of our choosing may be missing where the log's own torque is
+            # not: split the log's segments there too, so that no state is carried across a
+            # gap.
+            yield b, torque, valid, renumber(b["segment"], valid)
+
+    take: NDArray[np.int64] | None = None
+    note = ""
+    if max_strokes is not None:
+        lengths = np.zeros(0, dtype=np.int64)  # 8 bytes per segment
+        core = ["segment", "valid", "rpm", "air_mg", "torque_nm"]
+        for _, _, valid, seg in batches(core + ([torque_channel] if torque_channel else [])):
+            ids = seg[valid]
+            if ids.size:
+                lo = int(ids[0])
+                c = np.bincount(ids - lo)
+                if lengths.size < lo + c.size:
+                    lengths = np.concatenate(
+                        [lengths, np.zeros(lo + c.size - lengths.size, np.int64)]
+                    )
+                lengths[lo : lo + c.size] += c
+        if int(lengths.sum()) > max_strokes:
+            take = spread_segments(lengths, max_strokes)
+            note = (
+                f"{int(take.sum())} of its {int(lengths.sum())} valid strokes read "
+                f"(max_strokes {max_strokes}): {int(np.count_nonzero(take))} of "
+                f"{lengths.size} segments, spread over the log"
+            )
+    position = _Position()
+    for b, torque, valid, seg in batches(wanted):
+        sel: Any = slice(None)
+        if take is not None:
+            at = np.flatnonzero(valid)
+            ids = seg[at]
+            sel = np.zeros(valid.size, dtype=bool)
+            sel[at] = position(ids) < take[ids]
+            valid, seg = valid[sel], seg[sel]
+        parts["segment"].append(seg)
+        parts["valid"].append(valid)
+        parts["rpm"].append(b["rpm"][sel])
+        parts["air_mg"].append(b["air_mg"][sel])
+        parts["torque"].append(torque[sel])
+        parts["t_s"].append(b["t_s"][sel])
+        for n in extra_names:
+            parts[n].append(b[n][sel])
+
+    def cat(name: str, dtype: Any) -> NDArray[Any]:
+        v = parts[name]
+        return np.concatenate(v) if v else np.zeros(0, dtype=dtype)
+
     fmt = str(header.get("source_format", ""))
     if torque_resolution is None:
         torque_resolution = 0.0
@@ -228,17 +497,18 @@ def read_stroke_log(
             torque_resolution = dbc_torque_resolution()
     return StrokeData(
         name=p.name,
-        segment=renumbered,
-        valid=valid,
-        rpm=rpm,
-        air_mg=air,
-        torque_nm=torque,
+        segment=cat("segment", np.int64),
+        valid=cat("valid", np.bool_),
+        rpm=cat("rpm", np.float64),
+        air_mg=cat("air_mg", np.float64),
+        torque_nm=cat("torque", np.float64),
         cylinders=int(n_cyl),
         source_format=fmt,
         torque_source=source,
-        t_s=col("t_s", np.float64),
-        extra=extra,
+        t_s=cat("t_s", np.float64),
+        extra={n: cat(n, np.float64) for n in extra_names},
         torque_resolution=float(torque_resolution),
+        note=note,
     )
 
 

@@ -8,8 +8,9 @@ Python floats: at one sample per call numpy's per-call overhead would dominate.
 
 from __future__ import annotations
 
+import functools
 from collections import deque
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -27,15 +28,30 @@ class LinearFilter:
     zi : array_like, optional
         Initial state (``lfilter`` convention). Zero if omitted.
 
+    Attributes
+    ----------
+    step : callable
+        ``step(x) -> y``: advance one stroke with input ``x`` and return the output.
+    peek : callable
+        ``peek(x) -> y``: the output that ``step(x)`` would return, without changing the
+        state.
+
     Notes
     -----
     ``step`` realises, for state s of length n,
 
         y = b0·x + s0
         s_i = b_{i+1}·x − a_{i+1}·y + s_{i+1}   (s_n ≡ 0)
+
+    It is generated once per filter with the coefficients bound and the state in closure
+    cells, the recursion unrolled in this order: the same operations in the same order as
+    the loop, so the same floats (and ``lfilter``'s), at a third of the loop's cost.
     """
 
-    __slots__ = ("_a", "_b", "_n", "_s", "tf")
+    __slots__ = ("_a", "_b", "_get", "_n", "_put", "peek", "step", "tf")
+
+    step: Callable[[float], float]
+    peek: Callable[[float], float]
 
     def __init__(self, tf: TransferFunction, zi: ArrayLike | None = None) -> None:
         self.tf = tf.normalized()
@@ -47,25 +63,33 @@ class LinearFilter:
         self._b: list[float] = b.tolist()
         self._a: list[float] = a.tolist()
         self._n = n
-        self._s: list[float] = [0.0] * n
+        self.step, self.peek, self._get, self._put = _unrolled(n)(
+            *self._b, *self._a[1:], *([0.0] * n)
+        )
         if zi is not None:
             self.reset(zi)
+
+    def __copy__(self) -> LinearFilter:
+        return LinearFilter(self.tf, self.state)
+
+    def __deepcopy__(self, memo: dict[int, object]) -> LinearFilter:
+        return LinearFilter(self.tf, self.state)
 
     # -- state -----------------------------------------------------------------------
     @property
     def state(self) -> FloatArray:
         """A copy of the current state (``zf`` after the last step)."""
-        return np.asarray(self._s, dtype=float)
+        return np.asarray(self._get(), dtype=float)
 
     def reset(self, zi: ArrayLike | None = None) -> None:
         """Set the state (zero if ``zi`` is None)."""
         if zi is None:
-            self._s = [0.0] * self._n
+            self._put([0.0] * self._n)
             return
         z = np.asarray(zi, dtype=float).ravel()
         if z.size != self._n:
             raise ValueError(f"filter state must have {self._n} elements, got {z.size}")
-        self._s = z.tolist()
+        self._put(z.tolist())
 
     def steady_state(self, x: float) -> FloatArray:
         """The state in which a constant input ``x`` gives a constant output H(1)·x."""
@@ -83,21 +107,6 @@ class LinearFilter:
     def reset_steady(self, x: float) -> None:
         """Reset to the steady state for constant input ``x``."""
         self.reset(self.steady_state(x))
-
-    # -- per-stroke path --------------------------------------------------------------
-    def step(self, x: float) -> float:
-        """Advance one stroke with input ``x`` and return the output."""
-        b, a, s, n = self._b, self._a, self._s, self._n
-        y = b[0] * x + (s[0] if n else 0.0)
-        for i in range(n - 1):
-            s[i] = b[i + 1] * x - a[i + 1] * y + s[i + 1]
-        if n:
-            s[n - 1] = b[n] * x - a[n] * y
-        return y
-
-    def peek(self, x: float) -> float:
-        """The output that ``step(x)`` would return, without changing the state."""
-        return self._b[0] * x + (self._s[0] if self._n else 0.0)
 
     # -- batch path ------------------------------------------------------------------
     def filter(self, x: ArrayLike, *, advance: bool = True) -> tuple[FloatArray, FloatArray]:
@@ -121,10 +130,51 @@ class LinearFilter:
             return y, np.zeros(0)
         from scipy import signal  # the batch path only: importing scipy.signal costs ~1 s
 
-        y, zf = signal.lfilter(self._b, self._a, xs, zi=np.asarray(self._s))
+        y, zf = signal.lfilter(self._b, self._a, xs, zi=np.asarray(self._get()))
         if advance:
-            self._s = np.asarray(zf, dtype=float).tolist()
+            self._put(np.asarray(zf, dtype=float).tolist())
         return np.asarray(y, dtype=float), np.asarray(zf, dtype=float)
+
+
+_Unrolled = tuple[
+    Callable[[float], float],
+    Callable[[float], float],
+    Callable[[], list[float]],
+    Callable[[Sequence[float]], None],
+]
+
+
+@functools.cache
+def _unrolled(n: int) -> Callable[..., _Unrolled]:
+    """The factory of the unrolled step of an order-``n`` filter: called with
+    ``b0 … bn, a1 … an, s0 … s(n−1)``, it returns ``(step, peek, get, put)`` sharing the
+    state cells (``get``/``put``: the state as a list)."""
+    b = [f"b{i}" for i in range(n + 1)]
+    a = [f"a{i}" for i in range(1, n + 1)]
+    st = [f"s{i}" for i in range(n)]
+    head = f"    def step(x):\n        nonlocal {', '.join(st)}\n" if n else "    def step(x):\n"
+    lines = [f"def factory({', '.join(b + a + st)}):", head.rstrip("\n")]
+    lines.append("        y = b0 * x + s0" if n else "        y = b0 * x + 0.0")
+    for i in range(n - 1):
+        lines.append(f"        s{i} = b{i + 1} * x - a{i + 1} * y + s{i + 1}")
+    if n:
+        lines.append(f"        s{n - 1} = b{n} * x - a{n} * y")
+    lines.append("        return y")
+    lines.append("    def peek(x):")
+    lines.append("        return b0 * x + s0" if n else "        return b0 * x + 0.0")
+    lines.append("    def get():")
+    lines.append(f"        return [{', '.join(st)}]")
+    lines.append("    def put(v):")
+    if n:
+        lines.append(f"        nonlocal {', '.join(st)}")
+        lines.append(f"        {', '.join(st)}, = v")
+    else:
+        lines.append("        pass")
+    lines.append("    return step, peek, get, put")
+    env: dict[str, object] = {}
+    exec("\n".join(lines), env)  # our own source: n is an int
+    factory: Callable[..., _Unrolled] = env["factory"]  # type: ignore[assignment]
+    return factory
 
 
 class DelayLine:
@@ -159,8 +209,9 @@ class DelayLine:
         return self._buf[0] if self.d else float("nan")
 
     def reset(self, value: float = 0.0) -> None:
-        """Fill the line with ``value``."""
-        self._buf = deque([value] * self.d, maxlen=self.d) if self.d else deque()
+        """Fill the line with ``value`` (in place: :attr:`buffer` stays the same object)."""
+        self._buf.clear()
+        self._buf.extend([value] * self.d)
 
     @property
     def state(self) -> tuple[float, ...]:
@@ -171,4 +222,12 @@ class DelayLine:
         """Set the contents, oldest first (length ``d``)."""
         if len(values) != self.d:
             raise ValueError(f"delay line holds {self.d} values, got {len(values)}")
-        self._buf = deque(values, maxlen=self.d) if self.d else deque()
+        self._buf.clear()
+        self._buf.extend(values)
+
+    @property
+    def buffer(self) -> deque[float]:
+        """The line itself, oldest first (``d > 0``: ``buffer[0]`` is what the next
+        ``step`` returns, ``buffer.append(x)`` is ``step(x)``); the same object for the
+        line's life, for a hot loop to bind."""
+        return self._buf

@@ -18,6 +18,7 @@ the runner can measure the latency up to the ``send`` call.
 from __future__ import annotations
 
 import math
+from bisect import bisect_left
 from collections import Counter
 from dataclasses import dataclass, field
 
@@ -35,12 +36,18 @@ from ecu.bus.matrix import MappedCodec
 from ecu.config import Config
 from ecu.control import ControllerOutput, Mode, TorqueController
 from ecu.errors import ConfigError
+from ecu.frozen import frozen_builder
 from ecu.node.report import EcuReport
-from ecu.node.step import IDLE, EcuStep, Outgoing
-from ecu.supervision import FaultFlag, Health, ModeLadder, StrokeRecord, unwrap
+from ecu.node.step import IDLE, EcuStep, Outgoing, deferred, ecu_step, outgoing
+from ecu.supervision import FaultFlag, ModeLadder, StrokeRecord, unwrap
 from ecu.supervision.pipeline import ReceivePipeline
 
-_FLAG_NAMES = tuple((f, f.name.lower()) for f in FaultFlag if f and f.name)
+_FLAG_BITS = tuple((int(f), f.name.lower()) for f in FaultFlag if f and f.name)
+_REQUEST = TorqueRequest.NAME
+_isfinite = math.isfinite
+_air_command = frozen_builder(ThrottleAirCommand)
+_ecu_status = frozen_builder(EcuStatus)
+_ignition_command = frozen_builder(IgnitionCommand)
 
 
 @dataclass
@@ -49,6 +56,8 @@ class ReferenceSchedule:
 
     A request is clamped to ``[lo, hi]`` and to ``rate`` N·m per stroke from the nearest
     earlier one, so a corrupted or spoofed request can move the reference only that fast.
+    The targets are also kept sorted (``bisect``), so neither ``put`` nor ``get`` scans the
+    requests.
     """
 
     requests: dict[int, float] = field(default_factory=dict)
@@ -58,18 +67,25 @@ class ReferenceSchedule:
     lo: float = -math.inf
     hi: float = math.inf
     rate: float = math.inf
+    _targets: list[int] = field(default_factory=list, init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        self._targets = sorted(self.requests)
 
     def put(self, target: int, torque: float) -> None:
         """A request for stroke ``target`` (unwrapped)."""
         value = min(max(torque, self.lo), self.hi)
-        before = [t for t in self.requests if t < target]
-        if before:
-            t0 = max(before)
+        targets = self._targets
+        i = bisect_left(targets, target)
+        if i:  # the nearest earlier request
+            t0 = targets[i - 1]
             prev = self.requests[t0]
             step = self.rate * (target - t0)
             value = min(max(value, prev - step), prev + step)
         if value != torque:
             self.limited += 1
+        if i == len(targets) or targets[i] != target:
+            targets.insert(i, target)
         self.requests[target] = value
         if self.latest_target is None or target > self.latest_target:
             self.latest_target = target
@@ -77,6 +93,7 @@ class ReferenceSchedule:
     def rebase(self, offset: int) -> None:
         """The stroke count jumped by ``offset``: requests keep their place relative to it."""
         self.requests = {t + offset: v for t, v in self.requests.items()}
+        self._targets = [t + offset for t in self._targets]
         if self.latest_target is not None:
             self.latest_target += offset
 
@@ -86,16 +103,17 @@ class ReferenceSchedule:
         Requests older than the newest one before ``target`` are dropped: they can never be
         needed again.
         """
-        older = [t for t in self.requests if t < target]
-        hold = max(older) if older else None
-        for t in older:
-            if t != hold:
-                del self.requests[t]
-        if target in self.requests:
-            return self.requests[target], True
-        if hold is not None:
+        targets = self._targets
+        requests = self.requests
+        i = bisect_left(targets, target)
+        while i > 1:  # keep only the newest one before the target
+            del requests[targets.pop(0)]
+            i -= 1
+        if i < len(targets) and targets[i] == target:
+            return requests[target], True
+        if i:
             self.missed += 1
-            return self.requests[hold], False
+            return requests[targets[0]], False
         return None, False
 
 
@@ -153,9 +171,15 @@ class EcuApplication:
         self.pair_timeout_ns = int(cfg.ecu.pair_timeout_ms * 1e6)
         self.initialised = False
         self.strokes = 0
-        self.modes: Counter[str] = Counter()
         self.faults: Counter[str] = Counter()
-        self.sent: Counter[str] = Counter()
+        self._mode_counts = [0] * len(Mode)  # by Mode value: no enum name per stroke
+        self._sent_ignition = 0
+        self._sent_command = 0
+        self._sent_status = 0
+        # A user's matrix (MappedCodec) has no place for the status.
+        self._status = not isinstance(self.codec, MappedCodec)
+        self._pack = self.codec.pack
+        self._max_gap = self.assembler.max_gap
         self._torque_missing = 0
         self._last_k: int | None = None
         self._last_reference: float | None = None
@@ -181,6 +205,24 @@ class EcuApplication:
         except UnknownNameError:
             return False
         return True
+
+    @property
+    def modes(self) -> Counter[str]:
+        """Strokes by the mode the controller applied (by name)."""
+        return Counter({m.name: n for m, n in zip(Mode, self._mode_counts, strict=True) if n})
+
+    @property
+    def sent(self) -> Counter[str]:
+        """Frames sent, by message name."""
+        out: Counter[str] = Counter()
+        for name, n in (
+            (IgnitionCommand.NAME, self._sent_ignition),
+            (ThrottleAirCommand.NAME, self._sent_command),
+            (EcuStatus.NAME, self._sent_status),
+        ):
+            if n:
+                out[name] = n
+        return out
 
     @property
     def received(self) -> Counter[str]:
@@ -224,6 +266,9 @@ class EcuApplication:
 
     # -- one stroke ---------------------------------------------------------------------
     def _process(self, records: list[StrokeRecord]) -> EcuStep:
+        if len(records) == 1:  # the usual case: the frame that completes one stroke
+            result = self._stroke(records[0])
+            return IDLE if result is None else ecu_step(result[1], (result[0],))
         frames: list[Outgoing] = []
         outputs: list[ControllerOutput] = []
         for rec in records:
@@ -231,62 +276,56 @@ class EcuApplication:
             if result is not None:
                 outputs.append(result[0])
                 frames += result[1]
-        return EcuStep(tuple(frames), tuple(outputs)) if outputs else IDLE
+        return ecu_step(tuple(frames), tuple(outputs)) if outputs else IDLE
 
-    def _stroke(self, rec: StrokeRecord) -> tuple[ControllerOutput, list[Outgoing]] | None:
+    def _stroke(self, rec: StrokeRecord) -> tuple[ControllerOutput, tuple[Outgoing, ...]] | None:
         k = rec.k
         last = self._last_k
         self._last_k = k
-        if last is not None and k - last > self.assembler.max_gap:
+        supervisor = self.supervisor
+        if last is not None and k - last > self._max_gap:
             # The engine's stroke count jumped (a plant or sensor restart): the clocks of
             # the timeouts and the requests move with it, instead of seeing every frame as
             # ages old.
-            self.supervisor.rebase(k - last - 1)
+            supervisor.rebase(k - last - 1)
             self.schedule.rebase(k - last - 1)
-        faults = self.supervisor.tick(k)
-        torque_ok = rec.torque is not None and math.isfinite(rec.torque)
-        self._torque_missing = 0 if torque_ok else self._torque_missing + 1
-        reference, exact = self.schedule.get(k + self.horizon)
+        # FaultFlag bits as an int (no enum arithmetic), and what the ladder reads of this
+        # stroke's Health besides the torque: the request's age, a suspected spoofer.
+        faults, request_age, spoof = supervisor.close(k, _REQUEST)
+        torque = rec.torque
+        torque_ok = torque is not None and _isfinite(torque)
+        missing = self._torque_missing = 0 if torque_ok else self._torque_missing + 1
+        reference, _exact = self.schedule.get(k + self.horizon)
         if reference is None:
             # No request yet: hold the torque the engine makes (or the last reference).
-            reference = self._last_reference if self._last_reference is not None else rec.torque
+            reference = self._last_reference if self._last_reference is not None else torque
         if reference is None:
             return None  # nothing known at all yet: no command to make
         self._last_reference = reference
-        health = Health(
-            k=k,
-            torque_valid=torque_ok,
-            air_valid=rec.air is not None,
-            request_valid=exact,
-            torque_missing_strokes=self._torque_missing,
-            request_age=self.supervisor.age(TorqueRequest.NAME, k),
-            faults=faults,
-            spoof_suspected=self.supervisor.spoof_suspected(),
-        )
         if not self.initialised:
             if not torque_ok:
                 return None
             # Start bumpless from the operating point the engine is in (with the nominal
             # air for its torque if the first stroke's air frame is missing).
-            assert rec.torque is not None
-            self.controller.reset(rec.torque, rec.air)
+            assert torque is not None
+            self.controller.reset(torque, rec.air)
             self.initialised = True
-        requested = self.ladder.update(health)
-        result = self.controller.step(k, rec.torque, reference, air=rec.air, mode=requested)
+        requested = self.ladder.decide(missing, request_age, spoof)
+        result = self.controller.step(k, torque, reference, air=rec.air, mode=requested)
         mode = result.mode  # what the controller applied (e.g. no observer when disabled)
         self.last_output = result
         self.strokes += 1
-        self.modes[mode.name] += 1
+        self._mode_counts[mode] += 1
         if faults:
-            for flag, name in _FLAG_NAMES:
-                if flag in faults:
+            for bit, name in _FLAG_BITS:
+                if faults & bit:
                     self.faults[name] += 1
-        if health.spoof_suspected:
+        if spoof:
             self.faults["spoof_suspected"] += 1
         if self.keep_log:
             lg = self.log
             lg.k.append(k)
-            lg.torque.append(rec.torque if rec.torque is not None else math.nan)
+            lg.torque.append(torque if torque is not None else math.nan)
             lg.reference.append(reference)
             lg.air_command.append(result.air_command)
             lg.disturbance.append(result.disturbance)
@@ -294,26 +333,38 @@ class EcuApplication:
             if self.controller.spark is not None:
                 lg.spark_efficiency.append(result.spark_efficiency)
         t_ref = rec.t_ns if rec.t_ns is not None else 0
-        sent = []
+        m = int(mode)
+        pack = self._pack
+        command = pack(_air_command(result.target_stroke, result.air_command, m))
+        if self._status:
+            # No latency waits for the status: built and packed once the frames before it
+            # have been handed to send.
+            status = deferred(self._pack_status, (k, result.disturbance, faults, m), t_ref)
+            self._sent_status += 1
         if self.ignition:
             # First: the combustion it is for comes before the segment the air is for.
-            ignition = self.codec.pack(
-                IgnitionCommand(result.spark_stroke, result.spark_efficiency, int(mode))
-            )
+            ignition = pack(_ignition_command(result.spark_stroke, result.spark_efficiency, m))
             if ignition is not None:
-                sent.append(Outgoing(ignition, t_ref))
-                self.sent[IgnitionCommand.NAME] += 1
-        command = self.codec.pack(
-            ThrottleAirCommand(result.target_stroke, result.air_command, int(mode))
-        )
-        status = self.codec.pack(
-            EcuStatus(k, max(-1000.0, min(1000.0, result.disturbance)), int(faults), int(mode))
-        )
-        for msg, name in ((command, ThrottleAirCommand.NAME), (status, EcuStatus.NAME)):
-            if msg is not None:  # a user's matrix may have no place for the status
-                sent.append(Outgoing(msg, t_ref))
-                self.sent[name] += 1
-        return result, sent
+                self._sent_ignition += 1
+                if command is None:
+                    return result, (outgoing(ignition, t_ref),)
+                self._sent_command += 1
+                if self._status:
+                    return result, (outgoing(ignition, t_ref), outgoing(command, t_ref), status)
+                return result, (outgoing(ignition, t_ref), outgoing(command, t_ref))
+        if command is None:
+            return result, ()
+        self._sent_command += 1
+        if self._status:
+            return result, (outgoing(command, t_ref), status)
+        return result, (outgoing(command, t_ref),)
+
+    def _pack_status(self, values: tuple[int, float, int, int]) -> can.Message:
+        """The ``EcuStatus`` of (stroke, disturbance, fault bits, mode), packed."""
+        k, d, faults, mode = values
+        msg = self._pack(_ecu_status(k, max(-1000.0, min(1000.0, d)), faults, mode))
+        assert msg is not None  # (only a user's matrix has no status; none is made then)
+        return msg
 
     # -- reporting ---------------------------------------------------------------------
     def report(self) -> EcuReport:

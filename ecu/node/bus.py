@@ -92,13 +92,16 @@ def refuse_in_process_bus(cfg: Config, node: str, *, command_line: bool) -> None
 def set_receive_buffer(bus: can.BusABC, size: int) -> int | None:
     """Ask for a socket receive buffer of ``size`` bytes; return what the kernel granted.
 
-    Only SocketCAN buses have one (None otherwise). The kernel accounts each queued CAN
-    frame at its buffer's true size (~ 1 kB), not 16 bytes, so the default 212 kB
+    Only socket buses have one: SocketCAN, and python-can's ``udp_multicast`` (its UDP
+    socket); None otherwise. The kernel accounts each queued CAN frame at its buffer's
+    true size (~ 1 kB), not 16 bytes, so the default 212 kB
     (``net.core.rmem_max``) holds a couple of hundred frames. As root ``SO_RCVBUFFORCE``
     lifts that cap; otherwise ``SO_RCVBUF`` is clamped to ``rmem_max``. ``getsockopt``
     reports the doubled value the kernel uses for bookkeeping.
     """
     sock = getattr(bus, "socket", None)
+    if sock is None:  # udp_multicast keeps its socket one level down
+        sock = getattr(getattr(bus, "_multicast", None), "_socket", None)
     if sock is None or not hasattr(sock, "setsockopt"):
         return None
     force = getattr(socket, "SO_RCVBUFFORCE", 33)

@@ -1,5 +1,6 @@
-"""Running a node as a process: signals, the ready line, the idle timeout, and real-time
-hygiene (a frozen heap, SCHED_FIFO, CPU affinity, locked memory).
+"""Running a node as a process: signals, the ready line, the announcement on the bus (the
+start-up handshake), the idle timeout, and real-time hygiene (a frozen heap, SCHED_FIFO,
+CPU affinity, locked memory).
 
 What needs privileges degrades to one clear warning on stderr: the node still runs, at
 normal priority, with its memory pageable.
@@ -17,8 +18,16 @@ import time
 from dataclasses import dataclass, field
 from types import FrameType
 
+import can
+
+from ecu.bus.codec import UnknownNameError
+from ecu.bus.frames import EcuStatus, EngineAir, EngineTorque
+from ecu.control import Mode
 from ecu.errors import ConfigError
+from ecu.node.app import EcuApplication
+from ecu.node.runner import Beacon
 from ecu.report import Report, optional
+from ecu.supervision import FaultFlag
 
 
 class StopFlag:
@@ -208,3 +217,32 @@ def _reason(exc: BaseException) -> str:
 def _warn(rep: RealtimeReport, text: str) -> None:
     rep.warnings.append(text)
     print(f"warning: {text}", file=sys.stderr, flush=True)
+
+
+HELLO_PERIOD_S = 0.1
+"""Time between two announcements of a node waiting for its partners, s."""
+
+
+def ecu_beacon(app: EcuApplication, duration_s: float | None = None) -> Beacon | None:
+    """The ECU's announcement for the start-up handshake: an ``EcuStatus`` every
+    :data:`HELLO_PERIOD_S` until the engine's first crank event reaches it (for at most
+    ``duration_s``, s: the node's idle timeout; None: until then).
+
+    The status says what is true before the first stroke: no torque and no air frame yet
+    (``FaultFlags`` torque and air timeout), no command made (``Mode`` limp); its alive
+    counter is the ECU's own, continued by the statuses of the strokes. None on a matrix
+    without an ``EcuStatus`` (a user's): such an ECU does not announce itself.
+    """
+    try:
+        ids = {app.codec.frame_id(EngineTorque), app.codec.frame_id(EngineAir)}
+        hello = EcuStatus(0, 0.0, int(FaultFlag.TORQUE_TIMEOUT | FaultFlag.AIR_TIMEOUT), Mode.LIMP)
+        if app.codec.pack(hello) is None:
+            return None
+    except UnknownNameError:
+        return None
+
+    def frames() -> list[can.Message]:
+        msg = app.codec.pack(hello)
+        return [msg] if msg is not None else []
+
+    return Beacon(frames, lambda m: m.arbitration_id in ids, HELLO_PERIOD_S, duration_s)

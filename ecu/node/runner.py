@@ -90,6 +90,64 @@ def collect_in_slack(stats: NodeStats) -> None:
     stats.gc_collections += 1
 
 
+class Beacon:
+    """A node announcing itself: ``frames()`` sent every ``period_s`` until a frame that
+    ``answered`` accepts comes in (the start-up handshake of the separate nodes: the ECU
+    sends an ``EcuStatus`` until the engine's first crank event reaches it).
+
+    Parameters
+    ----------
+    frames : callable
+        The frames of one announcement (built when due, so each has a fresh alive counter).
+    answered : callable
+        True for a received frame that ends the announcements.
+    period_s : float
+        Time between announcements, s.
+    duration_s : float, optional
+        Stop announcing after this long without an answer, s (None: never), so two nodes
+        waiting for a third do not keep each other from their idle timeouts.
+    """
+
+    def __init__(
+        self,
+        frames: Callable[[], Iterable[can.Message]],
+        answered: Callable[[can.Message], bool],
+        period_s: float = 0.1,
+        duration_s: float | None = None,
+    ) -> None:
+        self.frames = frames
+        self.answered = answered
+        self.period_ns = int(period_s * 1e9)
+        self.duration_ns = None if duration_s is None else int(duration_s * 1e9)
+        self.active = True
+        self.sent = 0
+        self._next_ns = 0
+        self._end_ns: int | None = None
+
+    def timeout(self, now_ns: int, timeout: float) -> float:
+        """The receive timeout, shortened to the next announcement, s."""
+        if not self.active:
+            return timeout
+        return max(0.0, min(timeout, (self._next_ns - now_ns) / 1e9))
+
+    def tick(self, bus: can.BusABC, now_ns: int, stats: NodeStats) -> None:
+        """Send an announcement when one is due."""
+        if self._end_ns is None and self.duration_ns is not None:
+            self._end_ns = now_ns + self.duration_ns
+        if self._end_ns is not None and now_ns >= self._end_ns:
+            self.active = False  # nobody answered: the node's idle timeout takes over
+        if self.active and now_ns >= self._next_ns:
+            msgs = list(self.frames())
+            send_all(bus, [Outgoing(m) for m in msgs], stats)
+            self.sent += len(msgs)
+            self._next_ns = now_ns + self.period_ns
+
+    def heard(self, msg: can.Message) -> None:
+        """A received frame: the announcements end once it is the expected answer."""
+        if self.active and self.answered(msg):
+            self.active = False
+
+
 def serve(
     bus: can.BusABC,
     app: Application,
@@ -99,6 +157,8 @@ def serve(
     poll_s: float = 0.05,
     on_receive: Callable[[can.Message], Any] | None = None,
     gc_in_slack: bool = False,
+    beacon: Beacon | None = None,
+    in_slack: Callable[[], Any] | None = None,
 ) -> NodeStats:
     """Run ``app`` on ``bus`` until ``stop()`` is true.
 
@@ -113,6 +173,11 @@ def serve(
     gc_in_slack : bool
         Disable the garbage collector in the loop and collect in slack time only (counted
         in :attr:`NodeStats.gc_collections`); the previous state is restored on return.
+    beacon : Beacon, optional
+        Announcements sent until the node's partner answers (:class:`Beacon`).
+    in_slack : callable, optional
+        Called in slack time (after a step's frames were sent, or on an idle bus): for
+        work that must never sit between a frame and its command (e.g. saving state).
     """
     stats = NodeStats()
     enabled = gc.isenabled()
@@ -126,12 +191,17 @@ def serve(
                 timeout = poll_s
             else:
                 timeout = max(0.0, min(poll_s, (deadline - perf_ns()) / 1e9))
+            if beacon is not None and beacon.active:
+                beacon.tick(bus, perf_ns(), stats)
+                timeout = beacon.timeout(perf_ns(), timeout)
             msg = bus.recv(timeout=timeout)
             t = perf_ns()
             if msg is not None:
                 stats.received += 1
                 if on_receive is not None:
                     on_receive(msg)
+                if beacon is not None and beacon.active:
+                    beacon.heard(msg)
                 frames = app.on_message(msg, t).frames
             else:
                 # Only an idle bus proves a partner frame is missing: a node that was not
@@ -139,8 +209,11 @@ def serve(
                 frames = app.on_timer(t).frames
             if frames:
                 send_all(bus, frames, stats, measured_id=measured_id)
-            if gc_in_slack and (frames or msg is None):
-                collect_in_slack(stats)  # the command is out: slack until the next event
+            if frames or msg is None:  # the command is out: slack until the next event
+                if gc_in_slack:
+                    collect_in_slack(stats)
+                if in_slack is not None:
+                    in_slack()
     finally:
         if gc_in_slack and enabled:
             gc.enable()

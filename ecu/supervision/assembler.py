@@ -15,8 +15,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any
 
-from ecu.bus.codec import fast_frozen_init
 from ecu.bus.frames import STROKE_WRAP as WRAP
+from ecu.frozen import fast_frozen_init, frozen_builder
 
 HALF = WRAP // 2
 
@@ -60,7 +60,11 @@ class StrokeRecord:
         return self.torque is not None and self.air is not None
 
 
-@dataclass
+_record = frozen_builder(StrokeRecord)
+"""``StrokeRecord(*fields)``, all given, without the frozen ``__init__`` (the hot path)."""
+
+
+@dataclass(slots=True)
 class _Partial:
     torque: float | None = None
     air: float | None = None
@@ -119,13 +123,13 @@ class StrokeAssembler:
         self, raw_index: int, torque: float, cylinder: int | None, t_ns: int
     ) -> list[StrokeRecord]:
         """An ``EngineTorque`` frame (values already validated)."""
-        return self._put(raw_index, t_ns, True, torque, cylinder)
+        return self.put(raw_index, t_ns, True, torque, cylinder)
 
     def add_air(
         self, raw_index: int, air: float, rpm: float | None, t_ns: int
     ) -> list[StrokeRecord]:
         """An ``EngineAir`` frame (values already validated)."""
-        return self._put(raw_index, t_ns, False, air, rpm)
+        return self.put(raw_index, t_ns, False, air, rpm)
 
     def flush(self) -> list[StrokeRecord]:
         """Emit the oldest open stroke as it is (its pairing deadline has passed), and every
@@ -190,11 +194,12 @@ class StrokeAssembler:
                 break
         return out
 
-    def _put(
+    def put(
         self, raw: int, t_ns: int, torque_frame: bool, value: float, extra: Any
     ) -> list[StrokeRecord]:
-        """:meth:`_add` for one torque frame (``value``, ``extra`` = cylinder) or air frame
-        (``value``, ``extra`` = rpm), without keyword packing: the hot path."""
+        """:meth:`add_torque` (``torque_frame``; ``value`` the torque, ``extra`` the
+        cylinder) or :meth:`add_air` (``value`` the air, ``extra`` the rpm) in one call,
+        without keyword packing: the hot path."""
         nxt = self._next
         if nxt is None:
             self._next = nxt = raw
@@ -250,13 +255,16 @@ class StrokeAssembler:
         assert self._next is not None
         k = self._next
         p = self._pending.pop(k, None) or _Partial()
-        rec = StrokeRecord(k, p.torque, p.air, p.rpm, p.cylinder, p.t_ns)
-        self.stats.emitted += 1
+        torque, air = p.torque, p.air
+        rec = _record(k, torque, air, p.rpm, p.cylinder, p.t_ns)
+        stats = self.stats
+        stats.emitted += 1
         if k and k % WRAP == 0:
-            self.stats.wraps += 1
-        if p.torque is None and p.air is None:
-            self.stats.missing += 1
-        elif not rec.complete:
-            self.stats.incomplete += 1
+            stats.wraps += 1
+        if torque is None or air is None:  # (not rec.complete)
+            if torque is None and air is None:
+                stats.missing += 1
+            else:
+                stats.incomplete += 1
         self._next = k + 1
         return rec

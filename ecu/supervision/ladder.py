@@ -14,6 +14,11 @@ from ecu.config import LadderConfig
 from ecu.control import Mode
 from ecu.supervision.supervisor import Health
 
+_LIMP = Mode.LIMP
+_FEEDFORWARD_ONLY = Mode.FEEDFORWARD_ONLY
+_HELD = Mode.OBSERVER_HELD
+_ACTIVE = Mode.OBSERVER_ACTIVE
+
 
 class ModeLadder:
     """Pure state machine from :class:`Health` to :class:`Mode`."""
@@ -25,24 +30,33 @@ class ModeLadder:
 
     def allowed(self, h: Health) -> Mode:
         """The best mode this stroke's health allows."""
+        return self._allowed(h.torque_missing_strokes, h.request_age, h.spoof_suspected)
+
+    def _allowed(self, torque_missing: int, request_age: int, spoof: bool) -> Mode:
         c = self.cfg
-        if h.request_age >= c.request_limp_after or h.torque_missing_strokes >= c.limp_after:
-            return Mode.LIMP
-        if h.torque_missing_strokes >= c.feedforward_after or h.spoof_suspected:
+        if request_age >= c.request_limp_after or torque_missing >= c.limp_after:
+            return _LIMP
+        if torque_missing >= c.feedforward_after or spoof:
             # A suspected second sender: the measurements may be an attacker's, so the
             # observer is not trusted; the feed-forward runs on the last trusted request.
-            return Mode.FEEDFORWARD_ONLY
-        if h.torque_missing_strokes >= c.held_after:
-            return Mode.OBSERVER_HELD
-        return Mode.OBSERVER_ACTIVE
+            return _FEEDFORWARD_ONLY
+        if torque_missing >= c.held_after:
+            return _HELD
+        return _ACTIVE
 
     def update(self, h: Health) -> Mode:
         """Advance one stroke."""
-        target = self.allowed(h)
+        return self.decide(h.torque_missing_strokes, h.request_age, h.spoof_suspected)
+
+    def decide(self, torque_missing: int, request_age: int, spoof: bool) -> Mode:
+        """:meth:`update` with the three fields of :class:`Health` it reads
+        (``torque_missing_strokes``, ``request_age``, ``spoof_suspected``): the hot path
+        builds no Health."""
+        target = self._allowed(torque_missing, request_age, spoof)
         if target >= self.mode:  # worse or equal (larger value = further down the ladder)
             self.mode = target
             self._good_run = 0
-            return self.mode
+            return target
         self._good_run += 1
         if self._good_run >= self.cfg.recover_strokes:
             self.mode = target

@@ -13,9 +13,10 @@ from typing import Protocol
 
 import can
 
-from ecu.bus.codec import DecodedFrame, FrameCodec, fast_frozen_init
+from ecu.bus.codec import DecodedFrame, FrameCodec
 from ecu.bus.frames import EngineAir, EngineTorque, TorqueRequest
 from ecu.config import EcuConfig
+from ecu.frozen import fast_frozen_init, frozen_builder
 from ecu.supervision.assembler import StrokeAssembler, StrokeRecord
 from ecu.supervision.supervisor import FrameSupervisor, Verdict
 
@@ -52,6 +53,10 @@ class Received:
     request: TorqueRequest | None = None
 
 
+_received = frozen_builder(Received)
+"""``Received(frame, accepted, records, request)``, all given, without the frozen
+``__init__`` (the hot path)."""
+
 _ACCEPT = Verdict.ACCEPT
 _ACCEPT_AFTER_LOSS = Verdict.ACCEPT_AFTER_LOSS
 assert {v for v in Verdict if v.accepted} == {_ACCEPT, _ACCEPT_AFTER_LOSS}
@@ -82,6 +87,8 @@ class ReceivePipeline:
         self.assembler = StrokeAssembler(reorder_window=cfg.reorder_window)
         self.received: Counter[str] = Counter()
         self.rejected = 0
+        self._check = self.supervisor.check
+        self._put = self.assembler.put
         self._watched = frozenset(timeouts)
         # The project's own matrix: one frame per message, decoded directly (what
         # FrameCodec.decode_inputs does, without the tuple).
@@ -107,27 +114,27 @@ class ReceivePipeline:
             records += got.records
             request = got.request or request
             accepted = accepted and got.accepted
-        return Received(frames[-1], accepted, records, request)
+        return _received(frames[-1], accepted, records, request)
 
     def _one(self, frame: DecodedFrame, t_ns: int) -> Received:
         name = frame.name
         self.received[name or f"0x{frame.arbitration_id:x}"] += 1
         if name not in self._watched:
-            return Received(frame, False, _NO_RECORDS, None)  # not an input (e.g. our own)
-        verdict = self.supervisor.check(frame, self.assembler.next_stroke)
+            return _received(frame, False, _NO_RECORDS, None)  # not an input (e.g. our own)
+        verdict = self._check(frame, self.assembler.next_stroke)
         if verdict is not _ACCEPT and verdict is not _ACCEPT_AFTER_LOSS:
             self.rejected += 1
-            return Received(frame, False, _NO_RECORDS, None)
+            return _received(frame, False, _NO_RECORDS, None)
         value = frame.value
+        if isinstance(value, EngineAir):  # (StrokeAssembler.add_air / add_torque)
+            recs = self._put(value.stroke, t_ns, False, value.air_mg, value.rpm)
+            return _received(frame, True, recs, None)
         if isinstance(value, EngineTorque):
-            recs = self.assembler.add_torque(value.stroke, value.torque_nm, value.cylinder, t_ns)
-            return Received(frame, True, recs, None)
-        if isinstance(value, EngineAir):
-            recs = self.assembler.add_air(value.stroke, value.air_mg, value.rpm, t_ns)
-            return Received(frame, True, recs, None)
+            recs = self._put(value.stroke, t_ns, True, value.torque_nm, value.cylinder)
+            return _received(frame, True, recs, None)
         if isinstance(value, TorqueRequest):
-            return Received(frame, True, _NO_RECORDS, value)
-        return Received(frame, False, _NO_RECORDS, None)
+            return _received(frame, True, _NO_RECORDS, value)
+        return _received(frame, False, _NO_RECORDS, None)
 
     def flush(self) -> list[StrokeRecord]:
         """Emit the oldest open stroke as it is (its pairing deadline passed)."""

@@ -19,10 +19,12 @@ from collections import deque
 from collections.abc import Iterable, Mapping
 from dataclasses import asdict, dataclass, field
 
-from ecu.bus.codec import P01_COUNTER_MAX, DecodedFrame, DecodeStatus, fast_frozen_init
+from ecu.bus.codec import P01_COUNTER_MAX, DecodedFrame, DecodeStatus
 from ecu.bus.frames import EngineAir, EngineTorque, TorqueRequest
+from ecu.frozen import fast_frozen_init
 
 COUNTER_MODULUS = P01_COUNTER_MAX + 1
+assert COUNTER_MODULUS == 15  # the literal of FrameSupervisor.check's inlined sequence test
 
 
 class FaultFlag(enum.IntFlag):
@@ -47,6 +49,7 @@ class Verdict(enum.Enum):
     REPEATED = "repeated"
     OUT_OF_SEQUENCE = "out_of_sequence"
     CRC_ERROR = "crc_error"
+    AUTH_FAILED = "auth_failed"
     INVALID_COUNTER = "invalid_counter"
     BAD_LENGTH = "bad_length"
     OUT_OF_RANGE = "out_of_range"
@@ -60,6 +63,7 @@ class Verdict(enum.Enum):
 
 _STATUS_VERDICT = {
     DecodeStatus.CRC_ERROR: Verdict.CRC_ERROR,
+    DecodeStatus.AUTH_FAILED: Verdict.AUTH_FAILED,
     DecodeStatus.INVALID_COUNTER: Verdict.INVALID_COUNTER,
     DecodeStatus.BAD_LENGTH: Verdict.BAD_LENGTH,
     DecodeStatus.OUT_OF_RANGE: Verdict.OUT_OF_RANGE,
@@ -72,6 +76,7 @@ _VERDICT_FLAG = {
     Verdict.OUT_OF_SEQUENCE: FaultFlag.COUNTER_ERROR,
     Verdict.ACCEPT_AFTER_LOSS: FaultFlag.COUNTER_ERROR,
     Verdict.CRC_ERROR: FaultFlag.CRC_ERROR,
+    Verdict.AUTH_FAILED: FaultFlag.CRC_ERROR,  # integrity: the DBC's bit 2 covers both
     Verdict.INVALID_COUNTER: FaultFlag.COUNTER_ERROR,
     Verdict.BAD_LENGTH: FaultFlag.CRC_ERROR,
     Verdict.OUT_OF_RANGE: FaultFlag.OUT_OF_RANGE,
@@ -88,6 +93,7 @@ class FrameStats:
     lost: int = 0
     out_of_sequence: int = 0
     crc_errors: int = 0
+    auth_errors: int = 0
     invalid_counter: int = 0
     bad_length: int = 0
     out_of_range: int = 0
@@ -172,13 +178,14 @@ _PLAN: dict[Verdict, tuple[str, bool, bool, int]] = {
     v: (
         {
             Verdict.CRC_ERROR: "crc_errors",
+            Verdict.AUTH_FAILED: "auth_errors",
             Verdict.INVALID_COUNTER: "invalid_counter",
             Verdict.BAD_LENGTH: "bad_length",
             Verdict.OUT_OF_RANGE: "out_of_range",
             Verdict.REPEATED: "repeated",
             Verdict.OUT_OF_SEQUENCE: "out_of_sequence",
         }.get(v, ""),
-        v in (Verdict.CRC_ERROR, Verdict.INVALID_COUNTER, Verdict.BAD_LENGTH),
+        v in (Verdict.CRC_ERROR, Verdict.AUTH_FAILED, Verdict.INVALID_COUNTER, Verdict.BAD_LENGTH),
         v.accepted,
         int(_VERDICT_FLAG.get(v, FaultFlag.NONE)),
     )
@@ -231,6 +238,23 @@ class FrameSupervisor:
         s.received += 1
         protected = frame.protected
         status = frame.status
+        if status is _STATUS_OK and protected:
+            # The common case, inlined: a valid frame with the next alive counter
+            # (_sequence's delta of 1, note(False), the ACCEPT plan with no flag).
+            counter = frame.counter
+            last = track.last_counter
+            if counter is not None and last is not None and (counter - last) % 15 == 1:
+                track.last_counter = counter
+                q = track.anomalies
+                if len(q) == SPOOF_WINDOW and q[0]:
+                    track.anomaly_count -= 1
+                q.append(False)
+                track.failed_since_accept = 0
+                s.accepted += 1
+                if stroke is not None:
+                    track.last_accept_stroke = stroke
+                track.timed_out = False
+                return _ACCEPT
         # (Enum members hash in Python: the common case is tested by identity first.)
         verdict = None if status is _STATUS_OK else _STATUS_VERDICT.get(status)
         if verdict is None:
@@ -280,6 +304,10 @@ class FrameSupervisor:
 
     def tick(self, stroke: int) -> FaultFlag:
         """Close stroke ``stroke``: timeouts, and the faults gathered since the last tick."""
+        return _FLAGS[self.tick_bits(stroke)]
+
+    def tick_bits(self, stroke: int) -> int:
+        """:meth:`tick`, the flags as the integer of their bits (the hot path)."""
         flags = self._pending
         self._pending = 0
         for track in self._track_list:
@@ -291,7 +319,19 @@ class FrameSupervisor:
                     track.stats.timeouts += 1
                     track.timed_out = True
                 flags |= track.timeout_flag
-        return _FLAGS[flags]
+        return flags
+
+    def close(self, stroke: int, name: str) -> tuple[int, int, bool]:
+        """:meth:`tick` (the flags as the integer of their bits), :meth:`age` of ``name``
+        after it and :meth:`spoof_suspected` of any watched message, in one call: what a
+        stroke needs of the supervisor, for the hot path."""
+        flags = self.tick_bits(stroke)
+        last = self._tracks[name].last_accept_stroke
+        age = 0 if last is None or last >= stroke else stroke - last
+        for t in self._track_list:
+            if t.anomaly_count >= SPOOF_ANOMALIES:
+                return flags, age, True
+        return flags, age, False
 
     def spoof_suspected(self, name: str | None = None) -> bool:
         """A second sender of ``name`` (of any watched message if None) is suspected: at

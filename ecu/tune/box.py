@@ -9,6 +9,7 @@ spans the film's F over the log's speed range.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -69,18 +70,40 @@ class UncertaintyBox:
 
     @classmethod
     def from_identification(
-        cls, report: IdentificationReport, widen: float = 1.0, source: str = "identified"
+        cls,
+        report: IdentificationReport,
+        widen: float = 1.0,
+        source: str = "identified",
+        spread: Mapping[str, float] | None = None,
     ) -> UncertaintyBox:
-        """The identified model ± ``widen`` × its 95 % half-widths (clipped to
-        :data:`PHYSICAL`); with speed scheduling, F also spans the log's speed range."""
+        """The identified model ± (``widen`` × its 95 % half-width + ``spread`` × its value)
+        (clipped to :data:`PHYSICAL`); with speed scheduling, F also spans the log's speed
+        range.
+
+        Parameters
+        ----------
+        report : IdentificationReport
+            ``ecu identify``'s result.
+        widen : float
+            Factor on the 95 % half-widths, –.
+        source : str
+            Where the box came from, for the JSON.
+        spread : mapping of str to float, optional
+            Operating spread per parameter (``tune.spread``), fraction of the identified
+            value, –: what one log cannot show (η with fuel and spark, the film cold).
+        """
         if not (math.isfinite(widen) and widen > 0.0):
             raise ValueError(f"widening factor must be positive, got {widen!r}")
+        spread = dict(spread or {})
+        bad = [n for n, v in spread.items() if n not in BOX_AXES or not 0.0 <= v < math.inf]
+        if bad:
+            raise ValueError(f"spread must be ≥ 0 for {', '.join(BOX_AXES)}, got {bad}")
         base = report.model()
         ranges: dict[str, tuple[float, float]] = {}
         center: dict[str, float] = {}
         for name in BOX_AXES:
             v = float(report.parameters[name])
-            hw = widen * report.half_width(name)
+            hw = widen * report.half_width(name) + spread.get(name, 0.0) * abs(v)
             lo, hi = (v - hw, v + hw) if math.isfinite(hw) else PHYSICAL[name]
             if name == "F" and report.speed_schedule is not None:
                 f_lo, f_hi = report.speed_schedule.F_range
@@ -88,7 +111,10 @@ class UncertaintyBox:
                 hi = max(hi, f_hi + (hw if math.isfinite(hw) else 0.0))
             ranges[name] = _clip(name, lo, hi)
             center[name] = min(max(v, ranges[name][0]), ranges[name][1])
-        return cls(ranges, base, center, f"{source} (±{widen:g}× the 95 % half-widths)")
+        label = f"{source} (±{widen:g}× the 95 % half-widths"
+        extra = [f"{n} ±{100.0 * v:g} %" for n, v in spread.items() if v > 0.0]
+        label += f", spread {', '.join(extra)})" if extra else ")"
+        return cls(ranges, base, center, label)
 
     def widened(self, factor: float) -> UncertaintyBox:
         """The box scaled by ``factor`` about its centre (clipped to :data:`PHYSICAL`)."""

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -13,7 +13,15 @@ from ecu.model import DemParameters
 from ecu.report import Report, optional
 from ecu.tune.box import UncertaintyBox
 from ecu.tune.certify import Certificate, WorstPoint, certify
-from ecu.tune.synth import PAPER_Q, Design, dc_slope, evaluate, rejection_bandwidth, synthesise
+from ecu.tune.synth import (
+    PAPER_Q,
+    Design,
+    command_gain,
+    dc_slope,
+    evaluate,
+    rejection_bandwidth,
+    synthesise,
+)
 
 __all__ = [
     "CERTIFICATE_METHOD",
@@ -56,6 +64,12 @@ class QFigures(Report):
     max_abs_q : float
         ``sup_ω |Q(e^{jω})|`` (on a grid of 8192): the peak amplification of torque-sensor
         noise into the torque.
+    max_sensitivity : float
+        ``sup_ω |1 − Q e^{−jωL}|`` (M_s): the peak amplification of torque disturbances and
+        sensor noise in the tracking error.
+    command_gain : float
+        ``sup_ω |Q G̃_nom⁻¹| / |G̃_nom⁻¹(1)|``: the torque sensor's noise in the air command,
+        relative to a steady torque change.
     worst_case : WorstPoint
         The plant and frequency of the largest |QΔ|.
     """
@@ -69,10 +83,12 @@ class QFigures(Report):
     within_margin: bool
     dc_slope_strokes: float
     max_abs_q: float
+    max_sensitivity: float
+    command_gain: float
     worst_case: WorstPoint
 
     @classmethod
-    def of(cls, design: Design, margin: float, loop_delay: int) -> QFigures:
+    def of(cls, design: Design, margin: float, loop_delay: int, nominal: DemParameters) -> QFigures:
         """The figures of a design."""
         c = design.certificate
         return cls(
@@ -85,6 +101,8 @@ class QFigures(Report):
             within_margin=bool(c.upper <= margin),
             dc_slope_strokes=dc_slope(design.q, loop_delay),
             max_abs_q=max_abs(design.q),
+            max_sensitivity=peak_sensitivity(design.q, loop_delay),
+            command_gain=command_gain(design.q, nominal),
             worst_case=c.worst,
         )
 
@@ -126,10 +144,22 @@ class TuneReport(Report):
         ``sup_ω |Q|`` (noise amplification); the synthesis keeps it ≤ ``max_gain``.
     max_gain : float or None
         The bound on it (``tune.max_gain``; None: none).
+    max_sensitivity_found : float
+        ``sup_ω |1 − Q e^{−jωL}|``, the peak sensitivity M_s of the tracking error to torque
+        disturbances and sensor noise; the synthesis keeps it ≤ ``max_sensitivity``.
+    max_sensitivity : float or None
+        The bound on it (``tune.max_sensitivity``; None: none).
+    command_gain : float
+        ``sup_ω |Q G̃_nom⁻¹| / |G̃_nom⁻¹(1)|``, the torque sensor's noise in the air command
+        relative to a steady torque change; the synthesis keeps it ≤ ``max_command_gain``.
+    max_command_gain : float or None
+        The bound on it (``tune.max_command_gain``; None: none).
     binding : str
         What stops a faster Q: ``margin`` (the certified sup|QΔ| is at the margin),
-        ``max_gain`` (the noise bound), ``plateau`` (the DC-slope guard ``T·ω_B ≤ 1``) or
-        ``structure`` (the order, or the search's coefficient range).
+        ``max_gain`` (the noise bound), ``sensitivity`` (the M_s bound), ``command_gain``
+        (the command-noise bound), ``plateau`` (the
+        DC-slope guard ``T·ω_B ≤ 1``) or ``structure`` (the order, or the search's
+        coefficient range).
     nominal : dict
         The nominal model Q was tuned for.
     certificate : dict
@@ -154,10 +184,23 @@ class TuneReport(Report):
     dc_slope_strokes: float
     max_abs_q: float
     max_gain: float | None
+    max_sensitivity_found: float
+    max_sensitivity: float | None
+    command_gain: float
+    max_command_gain: float | None
     binding: str
     nominal: dict[str, Any]
     certificate: dict[str, Any]
     search: dict[str, Any]
+    units: dict[str, str] = field(
+        default_factory=lambda: {
+            "bandwidth": "rad/stroke",
+            "omega": "rad/stroke",
+            "loop_delay": "strokes",
+            "dc_slope_strokes": "strokes",
+            "gains": "– (|QΔ|, |Q|, M_s, ratios)",
+        }
+    )
 
     def q(self) -> TransferFunction:
         """The synthesised Q."""
@@ -167,6 +210,12 @@ class TuneReport(Report):
 def max_abs(q: TransferFunction, points: int = 8192) -> float:
     """``sup_ω |Q(e^{jω})|`` on a uniform grid of [0, π]."""
     return float(np.max(np.abs(q.freqresp(np.linspace(0.0, math.pi, points + 1)))))
+
+
+def peak_sensitivity(q: TransferFunction, loop_delay: int, points: int = 8192) -> float:
+    """``sup_ω |1 − Q(e^{jω}) e^{−jωL}|`` on a uniform grid of [0, π] (M_s)."""
+    w = np.linspace(0.0, math.pi, points + 1)
+    return float(np.max(np.abs(1.0 - q.freqresp(w) * np.exp(-1j * w * loop_delay))))
 
 
 def tune(
@@ -181,6 +230,8 @@ def tune(
     tol: float = 1e-3,
     seed: int = 0,
     max_gain: float = math.inf,
+    max_sensitivity: float = math.inf,
+    max_command_gain: float = math.inf,
 ) -> TuneReport:
     """Synthesise the fastest certified Q over ``box`` and compare it with the paper's.
 
@@ -197,16 +248,26 @@ def tune(
         tol=tol,
         seed=seed,
         max_gain=max_gain,
+        max_sensitivity=max_sensitivity,
+        max_command_gain=max_command_gain,
     )
-    paper = QFigures.of(evaluate(PAPER_Q, nominal, box, loop_delay, tol), margin, loop_delay)
+    paper = QFigures.of(
+        evaluate(PAPER_Q, nominal, box, loop_delay, tol), margin, loop_delay, nominal
+    )
     c = design.certificate
     s = design.search
     peak = max_abs(design.q)
+    ms = peak_sensitivity(design.q, loop_delay)
+    cmd = command_gain(design.q, nominal)
     slope = dc_slope(design.q, loop_delay)
     if c.upper >= margin - 3.0 * tol:
         binding = "margin"
     elif math.isfinite(max_gain) and peak >= max_gain * (1.0 - 1e-3):
         binding = "max_gain"
+    elif math.isfinite(max_sensitivity) and ms >= max_sensitivity * (1.0 - 1e-3):
+        binding = "sensitivity"
+    elif math.isfinite(max_command_gain) and cmd >= max_command_gain * (1.0 - 1e-3):
+        binding = "command_gain"
     elif slope * design.bandwidth >= 1.0 - 1e-3:
         binding = "plateau"
     else:
@@ -230,6 +291,10 @@ def tune(
         dc_slope_strokes=slope,
         max_abs_q=peak,
         max_gain=max_gain if math.isfinite(max_gain) else None,
+        max_sensitivity_found=ms,
+        max_sensitivity=max_sensitivity if math.isfinite(max_sensitivity) else None,
+        command_gain=cmd,
+        max_command_gain=max_command_gain if math.isfinite(max_command_gain) else None,
         binding=binding,
         nominal=nominal.model_dump(),
         certificate={

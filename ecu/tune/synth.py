@@ -37,7 +37,14 @@ from ecu.model import DemParameters
 from ecu.tune.box import UncertaintyBox
 from ecu.tune.certify import Certificate, certify, delta_envelope, delta_response
 
-__all__ = ["PAPER_Q", "Design", "SearchInfo", "rejection_bandwidth", "synthesise"]
+__all__ = [
+    "PAPER_Q",
+    "Design",
+    "SearchInfo",
+    "command_gain",
+    "rejection_bandwidth",
+    "synthesise",
+]
 
 FloatArray = NDArray[np.float64]
 ComplexArray = NDArray[np.complex128]
@@ -183,6 +190,9 @@ class _Problem:
     order: int
     loop_delay: int
     max_gain: float = math.inf
+    max_sensitivity: float = math.inf
+    command: FloatArray | None = None  # |G̃⁻¹(e^{jω})| / |G̃⁻¹(1)| on w
+    max_command_gain: float = math.inf
 
     def objective(self, theta: FloatArray) -> FloatArray:
         """−bandwidth (feasible) or 10 + violation (infeasible), per column of θ."""
@@ -193,8 +203,13 @@ class _Problem:
         mag = np.abs(Q)
         viol = np.max(mag * self.envelope[None, :], axis=1) - self.margin
         viol = np.maximum(viol, np.max(mag, axis=1) - self.max_gain)
+        if self.command is not None:
+            cmd = np.max(mag * self.command[None, :], axis=1)
+            viol = np.maximum(viol, cmd / self.max_command_gain - 1.0)
         slope = self.loop_delay + _dc_delay(num) - _dc_delay(den)
-        S = np.abs(1.0 - Q * self.delay[None, :]) - HALF_POWER
+        S_mag = np.abs(1.0 - Q * self.delay[None, :])
+        viol = np.maximum(viol, np.max(S_mag, axis=1) - self.max_sensitivity)
+        S = S_mag - HALF_POWER
         above = S > 0.0
         first = np.where(above.any(axis=1), np.argmax(above, axis=1), self.w.size - 1)
         i = np.maximum(first, 1)
@@ -260,6 +275,19 @@ class Design:
     search: SearchInfo | None = None
 
 
+def command_envelope(nominal: DemParameters, w: FloatArray) -> FloatArray:
+    """``|G̃_nom⁻¹(e^{jω})| / |G̃_nom⁻¹(1)|`` on ``w`` (rad/stroke): the air command per
+    unit of torque at ω relative to a steady change."""
+    inv = nominal.inverse_tf()
+    return np.abs(inv.freqresp(w)) / abs(complex(inv.freqresp(np.zeros(1))[0]))
+
+
+def command_gain(q: TransferFunction, nominal: DemParameters, points: int = 8192) -> float:
+    """``sup_ω |Q G̃_nom⁻¹| / |G̃_nom⁻¹(1)|`` on a uniform grid of [0, π]."""
+    w = np.linspace(0.0, math.pi, points + 1)
+    return float(np.max(np.abs(q.freqresp(w)) * command_envelope(nominal, w)))
+
+
 def evaluate(
     q: TransferFunction, nominal: DemParameters, box: UncertaintyBox, loop_delay: int, tol: float
 ) -> Design:
@@ -280,6 +308,8 @@ def synthesise(
     seed: int = 0,
     max_rounds: int = 6,
     max_gain: float = math.inf,
+    max_sensitivity: float = math.inf,
+    max_command_gain: float = math.inf,
 ) -> Design:
     """The fastest Q of ``order`` with a certified ``sup|QΔ| ≤ margin`` over ``box``.
 
@@ -310,6 +340,17 @@ def synthesise(
         Bound of ``sup |Q(e^{jω})|`` on the search grid: the observer passes the torque
         sensor's noise to the torque as ``Q z⁻ᴸ`` (and, through G̃⁻¹, to the air command),
         so this is the peak noise amplification (inf: no bound).
+    max_sensitivity : float
+        Bound of ``sup |1 − Q(e^{jω}) e^{−jωL}|`` on the search grid, the peak of the
+        sensitivity of the tracking error to torque disturbances and sensor noise (the
+        classic M_s: a fast Q with a delay L pays for low-frequency rejection with
+        amplification above ω_B, the waterbed; inf: no bound).
+    max_command_gain : float
+        Bound of ``sup |Q(e^{jω}) G̃_nom⁻¹(e^{jω})| / |G̃_nom⁻¹(1)|``, the torque sensor's
+        noise in the air command relative to a steady torque change: the nominal inverse
+        peaks where the film's zeros sit (``ω = 2πk/n ± π/n``, ``|z| = |a|^{1/n}``), and
+        the noise the observer passes there is what the air limits and the ignition path
+        turn into torque error (inf: no bound).
 
     Returns
     -------
@@ -334,6 +375,8 @@ def synthesise(
             seed=seed,
             max_rounds=max_rounds,
             max_gain=max_gain,
+            max_sensitivity=max_sensitivity,
+            max_command_gain=max_command_gain,
         )
     n = nominal.cylinders
     grid = -(-frequencies // n) * n
@@ -356,7 +399,16 @@ def synthesise(
     evaluations = 0
     for rounds in range(1, max_rounds + 1):
         prob = _Problem(
-            w, env, np.exp(-1j * w * loop_delay), search_margin, order, loop_delay, max_gain
+            w,
+            env,
+            np.exp(-1j * w * loop_delay),
+            search_margin,
+            order,
+            loop_delay,
+            max_gain,
+            max_sensitivity,
+            command_envelope(nominal, w) if math.isfinite(max_command_gain) else None,
+            max_command_gain,
         )
         init = np.vstack([*seeds, lo + (hi - lo) * rng.random((pop - len(seeds), dim))])
         if best is not None:

@@ -4,9 +4,13 @@ machine, or on a cluster started with ``dask scheduler`` / ``dask worker``.
 One task per log (:func:`hil.fleet.task.process_log`); the results are gathered as they
 finish (``distributed.as_completed``), so the client holds only the rows, and a progress
 bar is drawn on a terminal. Each task streams its log in chunks, so a worker's memory is
-bounded whatever the log's length; a log is not split across workers, because the frame
-supervisor and the observer are state machines run stroke after stroke (the state at a
-split would have to come from the part before it, which serialises the pieces again).
+bounded whatever the log's length. With ``split_strokes`` a large stroke log (``.parquet``)
+is split into stroke ranges, each a task (:func:`hil.fleet.task.plan_log`, then
+:func:`~hil.fleet.task.process_range` per range, merged by
+:func:`~hil.fleet.task.merge_log` on the client): the ranges begin where the observer of
+the whole log restarts after a gap, so no state crosses a boundary and the merged row is
+the whole log's exactly. CAN logs and time-based recordings stay one task each: their
+frame supervisor / resampling state at a cut would have to come from the part before it.
 The table is the same, row order aside, for the serial path and any number of workers:
 every figure is computed by the same code on the same log (only ``wall_s`` differs).
 """
@@ -24,7 +28,15 @@ from typing import Any, TextIO
 
 from ecu.errors import ConfigError, EcuDobError
 from hil.fleet.logs import LogRef
-from hil.fleet.task import FleetRow, FleetSettings, process_log
+from hil.fleet.task import (
+    FleetRow,
+    FleetSettings,
+    RangePart,
+    merge_log,
+    plan_log,
+    process_log,
+    process_range,
+)
 
 __all__ = ["FleetError", "FleetRun", "Progress", "local_cluster", "run_fleet"]
 
@@ -94,6 +106,8 @@ class FleetRun:
         Threads in all (one per worker process).
     scheduler : str
         ``serial``, ``local`` or the scheduler's address.
+    range_tasks : int
+        Tasks that replayed a stroke range of a split log (``split_strokes``).
     """
 
     rows: list[FleetRow]
@@ -101,6 +115,7 @@ class FleetRun:
     workers: int
     threads: int
     scheduler: str
+    range_tasks: int = 0
 
 
 def _distributed() -> Any:
@@ -212,22 +227,59 @@ def _gather(
     refs: Sequence[LogRef],
     settings: FleetSettings,
     on_row: Callable[[FleetRow], None],
+    counts: dict[str, int] | None = None,
 ) -> list[FleetRow]:
     as_completed = _distributed().as_completed
     shared = client.scatter(settings, broadcast=True)
+    # a stroke log may be split: first a task plans its ranges (None: one task for it)
+    split = settings.split_strokes is not None and not settings.identify
+    kind: dict[str, tuple[str, int, int]] = {}
+
+    def submit(fn: Any, i: int, *args: Any, what: str = "log", j: int = 0) -> Any:
+        key = f"fleet-{what}-{i}" + (f"-{j}" if what == "range" else "")
+        fut = client.submit(fn, refs[i], shared, *args, key=key, pure=False)
+        kind[fut.key] = (what, i, j)
+        return fut
+
     futures = [
-        client.submit(process_log, ref, shared, key=f"fleet-log-{i}", pure=False)
-        for i, ref in enumerate(refs)
+        submit(plan_log, i, what="plan")
+        if split and refs[i].name.lower().endswith(".parquet")
+        else submit(process_log, i)
+        for i in range(len(refs))
     ]
-    index = {f.key: i for i, f in enumerate(futures)}
     rows: list[FleetRow | None] = [None] * len(refs)
-    for fut in as_completed(futures):
-        i = index[fut.key]
+    parts: dict[int, list[RangePart | None]] = {}
+    queue = as_completed(futures)
+    for fut in queue:
+        what, i, j = kind[fut.key]
         # a task that did not finish (its worker died …) is a row with the reason
         ok = fut.status == "finished"
-        row = fut.result() if ok else _error_row(refs[i], fut.exception())
+        if what == "plan":
+            ranges = fut.result() if ok else None
+            if not ranges:
+                queue.add(submit(process_log, i))
+            else:
+                parts[i] = [None] * len(ranges)
+                if counts is not None:
+                    counts["range_tasks"] = counts.get("range_tasks", 0) + len(ranges)
+                for n, (a, b) in enumerate(ranges):
+                    queue.add(submit(process_range, i, a, b, what="range", j=n))
+            fut.release()
+            continue
+        if what == "range":
+            got = fut.result() if ok else None
+            if got is None:
+                err = _error_row(refs[i], fut.exception() if not ok else None).error
+                got = RangePart(start=-1, error=err)
+            parts[i][j] = got
+            fut.release()
+            if any(p is None for p in parts[i]):
+                continue
+            row = merge_log(refs[i], settings, [p for p in parts[i] if p is not None])
+        else:
+            row = fut.result() if ok else _error_row(refs[i], fut.exception())
+            fut.release()
         rows[i] = row
-        fut.release()
         on_row(row)
     return [r if r is not None else _error_row(refs[i], None) for i, r in enumerate(rows)]
 
@@ -257,6 +309,7 @@ def run_fleet(
         Told of every finished log.
     """
     bar = progress or Progress(len(refs))
+    counts: dict[str, int] = {}
     if scheduler is None and workers == 0:
         t0 = time.perf_counter()
         rows = []
@@ -270,15 +323,15 @@ def run_fleet(
             n = workers if workers is not None else (os.cpu_count() or 1)
             with local_cluster(n) as client:
                 t0 = time.perf_counter()
-                rows = _gather(client, refs, settings, bar.update)
+                rows = _gather(client, refs, settings, bar.update, counts)
                 wall = time.perf_counter() - t0
-            return FleetRun(rows, wall, n, n, "local")
+            return FleetRun(rows, wall, n, n, "local", counts.get("range_tasks", 0))
         with remote_client(scheduler) as client:
             info = client.scheduler_info()
             procs = len(info.get("workers", {}))
             threads = sum(int(w.get("nthreads", 1)) for w in info.get("workers", {}).values())
             t0 = time.perf_counter()
-            rows = _gather(client, refs, settings, bar.update)
+            rows = _gather(client, refs, settings, bar.update, counts)
             wall = time.perf_counter() - t0
     except EcuDobError:
         raise
@@ -288,4 +341,4 @@ def run_fleet(
         raise FleetError(f"{where} failed: {type(exc).__name__}: {msg}") from None
     finally:
         bar.close()
-    return FleetRun(rows, wall, procs, threads, scheduler)
+    return FleetRun(rows, wall, procs, threads, scheduler, counts.get("range_tasks", 0))

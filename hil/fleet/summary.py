@@ -200,6 +200,16 @@ class FleetSummary(Report):
     compare: CompareSummary | None = optional()
     parameters: dict[str, dict[str, ParameterSpread]] | None = optional()
     identify_errors: int | None = optional()
+    units: dict[str, str] = field(
+        default_factory=lambda: {
+            "disturbance": "mg/stroke",
+            "torque": "N·m",
+            "duration_s": "s",
+            "wall_s": "s",
+            "logs_per_s": "1/s",
+            "strokes_per_s": "1/s",
+        }
+    )
 
 
 def _worst(rows: Sequence[FleetRow], key: str, n: int = WORST) -> list[FleetRow]:

@@ -30,8 +30,12 @@ __all__ = [
     "FleetRow",
     "FleetSettings",
     "NamedConfig",
+    "RangePart",
     "load_settings",
+    "merge_log",
+    "plan_log",
     "process_log",
+    "process_range",
 ]
 
 IDENTIFY_PARAMETERS: tuple[str, ...] = ("X", "F", "K", "eta")
@@ -69,6 +73,10 @@ class FleetSettings:
         Strokes per chunk of the streaming replay.
     bootstrap : int
         Bootstrap replicates of each identification (0: Jacobian intervals only).
+    split_strokes : int or None
+        A stroke log (``.parquet``) of more strokes is cut into ranges of at least this
+        many strokes, each a task of its own, merged exactly (:func:`plan_log`); None: one
+        task per log. Not with ``identify`` (the fit needs the whole log in one process).
     """
 
     configs: tuple[NamedConfig, ...]
@@ -78,6 +86,7 @@ class FleetSettings:
     identify: bool = False
     chunk_strokes: int = 16_384
     bootstrap: int = 0
+    split_strokes: int | None = None
 
     def config_for(self, cylinders: int | None) -> tuple[NamedConfig, NamedConfig | None]:
         """The configuration (and its comparison) for an engine of ``cylinders``; the first
@@ -117,6 +126,7 @@ def load_settings(
     identify: bool = False,
     chunk_strokes: int = 16_384,
     bootstrap: int = 0,
+    split_strokes: int | None = None,
 ) -> FleetSettings:
     """Load and check everything before any log is read (bad input fails here, one line).
 
@@ -136,6 +146,8 @@ def load_settings(
         Strokes per chunk.
     bootstrap : int
         Bootstrap replicates per identification.
+    split_strokes : int, optional
+        ``--split-strokes``: stroke logs above it are replayed in stroke ranges.
     """
     sets = list(overrides)
     named = [NamedConfig(Path(p).name, load_config(p, sets)) for p in configs]
@@ -157,6 +169,8 @@ def load_settings(
         imp = load_mapping(mapping, sets)
     if chunk_strokes < 1:
         raise ConfigError(f"--chunk-strokes must be positive, got {chunk_strokes}")
+    if split_strokes is not None and split_strokes < 1:
+        raise ConfigError(f"--split-strokes must be positive, got {split_strokes}")
     if identify:
         _identify_api()  # refuse --identify now when the identification is not there
     return FleetSettings(
@@ -167,6 +181,7 @@ def load_settings(
         identify=identify,
         chunk_strokes=chunk_strokes,
         bootstrap=bootstrap,
+        split_strokes=split_strokes,
     )
 
 
@@ -415,6 +430,124 @@ def _cylinders_of(path: Path, settings: FleetSettings) -> tuple[str, int | None,
     return fmt, int(mapping.engine.cylinders), mapping
 
 
+def _fill(
+    row: FleetRow, reports: Sequence[Any], cylinders: int | None, second: NamedConfig | None
+) -> None:
+    """The row's figures from the replay (and the comparison's)."""
+    rep = reports[0]
+    for f in dataclasses.fields(FleetRow):
+        if f.name in ("file", "format", "config", "compare", "identified", "wall_s", "error"):
+            continue
+        if hasattr(rep, f.name):
+            setattr(row, f.name, getattr(rep, f.name))
+    row.cylinders = rep.cylinders if rep.cylinders is not None else cylinders
+    if second is not None:
+        rep2 = reports[1]
+        cmp_ = FleetCompare(config=second.name)
+        for name in COMPARE_FIGURES:
+            a, b = getattr(rep, name), getattr(rep2, name)
+            setattr(cmp_, name, b)
+            setattr(cmp_, f"delta_{name}", _diff(b, a))
+        row.compare = cmp_
+
+
+def _error_text(exc: BaseException) -> str:
+    if isinstance(exc, EcuDobError):
+        return _one_line(exc)
+    if isinstance(exc, MemoryError):
+        return "out of memory"
+    return f"{type(exc).__name__}: {_one_line(exc)}"
+
+
+# -- large stroke logs in ranges -------------------------------------------------------------
+
+
+def plan_log(ref: LogRef, settings: FleetSettings) -> list[tuple[int, int]] | None:
+    """The stroke ranges a large stroke log is replayed in (None: one task, the whole log).
+
+    A stroke log (``.parquet``) of more than ``settings.split_strokes`` strokes is cut where
+    the observer of the whole log restarts (a torque after ``observer.restart_after_strokes``
+    strokes without one, of every configuration used: :func:`hil.stream.restart_points`):
+    its state there depends on that stroke alone, so the ranges replayed apart and merged
+    (:func:`merge_log`) give the row of the whole log exactly. Never raises: a log it
+    cannot plan is replayed whole (and its error reported there).
+    """
+    from hil import stream as st
+
+    if settings.split_strokes is None or settings.identify:
+        return None
+    try:
+        with ref.local_path() as path:
+            if path.suffix.lower() != ".parquet":
+                return None
+            source = st.StrokeLogSource(path)
+            if source.rows <= settings.split_strokes:
+                return None
+            base, second = settings.config_for(source.cylinders)
+            cfgs = [base.cfg] if second is None else [base.cfg, second.cfg]
+            after = max(c.observer.restart_after_strokes for c in cfgs)
+            cuts = st.restart_points(path, after, settings.split_strokes)
+            bounds = [0, *(c for c in cuts if c <= source.rows - settings.split_strokes)]
+            if len(bounds) < 2:
+                return None
+            return list(zip(bounds, [*bounds[1:], source.rows], strict=True))
+    except Exception:  # the whole-log task reports it
+        return None
+
+
+@dataclass
+class RangePart:
+    """A stroke range of a log through the observers (:func:`process_range`)."""
+
+    start: int
+    results: list[Any] | None = None  # hil.stream.RangeResult, one per configuration
+    wall_s: float = 0.0
+    error: str = ""
+
+
+def process_range(ref: LogRef, settings: FleetSettings, start: int, stop: int) -> RangePart:
+    """Replay strokes ``start`` … ``stop − 1`` of a stroke log; never raises."""
+    from hil import stream as st
+
+    t0 = time.perf_counter()
+    part = RangePart(start=start)
+    try:
+        with ref.local_path() as path:
+            source = st.StrokeLogSource(path, settings.chunk_strokes, start, stop)
+            base, second = settings.config_for(source.cylinders)
+            cfgs = [base.cfg] if second is None else [base.cfg, second.cfg]
+            part.results = [st.replay_range(source, cfgs, start_stroke=start)]
+    except Exception as exc:  # a worker's task: the row says why
+        part.error = _error_text(exc)
+    part.wall_s = time.perf_counter() - t0
+    return part
+
+
+def merge_log(ref: LogRef, settings: FleetSettings, parts: Sequence[RangePart]) -> FleetRow:
+    """The row of a log replayed in ranges: the same as :func:`process_log`'s (``wall_s``
+    is the ranges' time added up); never raises."""
+    from hil import stream as st
+
+    row = FleetRow(file=ref.url, format="strokelog")
+    try:
+        bad = next((p for p in parts if p.error or p.results is None), None)
+        if bad is not None:
+            row.error = bad.error or "a range of the log gave no result"
+            return row
+        with ref.local_path() as path:
+            source = st.StrokeLogSource(path)
+        row.cylinders = source.cylinders
+        base, second = settings.config_for(source.cylinders)
+        row.config = base.name
+        results = [p.results[0] for p in sorted(parts, key=lambda p: p.start) if p.results]
+        _fill(row, st.merge_ranges(results, source), source.cylinders, second)
+    except Exception as exc:
+        row.error = _error_text(exc)
+    finally:
+        row.wall_s = sum(p.wall_s for p in parts)
+    return row
+
+
 def process_log(ref: LogRef, settings: FleetSettings) -> FleetRow:
     """Replay one log of the fleet; never raises (an error is the row's ``error``)."""
     from hil import stream as st
@@ -445,23 +578,7 @@ def process_log(ref: LogRef, settings: FleetSettings) -> FleetRow:
                 reports = [first, st.replay_source(again, [second.cfg])[0]]
             else:
                 reports = st.replay_source(source, cfgs, sinks=[collected])
-            rep = reports[0]
-            for f in dataclasses.fields(FleetRow):
-                if f.name in ("file", "format", "config", "compare", "identified", "wall_s"):
-                    continue
-                if f.name == "error":
-                    continue
-                if hasattr(rep, f.name):
-                    setattr(row, f.name, getattr(rep, f.name))
-            row.cylinders = rep.cylinders if rep.cylinders is not None else cylinders
-            if second is not None:
-                rep2 = reports[1]
-                cmp_ = FleetCompare(config=second.name)
-                for name in COMPARE_FIGURES:
-                    a, b = getattr(rep, name), getattr(rep2, name)
-                    setattr(cmp_, name, b)
-                    setattr(cmp_, f"delta_{name}", _diff(b, a))
-                row.compare = cmp_
+            _fill(row, reports, cylinders, second)
             if collected is not None:
                 row.identified = _identified(
                     collected, ref.name, int(row.cylinders or 4), fmt, settings.bootstrap

@@ -59,3 +59,61 @@ def run_events(
 
 def _never() -> bool:
     return False
+
+
+class Partners:
+    """What the plant hears of its partners: the ECU's ``EcuStatus`` and the TCU's
+    ``TorqueRequest`` frames (the start-up handshake and the lockstep pace of the TCU).
+
+    Attributes
+    ----------
+    ecu_statuses : int
+        ``EcuStatus`` frames heard (the ECU's announcements, then one per stroke).
+    request_up_to : int or None
+        The newest request target heard (unwrapped against the plant's stroke).
+    """
+
+    def __init__(self) -> None:
+        self.ecu_statuses = 0
+        self.request_up_to: int | None = None
+        self.requests_heard = 0
+        self._after_ecu: set[int] | None = set()  # targets heard since the ECU was; None: started
+
+    def status(self) -> None:
+        """An ``EcuStatus`` came in."""
+        self.ecu_statuses += 1
+
+    def request(self, target: int) -> None:
+        """A valid ``TorqueRequest`` for stroke ``target`` came in."""
+        self.requests_heard += 1
+        if self.request_up_to is None or target > self.request_up_to:
+            self.request_up_to = target
+        if self._after_ecu is not None and self.ecu_statuses:
+            # Heard after the ECU was heard, so sent when the ECU was listening: it has it.
+            self._after_ecu.add(target)
+
+    def ready(self, first: int, count: int) -> bool:
+        """The ECU has announced itself and the TCU's requests for strokes ``first`` …
+        ``first + count − 1`` all came after that (so the ECU has them)."""
+        after = self._after_ecu
+        if after is None:
+            return True
+        return bool(self.ecu_statuses) and all(t in after for t in range(first, first + count))
+
+    def started(self) -> None:
+        """The engine runs: the handshake is over (nothing more is collected)."""
+        self._after_ecu = None
+
+    def missing(self, first: int, count: int) -> list[str]:
+        """Who the plant is still waiting for, in words."""
+        out = []
+        if not self.ecu_statuses:
+            out.append("the ECU (no EcuStatus heard: start `ecu run`)")
+        if not self.requests_heard:
+            out.append("the TCU (no TorqueRequest heard: start `hil tcu`)")
+        elif self.ecu_statuses and not self.ready(first, count):
+            out.append(
+                f"the TCU's requests for strokes {first}…{first + count - 1} after the ECU's "
+                "status (is the TCU on the same bus and configuration?)"
+            )
+        return out

@@ -20,11 +20,19 @@ from dataclasses import dataclass, field
 import can
 
 from ecu.bus.codec import DecodedFrame, FrameCodec
-from ecu.bus.frames import EngineAir, EngineTorque, IgnitionCommand, ThrottleAirCommand
+from ecu.bus.frames import (
+    EcuStatus,
+    EngineAir,
+    EngineTorque,
+    IgnitionCommand,
+    ThrottleAirCommand,
+    TorqueRequest,
+)
 from ecu.node.step import Step
 from ecu.report import Report, optional
 from ecu.supervision import unwrap
 from hil.config import FaultConfig
+from hil.nodes.pacing import Partners
 from hil.plants import Plant
 
 _IDLE = Step()
@@ -50,6 +58,18 @@ class PlantReport(Report):
     spark_efficiency: list[float] | None = optional()
     """η_sp applied to each segment's combustion (with ``keep_series``, once the ECU has
     sent an ignition command)."""
+    handshake_s: float | None = optional()
+    """Time the plant waited for the ECU and the TCU before its first crank event, s (a
+    node process)."""
+    tcu_waits: int | None = optional()
+    """Lockstep crank events the plant held back until the TCU's request was in (a node
+    process pacing the TCU)."""
+    tcu_late: int | None = optional()
+    """Lockstep waits for the TCU that ended at the command timeout (the TCU was silent)."""
+    ecu_restarts_awaited: int | None = optional()
+    """``ecu-restart`` windows after which the plant waited for the ECU to announce itself."""
+    faults_by_injector: dict[str, int] | None = optional()
+    """What its ``--fault`` injector did (a node process of the bench)."""
 
 
 class PlantApplication:
@@ -105,6 +125,7 @@ class PlantApplication:
         self._ignition_counter: int | None = None
         self._ignition_from: int | None = None  # the first combustion one was sent for
         self.spark: list[float] = []
+        self.partners = Partners()
 
     @property
     def k(self) -> int:
@@ -123,6 +144,10 @@ class PlantApplication:
             self._on_ignition(frame)
             return _IDLE
         if frame.name != ThrottleAirCommand.NAME:
+            if frame.ok and isinstance(frame.value, EcuStatus):
+                self.partners.status()
+            elif frame.ok and isinstance(frame.value, TorqueRequest):
+                self.partners.request(unwrap(frame.value.target_stroke, self.k))
             return _IDLE
         self.received[frame.name] += 1
         cmd = frame.value

@@ -3,7 +3,10 @@
 At crank event j (``EngineTorque(j)`` or ``EngineAir(j)``) it sends ``TorqueRequest`` for
 stroke ``j + lead + h``, where ``h`` is the ECU's preview horizon (``d + λ`` with preview, else 0)
 and ``lead`` the margin that lets the request cross the bus before it is needed. Before
-the first event it sends the requests for the first strokes.
+the first event it sends the requests for the first strokes: at its start, and again each
+time it hears the ECU announce itself (an ``EcuStatus`` before the first crank event — the
+start-up handshake: an ECU that comes up after the TCU still gets them, and the plant, which
+waits for the ECU's status and then for these requests, knows the ECU has them).
 """
 
 from __future__ import annotations
@@ -16,9 +19,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ecu.bus.codec import FrameCodec
-from ecu.bus.frames import EngineAir, EngineTorque, TorqueRequest
+from ecu.bus.frames import EcuStatus, EngineAir, EngineTorque, TorqueRequest
 from ecu.node.step import Outgoing, Step
-from ecu.report import Report
+from ecu.report import Report, optional
 from ecu.supervision import unwrap
 
 _IDLE = Step()
@@ -31,6 +34,10 @@ class TcuReport(Report):
     events: int = 0
     frames_sent: dict[str, int] = field(default_factory=dict)
     send_errors: int | None = None
+    hellos_answered: int = 0
+    """ECU announcements answered with the first requests (before the first crank event)."""
+    faults_injected: dict[str, int] | None = optional()
+    """What its ``--fault`` injector did to its frames (a node process of the bench)."""
 
 
 class TcuApplication:
@@ -59,6 +66,7 @@ class TcuApplication:
         self.events = 0
         self._last_event: int | None = None
         self._sent_up_to = -1
+        self.hellos = 0
 
     def _request(self, target: int) -> Outgoing:
         r = float(self.reference[min(target, len(self.reference) - 1)])
@@ -70,15 +78,23 @@ class TcuApplication:
         self._sent_up_to = max(self._sent_up_to, target)
         return Step(out)
 
+    def _again(self, target: int) -> Step:
+        """The requests for strokes 0 … ``target`` once more (counters advance: new frames)."""
+        return Step(tuple(self._request(t) for t in range(target + 1)))
+
     def prefill(self) -> Step:
         """The requests for strokes 0 … ``lead + h − 1``, before the engine's first event."""
         return self._up_to(self.lead + self.horizon - 1)
 
     def on_message(self, msg: can.Message, t_ns: int = 0) -> Step:
         """On crank event j (``EngineTorque(j)`` or ``EngineAir(j)``, whichever comes first)
-        request stroke ``j + lead + h``."""
+        request stroke ``j + lead + h``; on the ECU's announcement before the first event,
+        the first requests again."""
         frame = self.codec.decode(msg)
         event = frame.value
+        if isinstance(event, EcuStatus) and frame.ok and self._last_event is None:
+            self.hellos += 1
+            return self._again(self.lead + self.horizon - 1)
         if not frame.ok or not isinstance(event, EngineTorque | EngineAir):
             return _IDLE
         ref = self._last_event if self._last_event is not None else 0
@@ -99,4 +115,6 @@ class TcuApplication:
 
     def report(self) -> TcuReport:
         """Counts for the JSON report."""
-        return TcuReport(events=self.events, frames_sent=dict(self.sent))
+        return TcuReport(
+            events=self.events, frames_sent=dict(self.sent), hellos_answered=self.hellos
+        )

@@ -14,7 +14,7 @@ from __future__ import annotations
 from collections import deque
 
 from ecu.model import DemParameters
-from hil.plants.base import PlantSample, firing_order
+from hil.plants.base import PlantSample, firing_order, plant_sample
 
 
 class DemPlant:
@@ -50,6 +50,14 @@ class DemPlant:
         # Puddle fixed point of eq. 1: m_fp = F m_fp + K m_fi.
         self._puddle = [p.K * m_fi / (1.0 - p.F)] * p.cylinders
         self._burning: deque[float] = deque([m_fi] * p.d, maxlen=p.d)
+        # The constants of step(), computed as its equations write them.
+        self._tpf = p.torque_per_fuel
+        self._one_x = 1.0 + p.X
+        self._x_share = p.X / (1.0 + p.X)
+        self._afr = p.afr
+        self._f, self._one_f = p.F, 1.0 - p.F
+        self._k_film, self._one_k = p.K, 1.0 - p.K
+        self._n, self._d = p.cylinders, p.d
 
     def steady_air_for_torque(self, torque: float) -> float:
         """Throttle air whose steady torque is ``torque``: the inverse DC gain."""
@@ -75,24 +83,22 @@ class DemPlant:
 
     def step(self, air_command: float) -> PlantSample:
         """Segment k with throttle air m_at[k] = ``air_command``."""
-        p = self.params
         k = self._k
-        torque = self.peek_torque()
+        burning = self._burning
+        # peek_torque(), inlined
+        spark = self._spark
+        torque = self._tpf * burning[0] * spark if spark != 1.0 else self._tpf * burning[0]
         # eq. 2: the manifold passes a share X/(1+X) of the new throttle air on at once.
-        self._m_a = self._m_a / (1.0 + p.X) + p.X / (1.0 + p.X) * air_command
-        m_fi = self._m_a / p.afr  # AFR regulator on the cylinder air
-        slot = k % p.cylinders
-        m_fp = self._puddle[slot]
-        m_f = (1.0 - p.F) * m_fp + (1.0 - p.K) * m_fi  # eq. 1, into the cylinder
-        self._puddle[slot] = p.F * m_fp + p.K * m_fi  # the same port, n strokes on
-        self._burning.append(m_f)  # burns d strokes later (eq. 3)
+        self._m_a = m_a = self._m_a / self._one_x + self._x_share * air_command
+        m_fi = m_a / self._afr  # AFR regulator on the cylinder air
+        n = self._n
+        slot = k % n
+        puddle = self._puddle
+        m_fp = puddle[slot]
+        m_f = self._one_f * m_fp + self._one_k * m_fi  # eq. 1, into the cylinder
+        puddle[slot] = self._f * m_fp + self._k_film * m_fi  # the same port, n strokes on
+        burning.append(m_f)  # burns d strokes later (eq. 3)
         self._k = k + 1
         self._spark = 1.0  # the next combustion is at base spark unless told otherwise
-        return PlantSample(
-            k=k,
-            torque=torque,
-            air=air_command,
-            rpm=self.rpm,
-            # the power stroke of segment k burns the charge drawn d segments earlier
-            cylinder=self._firing[(k - p.d) % p.cylinders],
-        )
+        # the power stroke of segment k burns the charge drawn d segments earlier
+        return plant_sample(k, torque, air_command, self.rpm, self._firing[(k - self._d) % n])

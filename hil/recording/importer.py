@@ -2,21 +2,37 @@
 
 from __future__ import annotations
 
+import math
+from collections.abc import Callable, Iterable, Iterator
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from numpy.typing import NDArray
 
+from ecu.io import Outputs, write_json
 from hil.recording.mapping import ImportMapping, normalise_unit
 from hil.recording.readers import (
+    CHUNK_SAMPLES,
     RecordingError,
     TimeSeriesTable,
     detect_format,
-    read_recording,
+    open_recording,
 )
-from hil.recording.resample import ResampleStats, resample
-from hil.recording.strokelog import ImportSummary, StrokeLog, StrokeRate
+from hil.recording.resample import ResampleStats, StreamResampler, concat_logs
+from hil.recording.strokelog import ImportSummary, StrokeLog, StrokeLogWriter, StrokeRate
 
-__all__ = ["check_units", "import_recording", "summarise"]
+__all__ = [
+    "ImportStream",
+    "RecordingFigures",
+    "StrokeFigures",
+    "check_units",
+    "exact_median",
+    "import_committed",
+    "import_recording",
+    "import_to_parquet",
+    "summarise",
+]
 
 _SPEED = ("rpm", "rad/s", "1/s")
 _AIR_FLOW = ("g/s", "kg/h")
@@ -62,26 +78,131 @@ def _fmt(x: float) -> str:
     return f"{x:.3g}"
 
 
-def summarise(
-    log: StrokeLog,
-    table: TimeSeriesTable,
+@dataclass
+class StrokeFigures:
+    """What the summary needs of the strokes, added up piece by piece (the median of the
+    stroke rate aside: :func:`exact_median`).
+
+    Attributes
+    ----------
+    strokes, strokes_invalid : int
+        Strokes, and those marked invalid.
+    segments : int
+        Runs of valid strokes.
+    rpm_min, rpm_max : float
+        Speed range over the valid strokes (±inf while there are none).
+    sps_min, sps_max : float
+        Stroke rate range over the valid strokes, 1/s.
+    valid : int
+        Valid strokes.
+    """
+
+    strokes: int = 0
+    strokes_invalid: int = 0
+    segments: int = 0
+    rpm_min: float = math.inf
+    rpm_max: float = -math.inf
+    sps_min: float = math.inf
+    sps_max: float = -math.inf
+    valid: int = 0
+
+    def add(self, log: StrokeLog, mapping: ImportMapping) -> None:
+        """Count the strokes of ``log``."""
+        self.strokes += len(log)
+        self.strokes_invalid += log.strokes_invalid
+        self.segments = max(self.segments, log.segments)
+        rpm = log.rpm[log.valid]
+        self.valid += int(rpm.size)
+        if rpm.size:
+            sps = np.asarray(mapping.engine.strokes_per_s(rpm), dtype=np.float64)
+            self.rpm_min = min(self.rpm_min, float(rpm.min()))
+            self.rpm_max = max(self.rpm_max, float(rpm.max()))
+            self.sps_min = min(self.sps_min, float(sps.min()))
+            self.sps_max = max(self.sps_max, float(sps.max()))
+
+
+@dataclass(frozen=True)
+class RecordingFigures:
+    """What the summary needs of the recording: format, samples, span (s), median step (s)."""
+
+    source_format: str
+    samples: int
+    duration_s: float
+    period_s: float
+
+
+def exact_median(source: Callable[[], Iterable[NDArray[np.float64]]], cap: int = 1 << 16) -> float:
+    """``np.median`` of values that are read in pieces, exactly, in bounded memory.
+
+    The values are read again (``source()``) a few times: the range is cut into 1024 bins,
+    the bin that holds the middle rank is kept, until at most ``cap`` values are left,
+    which are then sorted. NaN without values.
+    """
+    n = 0
+    lo, hi = math.inf, -math.inf
+    for x in source():
+        if x.size:
+            n += int(x.size)
+            lo = min(lo, float(x.min()))
+            hi = max(hi, float(x.max()))
+    if n == 0:
+        return math.nan
+    top = float(np.nextafter(hi, math.inf))
+
+    def select(rank: int) -> float:
+        a, b, below, inside = lo, top, 0, n  # values in [a, b); `below` of them under a
+        stuck: tuple[float, float] | None = None
+        while True:
+            if inside > cap and (a, b) == stuck:
+                # no narrower bin in floating point: equal values, or sort what is left
+                ins = [x[(x >= a) & (x < b)] for x in source()]
+                ins = [x for x in ins if x.size]
+                if min(float(x.min()) for x in ins) == max(float(x.max()) for x in ins):
+                    return float(ins[0][0])
+                return float(np.sort(np.concatenate(ins))[rank - below])
+            if inside <= cap:
+                kept = [x[(x >= a) & (x < b)] for x in source()]
+                return float(np.sort(np.concatenate(kept))[rank - below])
+            edges = np.linspace(a, b, 1025)
+            counts = np.zeros(1024, dtype=np.int64)
+            for x in source():
+                xi = x[(x >= a) & (x < b)]
+                idx = np.clip(np.searchsorted(edges, xi, side="right") - 1, 0, 1023)
+                counts += np.bincount(idx, minlength=1024)
+            cum = np.cumsum(counts)
+            k = int(np.searchsorted(cum, rank - below + 1, side="left"))
+            na, nb = float(edges[k]), float(edges[k + 1]) if k < 1023 else b
+            if na == a and nb == b:
+                stuck = (a, b)
+                continue
+            below += int(cum[k - 1]) if k else 0
+            inside = int(counts[k])
+            a, b = na, nb
+
+    if n % 2:
+        return select(n // 2)
+    return float(np.mean(np.array([select(n // 2 - 1), select(n // 2)])))
+
+
+def _summary(
+    figs: StrokeFigures,
+    sps_median: float,
+    rec: RecordingFigures,
     mapping: ImportMapping,
     stats: ResampleStats,
     warnings: list[str],
+    columns: Iterable[str],
+    log_units: dict[str, str],
 ) -> ImportSummary:
-    """The summary of an import (DESIGN §5 keys), with the warnings a user must read."""
     eng = mapping.engine
-    valid = log.valid
-    rpm = log.rpm[valid]
-    sps = np.asarray(eng.strokes_per_s(rpm), dtype=np.float64)
     rate = (
-        StrokeRate(float(np.median(sps)), float(sps.min()), float(sps.max()))
-        if sps.size
+        StrokeRate(sps_median, figs.sps_min, figs.sps_max)
+        if figs.valid
         else StrokeRate(np.nan, np.nan, np.nan)
     )
-    fs = 1.0 / table.sample_period_s
+    fs = 1.0 / rec.period_s
     notes = list(warnings)
-    if sps.size and fs < rate.max:
+    if figs.valid and fs < rate.max:
         notes.append(
             f"sampled at {_fmt(fs)} Hz, below the stroke rate of {rate.min:.0f}–{rate.max:.0f} "
             f"strokes/s: dynamics above {_fmt(fs / 2)} Hz are not in the data"
@@ -102,42 +223,160 @@ def summarise(
             f"{stats.samples_nonfinite} samples without a finite speed, air or torque: "
             f"{stats.strokes_nonfinite} strokes are invalid"
         )
-    if table.source_format == "me7logger" and mapping.torque.source.startswith("mi"):
+    if rec.source_format == "me7logger" and mapping.torque.source.startswith("mi"):
         notes.append(
             f"torque {mapping.torque.source!r} is the ECU's torque model, "
             "not a cylinder-pressure measurement"
         )
-    if table.source_format == "can" and len(table) > 8 * max(len(log), 1):
+    if rec.source_format == "can" and rec.samples > 8 * max(figs.strokes, 1):
         notes.append(
-            f"{len(table)} frames of {mapping.speed.source} but only {len(log)} strokes by "
+            f"{rec.samples} frames of {mapping.speed.source} but only {figs.strokes} strokes by "
             "their time stamps: the time stamps are not engine time (a lockstep bench run?); "
             "hil replay reads such logs stroke by stroke"
         )
-    if not valid.any():
+    if not figs.valid:
         notes.append("no valid strokes")
-    units = {"k": "", "t_s": "s", "segment": "", "valid": "", **log.units}
+    units = {"k": "", "t_s": "s", "segment": "", "valid": "", **log_units}
     return ImportSummary(
-        source_format=table.source_format,
-        strokes=len(log),
-        segments=log.segments,
-        strokes_invalid=log.strokes_invalid,
-        duration_s=float(table.time[-1] - table.time[0]),
+        source_format=rec.source_format,
+        strokes=figs.strokes,
+        segments=figs.segments,
+        strokes_invalid=figs.strokes_invalid,
+        duration_s=rec.duration_s,
         sample_rate_hz=float(fs),
         stroke_rate_hz=rate,
-        rpm_min=float(rpm.min()) if rpm.size else float("nan"),
-        rpm_max=float(rpm.max()) if rpm.size else float("nan"),
+        rpm_min=figs.rpm_min if figs.valid else float("nan"),
+        rpm_max=figs.rpm_max if figs.valid else float("nan"),
         cylinders=eng.cylinders,
         warnings=notes,
-        units={k: units[k] for k in log.columns() if k in units},
+        units={k: units[k] for k in columns if k in units},
     )
+
+
+def summarise(
+    log: StrokeLog,
+    table: TimeSeriesTable,
+    mapping: ImportMapping,
+    stats: ResampleStats,
+    warnings: list[str],
+) -> ImportSummary:
+    """The summary of an import (DESIGN §5 keys), with the warnings a user must read."""
+    figs = StrokeFigures()
+    figs.add(log, mapping)
+    sps = np.asarray(mapping.engine.strokes_per_s(log.rpm[log.valid]), dtype=np.float64)
+    rec = RecordingFigures(
+        table.source_format,
+        len(table),
+        float(table.time[-1] - table.time[0]),
+        table.sample_period_s,
+    )
+    median = float(np.median(sps)) if sps.size else math.nan
+    return _summary(figs, median, rec, mapping, stats, warnings, log.columns(), log.units)
+
+
+class ImportStream:
+    """``hil import`` streamed: a recording read in chunks of samples and resampled onto
+    crank events piece by piece (:class:`~hil.recording.resample.StreamResampler`), in
+    bounded memory whatever its length; the strokes and the summary are those of the
+    whole-recording import, bit for bit.
+
+    Parameters
+    ----------
+    path : path
+        ME7Logger CSV, any CSV, ASAM MDF or a python-can CAN log.
+    mapping : ImportMapping
+        :func:`hil.recording.load_mapping`.
+    dbc : path, optional
+        DBC of a CAN log (overrides ``mapping.can.dbc``).
+    chunk_samples : int
+        Samples per chunk.
+
+    Raises
+    ------
+    RecordingError
+        One line, as :func:`import_recording` (here, or while the pieces are read).
+    """
+
+    def __init__(
+        self,
+        path: str | Path,
+        mapping: ImportMapping,
+        dbc: str | Path | None = None,
+        chunk_samples: int = CHUNK_SAMPLES,
+    ) -> None:
+        self.path = path
+        self.mapping = mapping
+        fmt = detect_format(path, mapping.format)
+        self.recording = open_recording(path, mapping, dbc, fmt=fmt, chunk_samples=chunk_samples)
+        table = self.recording.table
+        for key, source in mapping.sources().items():
+            table.channel(source, f"mapping.{key}")
+        check_units(table, mapping)
+        self.warnings = list(table.warnings)
+        for c in mapping.extra.channels:
+            if table.find(c) is None:
+                self.warnings.append(f"extra channel {c!r} is not in the log: left out")
+        self.resampler = StreamResampler(table, mapping, self.recording.period)
+        self.figures = StrokeFigures()
+        self.done = False
+
+    def logs(self) -> Iterator[StrokeLog]:
+        """The strokes, piece by piece (read once)."""
+        rs = self.resampler
+        for t, chans in self.recording.chunks():
+            got = rs.push(t, chans)
+            if got is not None and len(got):
+                self.figures.add(got, self.mapping)
+                yield got
+        got = rs.finish()
+        if got is not None and len(got):
+            self.figures.add(got, self.mapping)
+            yield got
+        if not self.figures.valid:
+            top = rs.speed_top if math.isfinite(rs.speed_top) else float("nan")
+            m = self.mapping
+            if not top >= m.resample.stop_rpm:
+                raise RecordingError(
+                    f"{str(self.path)!r}: the speed {m.speed.source!r} never rises above "
+                    f"mapping.resample.stop_rpm = {m.resample.stop_rpm:g} (its maximum is "
+                    f"{top:.0f}): the engine never ran, or the speed unit is wrong"
+                )
+        self.done = True
+
+    def empty(self) -> StrokeLog:
+        """A log without strokes with this import's columns and header."""
+        return concat_logs([], self.resampler)
+
+    def summary(self, sps_median: float) -> ImportSummary:
+        """The summary, once :meth:`logs` has been read; ``sps_median`` is the median
+        stroke rate over the valid strokes (:func:`exact_median`)."""
+        assert self.done, "read the logs first"
+        rec = self.recording
+        figs = RecordingFigures(
+            rec.table.source_format, rec.samples, rec.t_last - rec.t_first, rec.period
+        )
+        empty = self.empty()
+        return _summary(
+            self.figures,
+            sps_median,
+            figs,
+            self.mapping,
+            self.resampler.stats,
+            self.warnings,
+            empty.columns(),
+            empty.units,
+        )
 
 
 def import_recording(
     path: str | Path,
     mapping: ImportMapping,
     dbc: str | Path | None = None,
+    *,
+    chunk_samples: int = CHUNK_SAMPLES,
 ) -> tuple[StrokeLog, ImportSummary]:
-    """Read a time-based recording and resample it onto crank events.
+    """Read a time-based recording and resample it onto crank events (the whole log in
+    memory; :func:`import_to_parquet` streams it to a file instead).
 
     Parameters
     ----------
@@ -147,6 +386,8 @@ def import_recording(
         :func:`hil.recording.load_mapping` (a file or a preset, with overrides).
     dbc : path, optional
         DBC of a CAN log (overrides ``mapping.can.dbc``).
+    chunk_samples : int
+        Samples per chunk read (the result does not depend on it).
 
     Returns
     -------
@@ -161,23 +402,81 @@ def import_recording(
         One line: unreadable or mislabelled file, missing channel (listing the log's),
         unit that does not convert, DBC that does not parse.
     """
-    fmt = detect_format(path, mapping.format)
-    table = read_recording(path, mapping, dbc, fmt=fmt)
-    for key, source in mapping.sources().items():
-        table.channel(source, f"mapping.{key}")
-    check_units(table, mapping)
-    warnings = list(table.warnings)
-    for c in mapping.extra.channels:
-        if table.find(c) is None:
-            warnings.append(f"extra channel {c!r} is not in the log: left out")
-    log, stats = resample(table, mapping)
-    if not log.valid.any():
-        speed = table.channel(mapping.speed.source, "mapping.speed.source")
-        top = float(np.nanmax(speed)) if np.isfinite(speed).any() else float("nan")
-        if not top >= mapping.resample.stop_rpm:
-            raise RecordingError(
-                f"{str(path)!r}: the speed {mapping.speed.source!r} never rises above "
-                f"mapping.resample.stop_rpm = {mapping.resample.stop_rpm:g} (its maximum is "
-                f"{top:.0f}): the engine never ran, or the speed unit is wrong"
-            )
-    return log, summarise(log, table, mapping, stats, warnings)
+    imp = ImportStream(path, mapping, dbc, chunk_samples)
+    log = concat_logs(list(imp.logs()), imp.resampler)
+    sps = np.asarray(mapping.engine.strokes_per_s(log.rpm[log.valid]), dtype=np.float64)
+    return log, imp.summary(float(np.median(sps)) if sps.size else math.nan)
+
+
+def import_to_parquet(
+    path: str | Path,
+    mapping: ImportMapping,
+    out: str | Path,
+    dbc: str | Path | None = None,
+    *,
+    chunk_samples: int = CHUNK_SAMPLES,
+) -> ImportSummary:
+    """``hil import LOG --out X.parquet`` in bounded memory: the recording is read in chunks
+    and its strokes written as they come (:class:`~hil.recording.strokelog.StrokeLogWriter`);
+    the file is the one :func:`import_recording` + :meth:`StrokeLog.write_parquet` writes,
+    byte for byte.
+
+    Parameters
+    ----------
+    path : path
+        The recording.
+    mapping : ImportMapping
+        Channels, units, engine.
+    out : path
+        The stroke log, written directly (stage it: :func:`ecu.io.stage`).
+    dbc : path, optional
+        DBC of a CAN log.
+    chunk_samples : int
+        Samples per chunk.
+
+    Returns
+    -------
+    ImportSummary
+        As :func:`import_recording`'s.
+    """
+    from ecu.identify.strokelog import StrokeLogFile
+
+    imp = ImportStream(path, mapping, dbc, chunk_samples)
+    writer = StrokeLogWriter(out)
+    for piece in imp.logs():
+        writer.write(piece)
+    writer.close(imp.empty())
+    f = StrokeLogFile(out, error=RecordingError)
+
+    def sps() -> Iterator[NDArray[np.float64]]:
+        for b in f.batches(["rpm", "valid"]):
+            r = b["rpm"][b["valid"]]
+            yield np.asarray(mapping.engine.strokes_per_s(r), dtype=np.float64)
+
+    return imp.summary(exact_median(sps))
+
+
+def import_committed(
+    outputs: Outputs,
+    out: str | Path,
+    json_path: str | Path | None,
+    path: str | Path,
+    mapping: ImportMapping,
+    dbc: str | Path | None = None,
+) -> ImportSummary:
+    """``hil import … --out X.parquet [--json S]`` streamed through ``outputs``: the stroke
+    log is written on :meth:`~ecu.io.Outputs.commit` as the strokes come
+    (:func:`import_to_parquet`), then the summary; all or nothing (bad input, one line,
+    leaves no file)."""
+    done: list[ImportSummary] = []
+
+    def stream(p: Path) -> None:
+        done.append(import_to_parquet(path, mapping, p, dbc))
+
+    def summary(p: Path) -> None:
+        write_json(p, done[0].to_json())
+
+    outputs.add(out, stream)
+    outputs.add(json_path, summary)
+    outputs.commit()
+    return done[0]

@@ -16,19 +16,23 @@ their units). Sources:
   each on its own time base, resampled onto the speed signal's.
 
 :func:`detect_format` picks the reader from the suffix and checks the content (a file that
-is not what its suffix says is refused). Bad input raises :class:`RecordingError` with one
+is not what its suffix says is refused). :func:`open_recording` serves the same table as a
+stream of sample chunks (:class:`RecordingStream`), reading CSV, ME7Logger, MDF and CAN
+logs chunk by chunk in bounded memory. Bad input raises :class:`RecordingError` with one
 line, never a traceback.
 """
 
 from __future__ import annotations
 
+import array
+import contextlib
 import csv as _csv
 import gc
 import io
 import math
 import re
 import sys
-from collections.abc import Collection, Sequence
+from collections.abc import Callable, Collection, Generator, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Final
@@ -41,10 +45,14 @@ from hil.recording.mapping import CsvSection, Format, ImportMapping
 
 __all__ = [
     "CAN_SUFFIXES",
+    "CHUNK_SAMPLES",
     "MDF_SUFFIXES",
     "RecordingError",
+    "RecordingStream",
+    "StepMedian",
     "TimeSeriesTable",
     "detect_format",
+    "open_recording",
     "read_can",
     "read_csv",
     "read_mdf",
@@ -508,15 +516,20 @@ def _banner(lines: Sequence[str]) -> dict[str, str]:
 
 
 def _to_float_columns(
-    data_lines: Sequence[str], ncol: int, delim: str, decimal: str
+    data_lines: Sequence[str], ncol: int, delim: str, decimal: str, only: int | None = None
 ) -> list[FloatArray]:
+    """The columns as float64 (text cells NaN); with ``only``, that column alone (the
+    others empty)."""
     import pandas as pd
 
+    # bytes, not a StringIO: that holds the text as UCS-4, four times its size
     frame = pd.read_csv(
-        io.StringIO("\n".join(data_lines)),
+        io.BytesIO("\n".join(data_lines).encode("utf-8")),
+        encoding="utf-8",
         sep=delim,
         header=None,
         names=list(range(ncol)),
+        usecols=None if only is None else [only],
         skipinitialspace=True,
         decimal=decimal,
         na_values=["", "nan", "NaN", "-nan", "inf", "-inf"],
@@ -526,6 +539,9 @@ def _to_float_columns(
     )
     cols: list[FloatArray] = []
     for j in range(ncol):
+        if only is not None and j != only:
+            cols.append(np.zeros(0))
+            continue
         c = frame[j]
         if c.dtype.kind not in "biuf":
             # text among the numbers (a status word, a marker): those cells become NaN
@@ -537,16 +553,17 @@ def _to_float_columns(
     return cols
 
 
-def _parse_delimited(
-    text: str, path: Path, csv: CsvSection, time_source: str | None, source_format: str
-) -> tuple[TimeSeriesTable, _Layout, list[str]]:
-    lines = text.splitlines()
-    try:
-        lay = _layout(lines, csv.header_row, csv.delimiter)
-    except RecordingError as exc:
-        raise RecordingError(f"{str(path)!r}: {exc}") from None
+@dataclass
+class _Header:
+    cols: list[str]
+    units: dict[str, str]
+    descriptions: dict[str, str]
+    banner: dict[str, str]
+
+
+def _header_of(lines: Sequence[str], lay: _Layout) -> _Header:
+    """Column names (unique, none empty), units and descriptions of a delimited file."""
     names = _split(lines[lay.names_at], lay.delim)
-    ncol = len(names)
     meta = [(_split(lines[i], lay.delim), lines[i]) for i in lay.meta_rows]
     units_row: list[str] | None = None
     desc_row: list[str] | None = None
@@ -567,27 +584,6 @@ def _parse_delimited(
         else:
             seen[nm] = 0
         cols.append(nm)
-    warnings: list[str] = []
-    body = [(i, ln) for i, ln in enumerate(lines[lay.data_at :], start=lay.data_at) if ln.strip()]
-    counts = [
-        len(_split(ln, lay.delim)) if '"' in ln else ln.count(lay.delim) + 1 for _, ln in body
-    ]
-    if body and counts[-1] < ncol:
-        warnings.append(
-            f"the last line ({body[-1][0] + 1}) is incomplete ({counts[-1]} of {ncol} "
-            "fields): dropped"
-        )
-        body, counts = body[:-1], counts[:-1]
-    bad = next((k for k, c in enumerate(counts) if c != ncol), None)
-    if bad is not None:
-        raise RecordingError(
-            f"{str(path)!r} line {body[bad][0] + 1} has {counts[bad]} fields, the header {ncol}"
-            " (truncated or corrupt)"
-        )
-    if len(body) < 2:
-        raise RecordingError(f"{str(path)!r} has fewer than two data rows")
-    values = _to_float_columns([ln for _, ln in body], ncol, lay.delim, lay.decimal)
-    channels = dict(zip(cols, values, strict=True))
     units: dict[str, str] = {}
     for j, nm in enumerate(cols):
         u = units_row[j] if units_row is not None and j < len(units_row) else ""
@@ -595,24 +591,76 @@ def _parse_delimited(
     descriptions = {}
     if desc_row is not None:
         descriptions = {nm: d for nm, d in zip(cols, desc_row, strict=False) if d}
+    return _Header(cols, units, descriptions, _banner(lines[: lay.names_at]))
+
+
+def _field_count(line: str, delim: str) -> int:
+    return len(_split(line, delim)) if '"' in line else line.count(delim) + 1
+
+
+def _parse_delimited(
+    text: str, path: Path, csv: CsvSection, time_source: str | None, source_format: str
+) -> tuple[TimeSeriesTable, _Layout, list[str]]:
+    lines = text.splitlines()
+    try:
+        lay = _layout(lines, csv.header_row, csv.delimiter)
+    except RecordingError as exc:
+        raise RecordingError(f"{str(path)!r}: {exc}") from None
+    head = _header_of(lines, lay)
+    cols = head.cols
+    ncol = len(cols)
+    warnings: list[str] = []
+    body = [(i, ln) for i, ln in enumerate(lines[lay.data_at :], start=lay.data_at) if ln.strip()]
+    counts = [_field_count(ln, lay.delim) for _, ln in body]
+    if body and counts[-1] < ncol:
+        warnings.append(_incomplete_warning(body[-1][0], counts[-1], ncol))
+        body, counts = body[:-1], counts[:-1]
+    bad = next((k for k, c in enumerate(counts) if c != ncol), None)
+    if bad is not None:
+        raise RecordingError(_bad_line_message(path, body[bad][0], counts[bad], ncol))
+    if len(body) < 2:
+        raise RecordingError(f"{str(path)!r} has fewer than two data rows")
+    values = _to_float_columns([ln for _, ln in body], ncol, lay.delim, lay.decimal)
+    channels = dict(zip(cols, values, strict=True))
+    units = dict(head.units)
     table = TimeSeriesTable(
         time=np.empty(0),
         channels=channels,
         units=units,
         source_format=source_format,
-        header=_banner(lines[: lay.names_at]),
-        descriptions=descriptions,
+        header=head.banner,
+        descriptions=head.descriptions,
         warnings=warnings,
         path=str(path),
     )
-    tname = cols[0] if time_source is None else table.find(time_source)
-    if tname is None:
-        assert time_source is not None
-        raise RecordingError(_missing_message(str(path), time_source, "mapping.time.source", cols))
+    tname = _time_name(table, cols, time_source, path)
     t = channels.pop(tname)
     units.pop(tname, None)
     _set_time(table, t, tname)
     return table, lay, cols
+
+
+def _incomplete_warning(index: int, count: int, ncol: int) -> str:
+    return f"the last line ({index + 1}) is incomplete ({count} of {ncol} fields): dropped"
+
+
+def _bad_line_message(path: Path, index: int, count: int, ncol: int) -> str:
+    return (
+        f"{str(path)!r} line {index + 1} has {count} fields, the header {ncol}"
+        " (truncated or corrupt)"
+    )
+
+
+def _time_name(
+    table: TimeSeriesTable, cols: Sequence[str], time_source: str | None, path: Path
+) -> str:
+    tname = cols[0] if time_source is None else table.find(time_source)
+    if tname is None:
+        assert time_source is not None
+        raise RecordingError(
+            _missing_message(str(path), time_source, "mapping.time.source", list(cols))
+        )
+    return tname
 
 
 def _set_time(table: TimeSeriesTable, t: FloatArray, tname: str) -> None:
@@ -857,6 +905,100 @@ def _dbc_signals(db: Any) -> list[str]:
     return [f"{m.name}.{s.name}" for m in db.messages for s in m.signals]
 
 
+class _CanPlan:
+    """The signals of a CAN log to decode with a DBC, and the decoded values frame by frame
+    (the one decoder of :func:`read_can` and its streamed form)."""
+
+    def __init__(
+        self, path: Path, dbc: str | Path, required: Sequence[str], optional: Sequence[str]
+    ) -> None:
+        if not path.is_file():
+            raise RecordingError(f"recording {str(path)!r} does not exist")
+        self.path = path
+        self.dbc = dbc
+        self.required = list(required)
+        db = _load_dbc(dbc)
+        self.db = db
+        self.wanted: dict[tuple[int, bool], tuple[Any, list[str]]] = {}
+        self.taken: list[str] = []
+        for name in [*required, *optional]:
+            msg_name, _, sig_name = name.partition(".")
+            try:
+                msg = db.get_message_by_name(msg_name)
+                msg.get_signal_by_name(sig_name)
+            except KeyError:
+                if name in required:
+                    raise RecordingError(
+                        _missing_message(f"DBC {dbc!s}", name, "", _dbc_signals(db))
+                    ) from None
+                continue
+            key = (int(msg.frame_id), bool(msg.is_extended_frame))
+            self.wanted.setdefault(key, (msg, []))[1].append(sig_name)
+            self.taken.append(name)
+        self.count = self.undecodable = 0
+        self.seen_ids: set[tuple[int, bool]] = set()
+
+    def frames(self) -> Generator[tuple[str, float, float], None, None]:
+        """``(Message.Signal, timestamp, value)`` of every decoded signal, in file order."""
+        import can
+
+        db, p = self.db, self.path
+        self.count = self.undecodable = 0
+        self.seen_ids = set()
+        try:
+            with can.LogReader(str(p)) as reader:
+                for m in reader:
+                    if m.is_error_frame or m.is_remote_frame:
+                        continue
+                    self.count += 1
+                    key = (int(m.arbitration_id), bool(m.is_extended_id))
+                    self.seen_ids.add(key)
+                    hit = self.wanted.get(key)
+                    if hit is None:
+                        continue
+                    msg, sigs = hit
+                    try:
+                        decoded = db.decode_message(
+                            key[0],
+                            bytes(m.data),
+                            decode_choices=False,
+                            scaling=True,
+                            force_extended_id=key[1],
+                        )
+                    except Exception:
+                        self.undecodable += 1
+                        continue
+                    for sig in sigs:
+                        if sig in decoded:
+                            yield f"{msg.name}.{sig}", float(m.timestamp), float(decoded[sig])
+        except RecordingError:
+            raise
+        except Exception as exc:
+            raise RecordingError(f"cannot read CAN log {str(p)!r}: {_one_line(exc)}") from None
+
+    def check(self, counts: dict[str, int]) -> None:
+        """After :meth:`frames`: a log without frames, or without a required signal."""
+        p = self.path
+        if self.count == 0:
+            raise RecordingError(f"CAN log {str(p)!r} holds no frames (empty or not a CAN log)")
+        for n in self.required:
+            if not counts.get(n):
+                msg = self.db.get_message_by_name(n.partition(".")[0])
+                ids = ", ".join(f"0x{i:X}" for i, _ in sorted(self.seen_ids)[:30])
+                raise RecordingError(
+                    f"CAN log {str(p)!r} has no frame with {n} (message {msg.name}, id "
+                    f"0x{msg.frame_id:X}); the ids in the log: {ids}"
+                )
+
+    def units(self, names: Sequence[str]) -> dict[str, str]:
+        out: dict[str, str] = {}
+        for n in names:
+            msg_name, _, sig_name = n.partition(".")
+            unit = self.db.get_message_by_name(msg_name).get_signal_by_name(sig_name).unit
+            out[n] = str(unit or "")
+        return out
+
+
 def read_can(
     path: str | Path,
     dbc: str | Path,
@@ -881,91 +1023,30 @@ def read_can(
         DBC that does not parse, a channel the DBC lacks (listing its ``Message.Signal``
         names), a log that python-can cannot read, or no frames of a required message.
     """
-    import can
-
     p = Path(path)
-    if not p.is_file():
-        raise RecordingError(f"recording {str(p)!r} does not exist")
-    db = _load_dbc(dbc)
-    wanted: dict[tuple[int, bool], tuple[Any, list[str]]] = {}
-    taken: list[str] = []
-    for name in [*required, *optional]:
-        msg_name, _, sig_name = name.partition(".")
-        try:
-            msg = db.get_message_by_name(msg_name)
-            msg.get_signal_by_name(sig_name)
-        except KeyError:
-            if name in required:
-                raise RecordingError(
-                    _missing_message(f"DBC {dbc!s}", name, "", _dbc_signals(db))
-                ) from None
-            continue
-        key = (int(msg.frame_id), bool(msg.is_extended_frame))
-        wanted.setdefault(key, (msg, []))[1].append(sig_name)
-        taken.append(name)
-    times: dict[str, list[float]] = {n: [] for n in taken}
-    values: dict[str, list[float]] = {n: [] for n in taken}
-    frames = undecodable = 0
-    seen_ids: set[tuple[int, bool]] = set()
-    try:
-        with can.LogReader(str(p)) as reader:
-            for m in reader:
-                if m.is_error_frame or m.is_remote_frame:
-                    continue
-                frames += 1
-                key = (int(m.arbitration_id), bool(m.is_extended_id))
-                seen_ids.add(key)
-                hit = wanted.get(key)
-                if hit is None:
-                    continue
-                msg, sigs = hit
-                try:
-                    decoded = db.decode_message(
-                        key[0],
-                        bytes(m.data),
-                        decode_choices=False,
-                        scaling=True,
-                        force_extended_id=key[1],
-                    )
-                except Exception:
-                    undecodable += 1
-                    continue
-                for s in sigs:
-                    if s in decoded:
-                        n = f"{msg.name}.{s}"
-                        times[n].append(float(m.timestamp))
-                        values[n].append(float(decoded[s]))
-    except RecordingError:
-        raise
-    except Exception as exc:
-        raise RecordingError(f"cannot read CAN log {str(p)!r}: {_one_line(exc)}") from None
-    if frames == 0:
-        raise RecordingError(f"CAN log {str(p)!r} holds no frames (empty or not a CAN log)")
-    for n in required:
-        if not times[n]:
-            msg = db.get_message_by_name(n.partition(".")[0])
-            ids = ", ".join(f"0x{i:X}" for i, _ in sorted(seen_ids)[:30])
-            raise RecordingError(
-                f"CAN log {str(p)!r} has no frame with {n} (message {msg.name}, id "
-                f"0x{msg.frame_id:X}); the ids in the log: {ids}"
-            )
+    plan = _CanPlan(p, dbc, required, optional)
+    # packed doubles, 16 bytes per decoded value (a list of floats takes 64)
+    times: dict[str, array.array[float]] = {n: array.array("d") for n in plan.taken}
+    values: dict[str, array.array[float]] = {n: array.array("d") for n in plan.taken}
+    for n, t, v in plan.frames():
+        times[n].append(t)
+        values[n].append(v)
+    plan.check({n: len(times[n]) for n in plan.taken})
+    frames, undecodable = plan.count, plan.undecodable
+    taken = plan.taken
     base_name = base or required[0]
-    tb_abs = np.asarray(times[base_name], dtype=np.float64)
+    tb_abs = np.frombuffer(times[base_name], dtype=np.float64).copy()
     t0 = float(tb_abs.min())
     channels: dict[str, FloatArray] = {}
     for n in taken:
         if not times[n]:
             continue
-        ts = np.asarray(times[n], dtype=np.float64)
-        ys = np.asarray(values[n], dtype=np.float64)
+        ts = np.frombuffer(times.pop(n), dtype=np.float64)
+        ys = np.frombuffer(values.pop(n), dtype=np.float64)
         channels[n] = (
             ys if n == base_name else resample_onto(ts, ys, tb_abs, max_gap_samples, hold=n in held)
         )
-    units: dict[str, str] = {}
-    for n in channels:
-        msg_name, _, sig_name = n.partition(".")
-        unit = db.get_message_by_name(msg_name).get_signal_by_name(sig_name).unit
-        units[n] = str(unit or "")
+    units = plan.units(list(channels))
     table = TimeSeriesTable(
         time=np.empty(0),
         channels=channels,
@@ -1038,3 +1119,854 @@ def read_recording(
         max_gap_samples=mapping.resample.max_gap_samples,
         held=held,
     )
+
+
+# --------------------------------------------------------------------------- streams
+
+CHUNK_SAMPLES: Final[int] = 4096
+"""Samples per chunk of a streamed recording by default."""
+
+_HEAD_LINES: Final[int] = 4096
+"""Lines of a delimited file searched for its layout (names, units, first data rows)."""
+
+_TAIL_LINES: Final[int] = 25
+"""Last non-empty lines that decide the delimiter and the decimal mark."""
+
+_LINE_BREAKS: Final[str] = "\n\r\x0b\x0c\x1c\x1d\x1e\x85\u2028\u2029"
+"""What :meth:`str.splitlines` splits at."""
+
+Chunk = tuple[FloatArray, dict[str, FloatArray]]
+"""Sample times (s) and the channels by name, for consecutive samples."""
+
+
+class StepMedian:
+    """The exact median of the time steps of a recording that arrives in pieces: the steps'
+    distinct values and their counts (a logger's steps take few values; 16 bytes each)."""
+
+    def __init__(self) -> None:
+        self.values: FloatArray = np.zeros(0)
+        self.counts: NDArray[np.int64] = np.zeros(0, dtype=np.int64)
+        self.last: float | None = None
+
+    def add(self, t: FloatArray) -> None:
+        """The next (increasing) sample times."""
+        if t.size == 0:
+            return
+        tt = t if self.last is None else np.concatenate([[self.last], t])
+        self.last = float(t[-1])
+        steps = np.diff(tt)
+        if steps.size == 0:
+            return
+        allv = np.concatenate([self.values, steps])
+        allc = np.concatenate([self.counts, np.ones(steps.size, dtype=np.int64)])
+        v, inv = np.unique(allv, return_inverse=True)
+        counts = np.zeros(v.size, dtype=np.int64)
+        np.add.at(counts, inv, allc)
+        self.values, self.counts = v, counts
+
+    def median(self) -> float:
+        """``np.median`` of all the steps (NaN without any)."""
+        n = int(self.counts.sum())
+        if n == 0:
+            return math.nan
+        cum = np.cumsum(self.counts)
+
+        def at(rank: int) -> float:
+            return float(self.values[int(np.searchsorted(cum, rank + 1, side="left"))])
+
+        if n % 2:
+            return at(n // 2)
+        return float(np.mean(np.array([at(n // 2 - 1), at(n // 2)])))
+
+
+@dataclass
+class RecordingStream:
+    """A time-based recording read in chunks of samples, in bounded memory.
+
+    Attributes
+    ----------
+    table : TimeSeriesTable
+        Its channels (empty arrays), units, header, descriptions and warnings: what
+        :func:`hil.recording.check_units` and the summary need, without the samples.
+    samples : int
+        Samples (after dropping those whose time does not increase).
+    t_first, t_last : float
+        First and last sample time, s.
+    period : float
+        Nominal sample period, the median time step, s.
+    chunked : bool
+        Read from the file chunk by chunk (False: the reader holds the whole recording,
+        e.g. an MDF file, a CAN log, or a CSV whose layout was not found in its first lines).
+    """
+
+    table: TimeSeriesTable
+    samples: int
+    t_first: float
+    t_last: float
+    period: float
+    chunked: bool
+    _source: Callable[[], Iterator[Chunk]]
+
+    def chunks(self) -> Iterator[Chunk]:
+        """The samples, chunk by chunk, in time order (each call reads them again)."""
+        return self._source()
+
+    @classmethod
+    def of_table(
+        cls, table: TimeSeriesTable, chunk_samples: int = CHUNK_SAMPLES
+    ) -> RecordingStream:
+        """A recording already in memory, served in chunks (views)."""
+        step = max(1, int(chunk_samples))
+
+        def source() -> Iterator[Chunk]:
+            n = len(table)
+            for a in range(0, n, step):
+                s = slice(a, a + step)
+                yield table.time[s], {k: v[s] for k, v in table.channels.items()}
+
+        skeleton = TimeSeriesTable(
+            time=np.zeros(0),
+            channels={k: np.zeros(0) for k in table.channels},
+            units=dict(table.units),
+            source_format=table.source_format,
+            header=dict(table.header),
+            descriptions=dict(table.descriptions),
+            warnings=list(table.warnings),
+            path=table.path,
+        )
+        return cls(
+            table=skeleton,
+            samples=len(table),
+            t_first=float(table.time[0]),
+            t_last=float(table.time[-1]),
+            period=table.sample_period_s,
+            chunked=False,
+            _source=source,
+        )
+
+
+def _strip_break(piece: str) -> str:
+    if piece.endswith("\r\n"):
+        return piece[:-2]
+    if piece and piece[-1] in _LINE_BREAKS:
+        return piece[:-1]
+    return piece
+
+
+def _iter_lines(path: Path, encoding: str, block: int = 1 << 20) -> Iterator[str]:
+    """The lines of a text file as ``text.splitlines()`` gives them, a block at a time."""
+    import codecs
+
+    dec = codecs.getincrementaldecoder(encoding)("strict")
+    carry = ""
+    try:
+        with path.open("rb") as f:
+            while True:
+                raw = f.read(block)
+                final = not raw
+                pieces = (carry + dec.decode(raw, final=final)).splitlines(keepends=True)
+                carry = "" if final or not pieces else pieces.pop()
+                for piece in pieces:
+                    yield _strip_break(piece)
+                if final:
+                    return
+    except OSError as exc:
+        raise RecordingError(f"cannot read {str(path)!r}: {exc.strerror}") from None
+
+
+@dataclass
+class _Scan:
+    encoding: str
+    head: list[str]
+    lines: int
+
+
+def _scan(path: Path, encoding: str) -> tuple[_Scan, list[str]]:
+    """One pass over the text: its encoding (``auto``: UTF-8, else ISO-8859-1), its first
+    lines and its last non-empty ones after those."""
+    import collections
+
+    raw = _head(path)
+    if b"\x00" in raw:
+        raise RecordingError(f"{str(path)!r} is not a text file (binary content)")
+    for enc in _ENCODINGS_AUTO if encoding == "auto" else (encoding,):
+        head: list[str] = []
+        tail: collections.deque[str] = collections.deque(maxlen=_TAIL_LINES)
+        n = 0
+        content = False
+        try:
+            for ln in _iter_lines(path, enc):
+                if n < _HEAD_LINES:
+                    head.append(ln)
+                elif ln.strip():
+                    tail.append(ln)
+                content = content or bool(ln.strip())
+                n += 1
+        except UnicodeDecodeError:
+            continue
+        if not content:
+            raise RecordingError(f"recording {str(path)!r} is empty")
+        return _Scan(enc, head, n), list(tail)
+    raise RecordingError(f"{str(path)!r} is not {encoding} text (mapping.csv.encoding)")
+
+
+class _DelimitedStream:
+    """A CSV or ME7Logger file read in chunks of rows, with the whole-file reader's layout,
+    checks, numbers and warnings (:func:`_parse_delimited`)."""
+
+    def __init__(
+        self,
+        path: Path,
+        scan: _Scan,
+        lay: _Layout,
+        head: _Header,
+        time_source: str | None,
+        source_format: str,
+        chunk_samples: int,
+    ) -> None:
+        self.path = path
+        self.encoding = scan.encoding
+        self.lay = lay
+        self.cols = head.cols
+        self.chunk = max(1, int(chunk_samples))
+        units = dict(head.units)
+        self.table = TimeSeriesTable(
+            time=np.zeros(0),
+            channels={c: np.zeros(0) for c in self.cols},
+            units=units,
+            source_format=source_format,
+            header=head.banner,
+            descriptions=head.descriptions,
+            path=str(path),
+        )
+        self.tname = _time_name(self.table, self.cols, time_source, path)
+        self.tcol = self.cols.index(self.tname)
+        self.checked = False  # the first pass is done
+        self.rows = self.finite = 0
+        del self.table.channels[self.tname]
+        units.pop(self.tname, None)
+
+    def _rows(self) -> Iterator[tuple[list[str], bool]]:
+        """Batches of data lines (checked), and at the end whether the last was dropped."""
+        ncol = len(self.cols)
+        delim = self.lay.delim
+        pending: tuple[int, str, int] | None = None
+        batch: list[str] = []
+        for i, ln in enumerate(_iter_lines(self.path, self.encoding)):
+            if i < self.lay.data_at or not ln.strip():
+                continue
+            if pending is not None:
+                pi, pl, pc = pending
+                if pc != ncol:
+                    raise RecordingError(_bad_line_message(self.path, pi, pc, ncol))
+                batch.append(pl)
+                if len(batch) >= self.chunk:
+                    yield batch, False
+                    batch = []
+            pending = (i, ln, _field_count(ln, delim))
+        dropped = False
+        if pending is not None:
+            pi, pl, pc = pending
+            if pc < ncol:
+                if not self.checked:
+                    self.table.warnings.append(_incomplete_warning(pi, pc, ncol))
+                dropped = True
+            elif pc != ncol:
+                raise RecordingError(_bad_line_message(self.path, pi, pc, ncol))
+            else:
+                batch.append(pl)
+        yield batch, dropped
+
+    def _parsed(self, only_time: bool) -> Iterator[tuple[FloatArray, dict[str, FloatArray]]]:
+        """Time and channels of every row, the rows whose time does not increase dropped."""
+        ncol = len(self.cols)
+        carry = -math.inf
+        self.rows = self.finite = 0
+        for batch, _ in self._rows():
+            if not batch:
+                continue
+            values = _to_float_columns(
+                batch, ncol, self.lay.delim, self.lay.decimal, only=self.tcol if only_time else None
+            )
+            t = values[self.tcol]
+            finite = np.isfinite(t)
+            pm = np.maximum.accumulate(np.concatenate([[carry], np.where(finite, t, -np.inf)]))
+            keep = finite & (t > pm[:-1])
+            carry = float(pm[-1])
+            self.rows += int(t.size)
+            self.finite += int(np.count_nonzero(finite))
+            chans = (
+                {}
+                if only_time
+                else {
+                    c: np.ascontiguousarray(values[j][keep])
+                    for j, c in enumerate(self.cols)
+                    if j != self.tcol
+                }
+            )
+            yield np.ascontiguousarray(t[keep], dtype=np.float64), chans
+
+    def stream(self) -> RecordingStream:
+        """The first pass (time column only): checks, the sample count, span and period."""
+        med = StepMedian()
+        n = 0
+        t_first = t_last = math.nan
+        for t, _ in self._parsed(only_time=True):
+            if t.size:
+                if n == 0:
+                    t_first = float(t[0])
+                t_last = float(t[-1])
+                n += int(t.size)
+                med.add(t)
+        if self.rows < 2:
+            raise RecordingError(f"{str(self.path)!r} has fewer than two data rows")
+        if self.finite == 0:
+            raise RecordingError(
+                f"time column {self.tname!r} holds no numbers (mapping.time.source)"
+            )
+        if self.rows - n:
+            self.table.warnings.append(
+                f"{self.rows - n} samples whose time ({self.tname!r}) is missing or does not "
+                "increase: dropped"
+            )
+        if n < 2:
+            raise RecordingError(f"fewer than two samples with increasing time in {self.tname!r}")
+        self.checked = True
+
+        def source() -> Iterator[Chunk]:
+            for t, chans in self._parsed(only_time=False):
+                if t.size:
+                    yield t, chans
+
+        return RecordingStream(
+            table=self.table,
+            samples=n,
+            t_first=t_first,
+            t_last=t_last,
+            period=med.median(),
+            chunked=True,
+            _source=source,
+        )
+
+
+@dataclass
+class _SignalPass:
+    """What the first pass over a CAN log learns of one signal."""
+
+    raw: int = 0  # values decoded
+    size: int = 0  # distinct times (a repeated time keeps its first value)
+    first: float = math.nan
+    last: float = math.nan
+    prev: float = -math.inf
+    value0: float = math.nan
+    med: StepMedian = field(default_factory=StepMedian)
+    pending: array.array[float] = field(default_factory=lambda: array.array("d"))
+
+    def flush(self) -> None:
+        if len(self.pending):
+            self.med.add(np.frombuffer(self.pending, dtype=np.float64).copy())
+            self.pending = array.array("d")
+
+
+class _CanStream:
+    """:func:`read_can` in two passes over the log, the second served in chunks of the base
+    signal's samples: the same table, chunk by chunk (every signal's samples held only
+    around the base samples not yet served). A log whose time stamps go back (per signal)
+    is left to :func:`read_can` (None from :meth:`stream`)."""
+
+    def __init__(
+        self,
+        path: Path,
+        dbc: str | Path,
+        required: Sequence[str],
+        optional: Sequence[str],
+        base: str | None,
+        max_gap_samples: float,
+        held: Collection[str],
+        chunk_samples: int,
+    ) -> None:
+        self.plan = _CanPlan(path, dbc, required, optional)
+        self.base = base or required[0]
+        self.max_gap = max_gap_samples
+        self.held = set(held)
+        self.chunk = max(1, int(chunk_samples))
+
+    def stream(self) -> RecordingStream | None:
+        plan, base = self.plan, self.base
+        info = {n: _SignalPass() for n in plan.taken}
+        steps = StepMedian()  # of the base's time axis (relative, increasing)
+        rels: array.array[float] = array.array("d")
+        t0 = math.nan
+        run_max = -math.inf
+        kept = 0
+        gen = plan.frames()
+        for n, t, v in gen:
+            si = info[n]
+            if t < si.prev:
+                gen.close()
+                return None
+            si.raw += 1
+            if t > si.prev:
+                si.size += 1
+                if si.size == 1:
+                    si.first, si.value0 = t, v
+                si.last = t
+                si.pending.append(t)
+                if len(si.pending) >= 4096:
+                    si.flush()
+            si.prev = t
+            if n == base:
+                if math.isnan(t0):
+                    t0 = t
+                rel = t - t0
+                if rel > run_max:
+                    rels.append(rel)
+                    if len(rels) >= 4096:
+                        steps.add(np.frombuffer(rels, dtype=np.float64).copy())
+                        rels = array.array("d")
+                    run_max = rel
+                    kept += 1
+        for si in info.values():
+            si.flush()
+        steps.add(np.frombuffer(rels, dtype=np.float64).copy())
+        plan.check({n: si.raw for n, si in info.items()})
+        self.info = info
+        self.t0 = t0
+        names = [n for n in plan.taken if info[n].size]
+        table = TimeSeriesTable(
+            time=np.zeros(0),
+            channels={n: np.zeros(0) for n in names},
+            units=plan.units(names),
+            source_format="can",
+            header={"start_timestamp": repr(t0), "frames": str(plan.count), "dbc": str(plan.dbc)},
+            path=str(plan.path),
+        )
+        if plan.undecodable:
+            table.warnings.append(f"{plan.undecodable} frames did not decode with the DBC: skipped")
+        dropped = info[base].raw - kept
+        if dropped:
+            table.warnings.append(
+                f"{dropped} samples whose time ({base!r}) is missing or does not increase: dropped"
+            )
+        if kept < 2:
+            raise RecordingError(f"fewer than two samples with increasing time in {base!r}")
+        self.names = names
+        return RecordingStream(
+            table=table,
+            samples=kept,
+            t_first=0.0,
+            t_last=run_max,
+            period=steps.median(),
+            chunked=True,
+            _source=self._chunks,
+        )
+
+    def _onto(self, n: str, ts: FloatArray, ys: FloatArray, tb: FloatArray) -> FloatArray:
+        """:func:`resample_onto` of signal ``n`` at ``tb`` from a window of its samples."""
+        si = self.info[n]
+        if si.size == 1:
+            return np.where(tb == si.first, si.value0, np.nan)
+        if n in self.held:
+            i = np.searchsorted(ts, tb, side="right") - 1
+            ok = (tb >= si.first) & (tb <= si.last)
+            y = np.where(ok, ys[np.clip(i, 0, ts.size - 1)], np.nan)
+        else:
+            y = np.interp(tb, ts, ys, left=np.nan, right=np.nan)
+        if ts.size >= 2:
+            limit = self.max_gap * si.med.median() * (1.0 + 1e-9)
+            j = np.searchsorted(ts, tb, side="right")
+            inside = (tb >= si.first) & (tb < si.last)
+            jj = np.clip(j, 1, ts.size - 1)
+            in_gap = inside & (np.diff(ts)[jj - 1] > limit) & (tb != ts[jj - 1])
+            y[in_gap] = np.nan
+        return np.asarray(y, dtype=np.float64)
+
+    def _chunks(self) -> Iterator[Chunk]:
+        base, info, t0 = self.base, self.info, self.t0
+        others = [n for n in self.names if n != base]
+        bt, bv = array.array("d"), array.array("d")
+        st = {n: array.array("d") for n in others}
+        sv = {n: array.array("d") for n in others}
+        seen = {n: 0 for n in others}  # distinct samples seen so far
+        prev = {n: -math.inf for n in others}
+        run_max = -math.inf
+
+        def emit(final: bool) -> Iterator[Chunk]:
+            nonlocal bt, bv, run_max
+            tb_all = np.frombuffer(bt, dtype=np.float64)
+            if tb_all.size == 0:
+                return
+            upto = math.inf
+            if not final:
+                for n in others:
+                    if seen[n] < info[n].size:
+                        upto = min(upto, st[n][-1] if len(st[n]) else -math.inf)
+            r = tb_all.size if final else int(np.searchsorted(tb_all, upto, side="left"))
+            if r == 0:
+                return
+            tb = tb_all[:r].copy()
+            chans: dict[str, FloatArray] = {}
+            for n in self.names:
+                if n == base:
+                    chans[n] = np.frombuffer(bv, dtype=np.float64)[:r].copy()
+                    continue
+                ts = np.frombuffer(st[n], dtype=np.float64)
+                ys = np.frombuffer(sv[n], dtype=np.float64)
+                chans[n] = self._onto(n, ts, ys, tb)
+                cut = max(int(np.searchsorted(ts, tb[-1], side="right")) - 1, 0)
+                if cut:
+                    st[n], sv[n] = array.array("d", ts[cut:]), array.array("d", ys[cut:])
+            bt, bv = array.array("d", tb_all[r:]), array.array("d", np.frombuffer(bv)[r:])
+            rel = tb - t0
+            pm = np.maximum.accumulate(np.concatenate([[run_max], rel]))
+            keep = rel > pm[:-1]
+            run_max = float(pm[-1])
+            yield np.ascontiguousarray(rel[keep]), {k: v[keep] for k, v in chans.items()}
+
+        for n, t, v in self.plan.frames():
+            if n == base:
+                bt.append(t)
+                bv.append(v)
+                if len(bt) >= self.chunk:
+                    yield from emit(False)
+            elif n in st and t > prev[n]:
+                prev[n] = t
+                st[n].append(t)
+                sv[n].append(v)
+                seen[n] += 1
+        yield from emit(True)
+
+
+def _onto_window(
+    si: _SignalPass, hold: bool, max_gap: float, ts: FloatArray, ys: FloatArray, tb: FloatArray
+) -> FloatArray:
+    """:func:`resample_onto` at the base times ``tb`` from a window ``ts``/``ys`` of a
+    signal's samples (its distinct times; the window holds the last sample at or before
+    ``tb[0]`` and one after ``tb[-1]``, unless the signal ends first); ``si`` is the whole
+    signal's first pass: the same values bit for bit."""
+    if si.size == 0:
+        return np.full(tb.shape, np.nan)
+    if si.size == 1:
+        return np.where(tb == si.first, si.value0, np.nan)
+    if hold:
+        i = np.searchsorted(ts, tb, side="right") - 1
+        ok = (tb >= si.first) & (tb <= si.last)
+        y = np.where(ok, ys[np.clip(i, 0, ts.size - 1)], np.nan)
+    else:
+        y = np.interp(tb, ts, ys, left=np.nan, right=np.nan)
+    if ts.size >= 2:
+        limit = max_gap * si.med.median() * (1.0 + 1e-9)
+        j = np.searchsorted(ts, tb, side="right")
+        inside = (tb >= si.first) & (tb < si.last)
+        jj = np.clip(j, 1, ts.size - 1)
+        in_gap = inside & (np.diff(ts)[jj - 1] > limit) & (tb != ts[jj - 1])
+        y[in_gap] = np.nan
+    return np.asarray(y, dtype=np.float64)
+
+
+_MDF_FRAGMENT: Final[int] = 1 << 22
+"""Bytes of an MDF data block asammdf reads at a time in a streamed read."""
+
+
+class _MdfStream:
+    """:func:`read_mdf` in two passes over the file's data blocks (asammdf's ``iter_get``),
+    the second served in chunks of the base channel's samples: the same table, chunk by
+    chunk. A file whose time stamps go back (per channel) is left to :func:`read_mdf`."""
+
+    def __init__(
+        self,
+        path: Path,
+        required: Sequence[str],
+        optional: Sequence[str],
+        base: str | None,
+        max_gap_samples: float,
+        held: Collection[str],
+        chunk_samples: int,
+    ) -> None:
+        self.path = path
+        self.required = list(required)
+        self.optional = list(optional)
+        self.base = base or (self.required[0] if self.required else None)
+        self.max_gap = max_gap_samples
+        self.held = set(held)
+        self.chunk = max(1, int(chunk_samples))
+
+    def _pieces(self, mdf: Any, n: str) -> Iterator[tuple[FloatArray, FloatArray, Any]]:
+        group, index = mdf.channels_db[n][0]
+        try:
+            for sig in mdf.iter_get(n, group=group, index=index):
+                t, y = _signal_arrays(n, sig, self.path)
+                yield t, y, sig
+        except RecordingError:
+            raise
+        except Exception as exc:
+            raise RecordingError(
+                f"cannot read channel {n!r} of {str(self.path)!r}: {_one_line(exc)}"
+            ) from None
+
+    def _open(self) -> Any:
+        mdf = _open_mdf(self.path)
+        with contextlib.suppress(Exception):
+            mdf.configure(read_fragment_size=_MDF_FRAGMENT)
+        return mdf
+
+    def stream(self) -> RecordingStream | None:
+        p = self.path
+        if not p.is_file():
+            raise RecordingError(f"recording {str(p)!r} does not exist")
+        mdf = self._open()
+        try:
+            names = list(mdf.channels_db)
+            missing = [n for n in self.required if n not in mdf.channels_db]
+            if missing:
+                raise RecordingError(_missing_message(str(p), missing[0], "", names))
+            taken = list(
+                dict.fromkeys([*self.required, *(o for o in self.optional if o in mdf.channels_db)])
+            )
+            info = {n: _SignalPass() for n in taken}
+            units: dict[str, str] = {}
+            descriptions: dict[str, str] = {}
+            base = self.base
+            steps = StepMedian()
+            run_max = -math.inf
+            t_first = math.nan
+            kept = rows = finite = 0
+            for n in taken:
+                si = info[n]
+                for t, y, sig in self._pieces(mdf, n):
+                    if n not in units:
+                        units[n] = str(sig.unit or "")
+                        if sig.comment:
+                            descriptions[n] = str(sig.comment)
+                    if t.size == 0:
+                        continue
+                    tt = np.concatenate([[si.prev], t])
+                    if np.any(np.diff(tt) < 0):
+                        return None
+                    new = np.diff(tt) > 0
+                    if si.size == 0 and new.any():
+                        first = int(np.argmax(new))
+                        si.first, si.value0 = float(t[first]), float(y[first])
+                    si.size += int(np.count_nonzero(new))
+                    si.raw += int(t.size)
+                    si.med.add(t[new])
+                    si.last = float(t[-1])
+                    si.prev = float(t[-1])
+                    if n == base:
+                        fin = np.isfinite(t)
+                        pm = np.maximum.accumulate(
+                            np.concatenate([[run_max], np.where(fin, t, -np.inf)])
+                        )
+                        keep = fin & (t > pm[:-1])
+                        run_max = float(pm[-1])
+                        rows += int(t.size)
+                        finite += int(np.count_nonzero(fin))
+                        if keep.any() and math.isnan(t_first):
+                            t_first = float(t[keep][0])
+                        kept += int(np.count_nonzero(keep))
+                        steps.add(t[keep])
+            for n in taken:
+                units.setdefault(n, "")
+            header = {"mdf_version": str(mdf.version)}
+            start = getattr(mdf.header, "start_time", None)
+            if start is not None:
+                header["start_time"] = str(start)
+        finally:
+            mdf.close()
+        if base is None or base not in info:
+            raise RecordingError(f"no base channel to resample {str(p)!r} onto")
+        if info[base].raw < 2:
+            raise RecordingError(f"channel {base!r} of {str(p)!r} has fewer than two samples")
+        table = TimeSeriesTable(
+            time=np.zeros(0),
+            channels={n: np.zeros(0) for n in taken},
+            units=units,
+            source_format="mdf",
+            header=header,
+            descriptions=descriptions,
+            path=str(p),
+        )
+        if finite == 0:
+            raise RecordingError(f"time column {base!r} holds no numbers (mapping.time.source)")
+        if rows - kept:
+            table.warnings.append(
+                f"{rows - kept} samples whose time ({base!r}) is missing or does not increase: "
+                "dropped"
+            )
+        if kept < 2:
+            raise RecordingError(f"fewer than two samples with increasing time in {base!r}")
+        self.info, self.taken = info, taken
+        return RecordingStream(
+            table=table,
+            samples=kept,
+            t_first=t_first,
+            t_last=run_max,
+            period=steps.median(),
+            chunked=True,
+            _source=self._chunks,
+        )
+
+    def _chunks(self) -> Iterator[Chunk]:
+        base = self.base
+        assert base is not None
+        info = self.info
+        mdf = self._open()
+        try:
+            others = [n for n in self.taken if n != base]
+            its = {n: self._pieces(mdf, n) for n in others}
+            st = {n: np.zeros(0) for n in others}
+            sv = {n: np.zeros(0) for n in others}
+            prev = {n: -math.inf for n in others}
+            done = {n: False for n in others}
+            run_max = -math.inf
+
+            def fill(n: str, upto: float) -> None:
+                # read channel n until a sample lies after `upto` (or it ends)
+                while not done[n] and (st[n].size == 0 or st[n][-1] <= upto):
+                    got = next(its[n], None)
+                    if got is None:
+                        done[n] = True
+                        break
+                    t, y, _ = got
+                    tt = np.concatenate([[prev[n]], t])
+                    new = np.diff(tt) > 0
+                    if t.size:
+                        prev[n] = float(t[-1])
+                    st[n] = np.concatenate([st[n], t[new]])
+                    sv[n] = np.concatenate([sv[n], y[new]])
+
+            for tb_all, yb_all, _ in self._pieces(mdf, base):
+                for a in range(0, tb_all.size, self.chunk):
+                    tb = tb_all[a : a + self.chunk]
+                    chans: dict[str, FloatArray] = {}
+                    for n in self.taken:
+                        if n == base:
+                            chans[n] = np.array(yb_all[a : a + self.chunk])
+                            continue
+                        fill(n, float(tb[-1]))
+                        chans[n] = _onto_window(
+                            info[n], n in self.held, self.max_gap, st[n], sv[n], tb
+                        )
+                        cut = max(int(np.searchsorted(st[n], tb[-1], side="right")) - 1, 0)
+                        if cut:
+                            st[n], sv[n] = st[n][cut:].copy(), sv[n][cut:].copy()
+                    fin = np.isfinite(tb)
+                    pm = np.maximum.accumulate(
+                        np.concatenate([[run_max], np.where(fin, tb, -np.inf)])
+                    )
+                    keep = fin & (tb > pm[:-1])
+                    run_max = float(pm[-1])
+                    yield (
+                        np.ascontiguousarray(tb[keep], dtype=np.float64),
+                        {k: np.ascontiguousarray(v[keep]) for k, v in chans.items()},
+                    )
+        finally:
+            mdf.close()
+
+
+def _delimited_stream(
+    path: Path,
+    csv: CsvSection,
+    time_source: str | None,
+    source_format: str,
+    chunk_samples: int,
+) -> RecordingStream | None:
+    """The streamed reader of a CSV / ME7Logger file (None: its layout is not in its first
+    lines, read it whole)."""
+    scan, tail = _scan(path, csv.encoding)
+    lines = scan.head + tail
+    try:
+        lay = _layout(lines, csv.header_row, csv.delimiter)
+    except RecordingError as exc:
+        if scan.lines > _HEAD_LINES:
+            return None
+        raise RecordingError(f"{str(path)!r}: {exc}") from None
+    if scan.lines > _HEAD_LINES and not any(ln.strip() for ln in scan.head[lay.data_at + 1 :]):
+        return None
+    if source_format == "me7logger" and not _ME7_BANNER.search("\n".join(scan.head)[:8192]):
+        raise RecordingError(f"{str(path)!r} is not an ME7Logger log (no 'ME7-Logger' banner)")
+    if source_format == "me7logger" and len(lay.meta_rows) < 2:
+        raise RecordingError(
+            f"{str(path)!r} is not an ME7Logger log "
+            "(no units and descriptions rows under the names)"
+        )
+    head = _header_of(lines, lay)
+    rs = _DelimitedStream(path, scan, lay, head, time_source, source_format, chunk_samples)
+    return rs.stream()
+
+
+def _stream_channels(mapping: ImportMapping) -> tuple[list[str], list[str], set[str]]:
+    """The channels a streamed reader reads: required (the mapped quantities), optional (the
+    extras), and those sampled by holding the last value."""
+    required = list(dict.fromkeys(mapping.sources().values()))
+    optional = [c for c in mapping.extra.channels if c not in required]
+    held = {q.source for q in mapping.optional().values() if q.sample == "hold"}
+    if mapping.extra.sample == "hold":
+        held |= set(optional)
+    return required, optional, held
+
+
+def open_recording(
+    path: str | Path,
+    mapping: ImportMapping,
+    dbc: str | Path | None = None,
+    *,
+    fmt: Format | None = None,
+    chunk_samples: int = CHUNK_SAMPLES,
+) -> RecordingStream:
+    """A recording as a stream of sample chunks: CSV and ME7Logger files are read from the
+    file chunk by chunk (two passes: the time column first, for the checks, the span and
+    the median period; then every column), CAN logs with a DBC and MDF files likewise (the
+    signals' time steps first, then the frames or data blocks; a log whose time stamps go
+    back is read whole by :func:`read_recording`, which sorts them, and served in chunks).
+
+    Raises
+    ------
+    RecordingError
+        As :func:`read_recording`, one line, before any chunk is served.
+    """
+    kind = fmt or detect_format(path, mapping.format)
+    p = Path(path)
+    if kind in ("me7logger", "csv"):
+        if not p.is_file():
+            raise RecordingError(f"recording {str(p)!r} does not exist")
+        if kind == "me7logger":
+            cfg = mapping.csv if mapping.csv is not None else CsvSection(encoding="latin-1")
+            enc = "latin-1" if cfg.encoding == "auto" else cfg.encoding
+            cfg = cfg.model_copy(update={"encoding": enc})
+            tsrc: str | None = mapping.time.source or "TimeStamp"
+        else:
+            cfg = mapping.csv or CsvSection()
+            tsrc = mapping.time.source
+        got = _delimited_stream(p, cfg, tsrc, kind, chunk_samples)
+        if got is not None:
+            return got
+    if kind == "mdf":
+        req, opt, hold = _stream_channels(mapping)
+        mdf_stream = _MdfStream(
+            p,
+            req,
+            opt,
+            mapping.speed.source,
+            mapping.resample.max_gap_samples,
+            hold,
+            chunk_samples,
+        ).stream()
+        if mdf_stream is not None:
+            return mdf_stream
+    db = dbc if dbc is not None else mapping.can.dbc
+    if kind == "can" and db is not None:
+        required, optional, held = _stream_channels(mapping)
+        can_stream = _CanStream(
+            p,
+            db,
+            required,
+            optional,
+            mapping.speed.source,
+            mapping.resample.max_gap_samples,
+            held,
+            chunk_samples,
+        ).stream()
+        if can_stream is not None:
+            return can_stream
+    return RecordingStream.of_table(read_recording(p, mapping, dbc, fmt=kind), chunk_samples)

@@ -24,20 +24,24 @@ of consecutive valid strokes. Everything is vectorised numpy.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
-from typing import Final
+from typing import Any, Final
 
 import numpy as np
 from numpy.typing import NDArray
 
-from ecu.segments import segments_of
+from ecu.segments import SegmentCounter
 from hil.recording.mapping import CarrySample, ImportMapping
 from hil.recording.readers import RecordingError, TimeSeriesTable
 from hil.recording.strokelog import StrokeLog
 
 __all__ = [
     "ResampleStats",
+    "StreamResampler",
+    "concat_logs",
     "crank_angle_deg",
+    "cumulative_integral",
     "event_times",
     "resample",
     "segment_mean",
@@ -137,21 +141,40 @@ def _integral_at(t: FloatArray, y: FloatArray, cum: FloatArray, x: FloatArray) -
     return cum[j] + y[j] * tau + 0.5 * (y[j + 1] - y[j]) / h * tau * tau
 
 
-def segment_integral(t: FloatArray, y: FloatArray, a: FloatArray, b: FloatArray) -> FloatArray:
-    """``∫ y dt`` over each [a, b] of the piecewise-linear ``y`` (NaN if it touches a NaN)."""
+def cumulative_integral(t: FloatArray, y: FloatArray, c0: float | None = None) -> FloatArray:
+    """``∫ y dt`` from the first sample to every sample of the piecewise-linear ``y`` (NaN
+    samples count as 0), trapezoids added one after the other from ``c0`` (None: from 0 at
+    the first sample, the whole-log form). Continued from the value at a sample with that
+    sample as ``c0``, it gives the same numbers bit for bit as over the whole log."""
     y0 = np.where(np.isfinite(y), y, 0.0)
-    cum = np.empty(t.size, dtype=np.float64)
-    cum[0] = 0.0
-    np.cumsum(0.5 * (y0[1:] + y0[:-1]) * np.diff(t), out=cum[1:])
+    incr = 0.5 * (y0[1:] + y0[:-1]) * np.diff(t)
+    if c0 is None:
+        cum = np.empty(t.size, dtype=np.float64)
+        cum[0] = 0.0
+        np.cumsum(incr, out=cum[1:])
+        return cum
+    return np.cumsum(np.concatenate([[c0], incr]))
+
+
+def segment_integral(
+    t: FloatArray, y: FloatArray, a: FloatArray, b: FloatArray, cum: FloatArray | None = None
+) -> FloatArray:
+    """``∫ y dt`` over each [a, b] of the piecewise-linear ``y`` (NaN if it touches a NaN);
+    ``cum`` is :func:`cumulative_integral` of ``y`` when already known."""
+    y0 = np.where(np.isfinite(y), y, 0.0)
+    if cum is None:
+        cum = cumulative_integral(t, y)
     out = _integral_at(t, y0, cum, b) - _integral_at(t, y0, cum, a)
     ja, jb = _span(t, a, b)
     out[_count_in_span(_bad_intervals(y), ja, jb) > 0] = np.nan
     return out
 
 
-def segment_mean(t: FloatArray, y: FloatArray, a: FloatArray, b: FloatArray) -> FloatArray:
+def segment_mean(
+    t: FloatArray, y: FloatArray, a: FloatArray, b: FloatArray, cum: FloatArray | None = None
+) -> FloatArray:
     """Time mean of the piecewise-linear ``y`` over each [a, b] (NaN if it touches a NaN)."""
-    return segment_integral(t, y, a, b) / (b - a)
+    return segment_integral(t, y, a, b, cum) / (b - a)
 
 
 def value_held(t: FloatArray, y: FloatArray, b: FloatArray) -> FloatArray:
@@ -161,13 +184,18 @@ def value_held(t: FloatArray, y: FloatArray, b: FloatArray) -> FloatArray:
 
 
 def _sample(
-    t: FloatArray, y: FloatArray, a: FloatArray, b: FloatArray, how: CarrySample
+    t: FloatArray,
+    y: FloatArray,
+    a: FloatArray,
+    b: FloatArray,
+    how: CarrySample,
+    cum: FloatArray | None = None,
 ) -> FloatArray:
     if how == "interpolate":
         return value_at(t, y, b)
     if how == "hold":
         return value_held(t, y, b)
-    return segment_mean(t, y, a, b)
+    return segment_mean(t, y, a, b, cum)
 
 
 @dataclass(frozen=True)
@@ -198,7 +226,306 @@ class ResampleStats:
     samples_nonfinite: int
 
 
-def resample(table: TimeSeriesTable, mapping: ImportMapping) -> tuple[StrokeLog, ResampleStats]:
+class StreamResampler:
+    """:func:`resample` over a recording that arrives in chunks of samples, in bounded memory.
+
+    Every sample chunk goes to :meth:`push` in time order; out come the strokes whose crank
+    events and samples are complete. What is carried from chunk to chunk: the last finite
+    speed sample and its crank angle (the next event is the root of the angle in the
+    interval that starts there), the crank events not yet closed into a stroke, the samples
+    from the one before the open stroke's start on (interpolation and the means need the
+    samples around both ends of a stroke, which may lie in different chunks), the running
+    integrals ``∫ y dt`` at the first sample held (the means are differences of them),
+    the segment count and the counts of the summary. Every number is computed with the
+    whole-log formulas on the same samples in the same order, so the strokes are the
+    same bit for bit for any chunking (:func:`resample` is this with one chunk).
+
+    What is held: one chunk of samples and the samples of the open stroke (a stopped
+    engine makes no crank events: its samples are held until it turns again).
+
+    Parameters
+    ----------
+    table : TimeSeriesTable
+        The recording's channels and units (the arrays are not used: a skeleton will do).
+    mapping : ImportMapping
+        Channels, units, sampling per quantity, engine and resampling settings.
+    period : float
+        Nominal sample period of the whole recording (its median step), s: the dropout
+        rule's unit.
+
+    Raises
+    ------
+    RecordingError
+        A channel the mapping names is missing (here), fewer than two finite speed samples
+        (:meth:`finish`).
+    """
+
+    def __init__(self, table: TimeSeriesTable, mapping: ImportMapping, period: float) -> None:
+        self.mapping = mapping
+        eng = mapping.engine
+        self.step_deg = float(eng.event_angle_deg)
+        self.limit = mapping.resample.max_gap_samples * period * (1.0 + 1e-9)
+        self.source: dict[str, str] = {}
+
+        def take(name: str, source: str, key: str) -> None:
+            table.channel(source, key)  # raises, listing the log's channels
+            found = table.find(source)
+            assert found is not None
+            self.source[name] = found
+
+        take("rpm", mapping.speed.source, "mapping.speed.source")
+        take("air", mapping.air.source, "mapping.air.source")
+        take("torque", mapping.torque.source, "mapping.torque.source")
+        self.optional = list(mapping.optional())
+        for name, q in mapping.optional().items():
+            take(name, q.source, f"mapping.{name}.source")
+        self.extra = [c for c in mapping.extra.channels if table.find(c) is not None]
+        for c in self.extra:
+            take(f"extra:{c}", c, "")
+        self.how: dict[str, CarrySample] = {
+            "rpm": mapping.speed.sample,
+            "air": mapping.air.sample,
+            "torque": mapping.torque.sample,
+            **{name: q.sample for name, q in mapping.optional().items()},
+            **{f"extra:{c}": mapping.extra.sample for c in self.extra},
+        }
+        units = {"t_s": "s", "rpm": "rpm", "air_mg": "mg/stroke", "torque_nm": "N·m"}
+        for name, q in mapping.optional().items():
+            units[name] = q.unit or table.unit(q.source)
+        for c in self.extra:
+            units[c] = table.unit(c)
+        self.units = units
+        self.cylinders = eng.cylinders
+        self.strokes_per_cycle = eng.strokes_per_cycle
+        self.source_format = table.source_format
+        self.speed_top = -math.inf  # nanmax of the speed as logged (its own unit)
+        # the samples held
+        self._t: FloatArray = np.zeros(0)
+        self._c: dict[str, FloatArray] = {n: np.zeros(0) for n in self.how}
+        self._cum0: dict[str, float | None] = {n: None for n, h in self.how.items() if h == "mean"}
+        self._prev_t: float | None = None
+        # the crank events
+        self._f_last: tuple[float, float, float] | None = None  # t, rpm, angle
+        self._m_done = 0
+        self._events: list[float] = []
+        self._finite_rpm = 0
+        # what the summary counts
+        self._k = 0
+        self._segments = SegmentCounter()
+        self._gap_steps: list[float] = []
+        self._in_gap = self._stopped = self._nonfinite = self._samples_nonfinite = 0
+
+    # -- input ---------------------------------------------------------------------------
+
+    def push(self, t: FloatArray, channels: dict[str, FloatArray]) -> StrokeLog | None:
+        """Add the next samples (time, s, and the channels by their names in the log);
+        the strokes completed, or None."""
+        if t.size == 0:
+            return None
+        cols = {n: np.asarray(channels[src], dtype=np.float64) for n, src in self.source.items()}
+        cols["rpm"] = cols["rpm"] * RPM_PER[self.mapping.speed.unit]
+        raw_speed = channels[self.source["rpm"]]
+        if np.isfinite(raw_speed).any():
+            self.speed_top = max(self.speed_top, float(np.nanmax(raw_speed)))
+        # the counts over sample intervals and samples, each once
+        tt = t if self._prev_t is None else np.concatenate([[self._prev_t], t])
+        steps = np.diff(tt)
+        self._gap_steps.extend(steps[steps > self.limit].tolist())
+        fin_core = np.isfinite(cols["rpm"]) & np.isfinite(cols["air"]) & np.isfinite(cols["torque"])
+        self._samples_nonfinite += int(np.count_nonzero(~fin_core))
+        self._prev_t = float(t[-1])
+        self._t = np.concatenate([self._t, t])
+        for n in self._c:
+            self._c[n] = np.concatenate([self._c[n], cols[n]])
+        self._add_events(t, cols["rpm"])
+        return self._emit(final=False)
+
+    def finish(self) -> StrokeLog | None:
+        """The last strokes (every crank event is closed now).
+
+        Raises
+        ------
+        RecordingError
+            Fewer than two finite speed samples in the whole recording.
+        """
+        if self._finite_rpm < 2:
+            raise RecordingError(
+                f"speed channel {self.mapping.speed.source!r} has fewer than two finite samples"
+            )
+        return self._emit(final=True)
+
+    @property
+    def stats(self) -> ResampleStats:
+        """The counts so far (complete after :meth:`finish`)."""
+        return ResampleStats(
+            dropouts=len(self._gap_steps),
+            dropout_s=float(np.sum(np.asarray(self._gap_steps, dtype=np.float64))),
+            strokes_in_dropouts=self._in_gap,
+            strokes_stopped=self._stopped,
+            strokes_nonfinite=self._nonfinite,
+            samples_nonfinite=self._samples_nonfinite,
+        )
+
+    # -- the crank events ------------------------------------------------------------------
+
+    def _add_events(self, t: FloatArray, rpm: FloatArray) -> None:
+        fin = np.isfinite(rpm)
+        tf, rf = t[fin], rpm[fin]
+        self._finite_rpm += int(tf.size)
+        if tf.size == 0:
+            return
+        if self._f_last is None:
+            self._f_last = (float(tf[0]), float(rf[0]), 0.0)
+            self._events.append(float(tf[0]))
+            tf, rf = tf[1:], rf[1:]
+            if tf.size == 0:
+                return
+        t0, r0, theta0 = self._f_last
+        tw = np.concatenate([[t0], tf])
+        rw = np.concatenate([[r0], rf])
+        w = 6.0 * np.maximum(rw, 0.0)
+        theta = np.cumsum(np.concatenate([[theta0], 0.5 * (w[1:] + w[:-1]) * np.diff(tw)]))
+        self._f_last = (float(tw[-1]), float(rw[-1]), float(theta[-1]))
+        m = int(np.floor(theta[-1] / self.step_deg))
+        if m <= self._m_done:
+            return
+        target = self.step_deg * np.arange(self._m_done + 1, m + 1, dtype=np.float64)
+        self._m_done = m
+        i = np.clip(np.searchsorted(theta, target, side="left"), 1, tw.size - 1)
+        j = i - 1
+        h = tw[i] - tw[j]
+        w0 = 6.0 * np.maximum(rw[j], 0.0)
+        w1 = 6.0 * np.maximum(rw[i], 0.0)
+        acc = (w1 - w0) / h
+        d = target - theta[j]
+        root = np.sqrt(np.maximum(w0 * w0 + 2.0 * acc * d, 0.0))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            tau = np.where(w0 + root > 0.0, 2.0 * d / (w0 + root), h)
+        self._events.extend((tw[j] + np.clip(tau, 0.0, h)).tolist())
+
+    # -- the strokes -------------------------------------------------------------------------
+
+    def _emit(self, *, final: bool) -> StrokeLog | None:
+        ev = self._events
+        if len(ev) < 2:
+            self._trim(ev[0] if ev else None)
+            return None
+        if final:
+            ready = len(ev) - 1
+        else:
+            # a stroke is complete once a finite speed sample lies after its end
+            assert self._f_last is not None
+            ready = int(np.searchsorted(np.asarray(ev[1:]), self._f_last[0], side="left"))
+        if ready == 0:
+            self._trim(ev[0])
+            return None
+        te = np.asarray(ev[: ready + 1], dtype=np.float64)
+        del ev[:ready]
+        log = self._strokes(te[:-1], te[1:])
+        self._trim(ev[0])
+        return log
+
+    def _trim(self, a_next: float | None) -> None:
+        """Drop the samples that no stroke from ``a_next`` on needs (keep one before)."""
+        t = self._t
+        if t.size < 2:
+            return
+        if a_next is None:
+            keep = t.size - 1
+        else:
+            ja = int(np.searchsorted(t, a_next, side="right")) - 1
+            fin = np.flatnonzero(np.isfinite(self._c["rpm"][: max(ja, 0) + 1]))
+            keep = min(ja - 1, int(fin[-1]) if fin.size else ja - 1)
+        keep = max(0, keep)
+        if keep == 0:
+            return
+        for n, c0 in self._cum0.items():
+            cum = cumulative_integral(t[: keep + 1], self._c[n][: keep + 1], c0)
+            self._cum0[n] = float(cum[keep])
+        self._t = t[keep:].copy()
+        for n in self._c:
+            self._c[n] = self._c[n][keep:].copy()
+
+    def _strokes(self, a: FloatArray, b: FloatArray) -> StrokeLog:
+        mapping = self.mapping
+        eng = mapping.engine
+        t = self._t
+        c = self._c
+        rpm, air, torque = c["rpm"], c["air"], c["torque"]
+        cums = {n: cumulative_integral(t, c[n], c0) for n, c0 in self._cum0.items()}
+        n = int(b.size)
+
+        steps = np.diff(t)
+        gap = steps > self.limit
+        fin_rpm = np.isfinite(rpm)
+        fin_core = fin_rpm & np.isfinite(air) & np.isfinite(torque)
+        running = np.where(fin_rpm, rpm, -np.inf) >= mapping.resample.stop_rpm
+        nonfinite = ~(fin_core[:-1] & fin_core[1:])
+        stopped = ~(running[:-1] & running[1:])
+        ja, jb = _span(t, a, b)
+        in_gap = _count_in_span(gap, ja, jb) > 0
+        in_nonfinite = _count_in_span(nonfinite, ja, jb) > 0
+        in_stopped = _count_in_span(stopped & ~nonfinite, ja, jb) > 0
+        valid = ~(in_gap | in_nonfinite | in_stopped)
+
+        def sample(name: str) -> FloatArray:
+            return _sample(t, c[name], a, b, self.how[name], cums.get(name))
+
+        rpm_k = sample("rpm")
+        q_air = mapping.air
+        if q_air.unit in MG_PER_S:
+            if q_air.sample == "mean":
+                air_k = segment_integral(t, air, a, b, cums["air"]) * MG_PER_S[q_air.unit]
+            else:
+                sps = eng.strokes_per_s(np.interp(b, t[fin_rpm], rpm[fin_rpm]))
+                with np.errstate(divide="ignore", invalid="ignore"):
+                    air_k = value_at(t, air, b) * MG_PER_S[q_air.unit] / sps
+        else:
+            air_k = sample("air")
+            if q_air.unit == "%":
+                assert q_air.full_charge_mg is not None
+                air_k = air_k * (q_air.full_charge_mg / 100.0)
+        torque_k = sample("torque")
+        if mapping.torque.unit == "%":
+            assert mapping.torque.reference_nm is not None
+            torque_k = torque_k * (mapping.torque.reference_nm / 100.0)
+        opt_k: dict[str, FloatArray] = {}
+        for name in self.optional:
+            v = sample(name)
+            opt_k[name] = np.round(v) if name == "gear" else v
+        extra_k = {x: sample(f"extra:{x}") for x in self.extra}
+
+        invalid = ~valid
+        for col in (rpm_k, air_k, torque_k, *opt_k.values(), *extra_k.values()):
+            col[invalid] = np.nan
+        self._in_gap += int(np.count_nonzero(in_gap))
+        self._stopped += int(np.count_nonzero(in_stopped & ~in_gap))
+        self._nonfinite += int(np.count_nonzero(in_nonfinite & ~in_gap))
+        k0 = self._k
+        self._k += n
+        return StrokeLog(
+            k=np.arange(k0, k0 + n, dtype=np.int64),
+            t_s=np.ascontiguousarray(b),
+            segment=self._segments(valid),
+            valid=valid,
+            rpm=rpm_k,
+            air_mg=air_k,
+            torque_nm=torque_k,
+            cylinders=self.cylinders,
+            source_format=self.source_format,
+            strokes_per_cycle=self.strokes_per_cycle,
+            throttle=opt_k.get("throttle"),
+            pedal=opt_k.get("pedal"),
+            gear=opt_k.get("gear"),
+            spark=opt_k.get("spark"),
+            extra=extra_k,
+            units=dict(self.units),
+        )
+
+
+def resample(
+    table: TimeSeriesTable, mapping: ImportMapping, chunk_samples: int | None = None
+) -> tuple[StrokeLog, ResampleStats]:
     """Resample a recording onto crank events.
 
     Parameters
@@ -207,6 +534,9 @@ def resample(table: TimeSeriesTable, mapping: ImportMapping) -> tuple[StrokeLog,
         The recording (channels named as in ``mapping``).
     mapping : ImportMapping
         Channels, units, sampling per quantity, engine and resampling settings.
+    chunk_samples : int, optional
+        Feed :class:`StreamResampler` this many samples at a time (None: all at once);
+        the result is the same.
 
     Returns
     -------
@@ -220,99 +550,45 @@ def resample(table: TimeSeriesTable, mapping: ImportMapping) -> tuple[StrokeLog,
     RecordingError
         A channel the mapping names is missing, or fewer than two finite speed samples.
     """
-    t = table.time
-    eng = mapping.engine
-    rpm = table.channel(mapping.speed.source, "mapping.speed.source") * RPM_PER[mapping.speed.unit]
-    air = table.channel(mapping.air.source, "mapping.air.source")
-    torque = table.channel(mapping.torque.source, "mapping.torque.source")
-    optional = {
-        name: table.channel(q.source, f"mapping.{name}.source")
-        for name, q in mapping.optional().items()
+    rs = StreamResampler(table, mapping, table.sample_period_s)
+    n = len(table)
+    step = n if chunk_samples is None else max(1, int(chunk_samples))
+    parts: list[StrokeLog] = []
+    for a in range(0, max(n, 1), max(step, 1)):
+        s = slice(a, a + step)
+        got = rs.push(table.time[s], {k: v[s] for k, v in table.channels.items()})
+        if got is not None:
+            parts.append(got)
+    last = rs.finish()
+    if last is not None:
+        parts.append(last)
+    return concat_logs(parts, rs), rs.stats
+
+
+def concat_logs(parts: list[StrokeLog], rs: StreamResampler) -> StrokeLog:
+    """The strokes of a :class:`StreamResampler` in one log (its columns and units)."""
+    columns = [p.columns() for p in parts]
+
+    def cat(name: str, dtype: Any) -> NDArray[Any]:
+        arrays = [c[name] for c in columns]
+        return np.concatenate(arrays) if arrays else np.zeros(0, dtype=dtype)
+
+    opt: dict[str, Any] = {
+        name: cat(name, np.float64) if name in rs.optional else None
+        for name in ("throttle", "pedal", "gear", "spark")
     }
-    extra = {c: table.channel(c) for c in mapping.extra.channels if table.find(c) is not None}
-
-    fin_rpm = np.isfinite(rpm)
-    if np.count_nonzero(fin_rpm) < 2:
-        raise RecordingError(
-            f"speed channel {mapping.speed.source!r} has fewer than two finite samples"
-        )
-    tf, rf = t[fin_rpm], rpm[fin_rpm]
-    te = event_times(tf, rf, eng.event_angle_deg)
-    a, b = te[:-1], te[1:]
-    n = int(b.size)
-
-    steps = np.diff(t)
-    period = float(np.median(steps))
-    gap = steps > mapping.resample.max_gap_samples * period * (1.0 + 1e-9)
-    fin_core = fin_rpm & np.isfinite(air) & np.isfinite(torque)
-    running = np.where(fin_rpm, rpm, -np.inf) >= mapping.resample.stop_rpm
-    nonfinite = ~(fin_core[:-1] & fin_core[1:])
-    stopped = ~(running[:-1] & running[1:])
-    ja, jb = _span(t, a, b)
-    in_gap = _count_in_span(gap, ja, jb) > 0
-    in_nonfinite = _count_in_span(nonfinite, ja, jb) > 0
-    in_stopped = _count_in_span(stopped & ~nonfinite, ja, jb) > 0
-    valid = ~(in_gap | in_nonfinite | in_stopped)
-
-    rpm_k = _sample(t, rpm, a, b, mapping.speed.sample)
-    q_air = mapping.air
-    if q_air.unit in MG_PER_S:
-        if q_air.sample == "mean":
-            air_k = segment_integral(t, air, a, b) * MG_PER_S[q_air.unit]
-        else:
-            sps = eng.strokes_per_s(np.interp(b, tf, rf))
-            with np.errstate(divide="ignore", invalid="ignore"):
-                air_k = value_at(t, air, b) * MG_PER_S[q_air.unit] / sps
-    else:
-        air_k = _sample(t, air, a, b, q_air.sample)
-        if q_air.unit == "%":
-            assert q_air.full_charge_mg is not None
-            air_k = air_k * (q_air.full_charge_mg / 100.0)
-    q_tq = mapping.torque
-    torque_k = _sample(t, torque, a, b, q_tq.sample)
-    if q_tq.unit == "%":
-        assert q_tq.reference_nm is not None
-        torque_k = torque_k * (q_tq.reference_nm / 100.0)
-    opt_k: dict[str, FloatArray] = {}
-    for name, q in mapping.optional().items():
-        v = _sample(t, optional[name], a, b, q.sample)
-        opt_k[name] = np.round(v) if name == "gear" else v
-    extra_k = {c: _sample(t, y, a, b, mapping.extra.sample) for c, y in extra.items()}
-
-    invalid = ~valid
-    for col in (rpm_k, air_k, torque_k, *opt_k.values(), *extra_k.values()):
-        col[invalid] = np.nan
-    segment = segments_of(valid)
-
-    units = {"t_s": "s", "rpm": "rpm", "air_mg": "mg/stroke", "torque_nm": "N·m"}
-    for name, q in mapping.optional().items():
-        units[name] = q.unit or table.unit(q.source)
-    for c in extra_k:
-        units[c] = table.unit(c)
-    log = StrokeLog(
-        k=np.arange(n, dtype=np.int64),
-        t_s=np.ascontiguousarray(b),
-        segment=segment,
-        valid=valid,
-        rpm=rpm_k,
-        air_mg=air_k,
-        torque_nm=torque_k,
-        cylinders=eng.cylinders,
-        source_format=table.source_format,
-        strokes_per_cycle=eng.strokes_per_cycle,
-        throttle=opt_k.get("throttle"),
-        pedal=opt_k.get("pedal"),
-        gear=opt_k.get("gear"),
-        spark=opt_k.get("spark"),
-        extra=extra_k,
-        units=units,
+    return StrokeLog(
+        k=cat("k", np.int64),
+        t_s=cat("t_s", np.float64),
+        segment=cat("segment", np.int64),
+        valid=cat("valid", np.bool_),
+        rpm=cat("rpm", np.float64),
+        air_mg=cat("air_mg", np.float64),
+        torque_nm=cat("torque_nm", np.float64),
+        cylinders=rs.cylinders,
+        source_format=rs.source_format,
+        strokes_per_cycle=rs.strokes_per_cycle,
+        extra={x: cat(x, np.float64) for x in rs.extra},
+        units=dict(rs.units),
+        **opt,
     )
-    stats = ResampleStats(
-        dropouts=int(np.count_nonzero(gap)),
-        dropout_s=float(steps[gap].sum()),
-        strokes_in_dropouts=int(np.count_nonzero(in_gap)),
-        strokes_stopped=int(np.count_nonzero(in_stopped & ~in_gap)),
-        strokes_nonfinite=int(np.count_nonzero(in_nonfinite & ~in_gap)),
-        samples_nonfinite=int(np.count_nonzero(~fin_core)),
-    )
-    return log, stats

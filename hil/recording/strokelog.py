@@ -19,6 +19,7 @@ from typing import TYPE_CHECKING, Any, Final
 import numpy as np
 from numpy.typing import NDArray
 
+from ecu.identify.strokelog import METADATA_KEY, StrokeLogFile
 from ecu.io import write_with
 from hil.recording.mapping import CORE_COLUMNS, OPTIONAL_QUANTITIES
 from hil.recording.readers import RecordingError
@@ -26,10 +27,16 @@ from hil.recording.readers import RecordingError
 if TYPE_CHECKING:
     import pandas as pd
 
-__all__ = ["ImportSummary", "StrokeLog", "StrokeRate", "read_strokelog"]
-
-METADATA_KEY: Final[bytes] = b"ecu-dob.strokelog"
-"""Parquet schema metadata key of the stroke log's JSON header."""
+__all__ = [
+    "METADATA_KEY",
+    "ROW_GROUP_STROKES",
+    "ImportSummary",
+    "StrokeLog",
+    "StrokeLogWriter",
+    "StrokeRate",
+    "carried_columns",
+    "read_strokelog",
+]
 
 FloatArray = NDArray[np.float64]
 
@@ -145,24 +152,92 @@ class StrokeLog:
 
     def write_parquet(self, path: str | Path) -> None:
         """Write the log as Parquet, atomically (temporary file beside ``path``, then
-        ``os.replace``)."""
-        import pyarrow as pa
-        import pyarrow.parquet as pq
-
-        arrays = {name: pa.array(col) for name, col in self.columns().items()}
-        table = pa.table(arrays)
-        meta = dict(table.schema.metadata or {})
-        meta[METADATA_KEY] = json.dumps(self._header()).encode("utf-8")
-        table = table.replace_schema_metadata(meta)
+        ``os.replace``), in row groups of :data:`ROW_GROUP_STROKES` (:class:`StrokeLogWriter`:
+        the same file as a log written piece by piece)."""
 
         def write(tmp: Path) -> None:
-            pq.write_table(table, str(tmp))
+            w = StrokeLogWriter(tmp)
+            w.write(self)
+            w.close()
 
         write_with(path, write)
 
 
+ROW_GROUP_STROKES: Final[int] = 16_384
+"""Strokes per Parquet row group of a stroke log (some 1 MB of the core columns; the
+writer needs some 4 MB per row group)."""
+
+
+class StrokeLogWriter:
+    """A stroke log written as its pieces come (a streamed import), in row groups of
+    :data:`ROW_GROUP_STROKES`: the file is the same byte for byte however the strokes are
+    cut into pieces (:meth:`StrokeLog.write_parquet` is this with one piece). It holds at
+    most one row group and one piece.
+
+    Parameters
+    ----------
+    path : path
+        Written directly (the caller stages it: :func:`ecu.io.stage`, :class:`ecu.io.Outputs`).
+    """
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+        self.strokes = 0
+        self._writer: Any = None
+        self._schema: Any = None
+        self._parts: list[Any] = []
+        self._held = 0
+
+    def write(self, log: StrokeLog) -> None:
+        """Append the strokes of ``log`` (every piece with the same columns and header)."""
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+
+        table = pa.table({name: pa.array(col) for name, col in log.columns().items()})
+        if self._schema is None:
+            meta = dict(table.schema.metadata or {})
+            meta[METADATA_KEY] = json.dumps(log._header()).encode("utf-8")
+            self._schema = table.schema.with_metadata(meta)
+            # no dictionary pages: the signals are floats with few repeats, and building
+            # the dictionaries takes 30 MB per row group instead of 14
+            self._writer = pq.ParquetWriter(str(self.path), self._schema, use_dictionary=False)
+        table = table.replace_schema_metadata(self._schema.metadata)
+        if not table.schema.equals(self._schema, check_metadata=True):
+            raise RecordingError("a piece of the stroke log has other columns than the first")
+        self.strokes += table.num_rows
+        self._parts.append(table)
+        self._held += table.num_rows
+        self._flush(final=False)
+
+    def _flush(self, *, final: bool) -> None:
+        import pyarrow as pa
+
+        if not self._parts or (self._held < ROW_GROUP_STROKES and not final):
+            return
+        table = pa.concat_tables(self._parts) if len(self._parts) > 1 else self._parts[0]
+        n = table.num_rows
+        full = n - n % ROW_GROUP_STROKES
+        upto = n if final else full
+        if upto:
+            self._writer.write_table(table.slice(0, upto), row_group_size=ROW_GROUP_STROKES)
+        rest = table.slice(upto)
+        self._parts = [rest] if rest.num_rows else []
+        self._held = rest.num_rows
+
+    def close(self, empty: StrokeLog | None = None) -> None:
+        """Finish the file; ``empty`` gives the columns and header of a log without strokes
+        when nothing was written."""
+        if self._writer is None:
+            if empty is None:
+                raise RecordingError("a stroke log without columns")
+            self.write(empty)
+        self._flush(final=True)
+        self._writer.close()
+
+
 def read_strokelog(path: str | Path, *, cylinders: int | None = None) -> StrokeLog:
-    """Read a stroke log written by :meth:`StrokeLog.write_parquet`.
+    """Read a stroke log written by :meth:`StrokeLog.write_parquet` (through the one reader
+    of the format, :class:`ecu.identify.strokelog.StrokeLogFile`).
 
     Parameters
     ----------
@@ -176,47 +251,38 @@ def read_strokelog(path: str | Path, *, cylinders: int | None = None) -> StrokeL
     RecordingError
         Not a Parquet file, or a column missing.
     """
-    import pyarrow.parquet as pq
-
-    p = Path(path)
-    if not p.is_file():
-        raise RecordingError(f"stroke log {str(p)!r} does not exist")
-    try:
-        table = pq.read_table(str(p))
-    except Exception as exc:
-        msg = " ".join(str(exc).split())[:200]
-        raise RecordingError(f"{str(p)!r} is not a Parquet stroke log: {msg}") from None
-    raw = (table.schema.metadata or {}).get(METADATA_KEY)
-    header: dict[str, Any] = json.loads(raw.decode("utf-8")) if raw else {}
-    names = list(table.column_names)
-    missing = [c for c in CORE_COLUMNS if c not in names]
-    if missing:
-        raise RecordingError(f"{str(p)!r} is not a stroke log: no column {missing[0]!r}")
+    f = StrokeLogFile(path, error=RecordingError)
+    header = f.header
     n_cyl = header.get("cylinders", cylinders)
     if n_cyl is None:
-        raise RecordingError(f"{str(p)!r} does not say how many cylinders the engine has")
-
-    def col(name: str, dtype: Any) -> NDArray[Any]:
-        return np.asarray(table.column(name).to_numpy(zero_copy_only=False), dtype=dtype)
-
-    optional = {n: col(n, np.float64) for n in OPTIONAL_QUANTITIES if n in names}
-    known = set(CORE_COLUMNS) | set(OPTIONAL_QUANTITIES)
-    extra_names = header.get("extra") or [n for n in names if n not in known]
+        raise RecordingError(f"{str(f.path)!r} does not say how many cylinders the engine has")
+    optional_names = [n for n in OPTIONAL_QUANTITIES if n in f.names]
+    extra_names = [n for n in carried_columns(f) if n not in optional_names]
+    cols = f.read([*CORE_COLUMNS, *optional_names, *extra_names])
     return StrokeLog(
-        k=col("k", np.int64),
-        t_s=col("t_s", np.float64),
-        segment=col("segment", np.int64),
-        valid=col("valid", np.bool_),
-        rpm=col("rpm", np.float64),
-        air_mg=col("air_mg", np.float64),
-        torque_nm=col("torque_nm", np.float64),
+        k=cols["k"],
+        t_s=cols["t_s"],
+        segment=cols["segment"],
+        valid=cols["valid"],
+        rpm=cols["rpm"],
+        air_mg=cols["air_mg"],
+        torque_nm=cols["torque_nm"],
         cylinders=int(n_cyl),
         source_format=str(header.get("source_format", "")),
         strokes_per_cycle=int(header.get("strokes_per_cycle", 4)),
-        extra={n: col(n, np.float64) for n in extra_names if n in names},
+        extra={n: cols[n] for n in extra_names},
         units=dict(header.get("units", {})),
-        **optional,
+        **{n: cols[n] for n in optional_names},
     )
+
+
+def carried_columns(f: StrokeLogFile) -> list[str]:
+    """The optional quantities and the extra channels of a stroke log, in order."""
+    known = set(CORE_COLUMNS) | set(OPTIONAL_QUANTITIES)
+    extra_names = f.header.get("extra") or [n for n in f.names if n not in known]
+    return [n for n in OPTIONAL_QUANTITIES if n in f.names] + [
+        n for n in extra_names if n in f.names
+    ]
 
 
 @dataclass(frozen=True)

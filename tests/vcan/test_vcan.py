@@ -2,7 +2,8 @@
 python-can's logger/player, cantools). Runs inside the test VM (``make test-vcan``).
 
 Each Python process costs seconds to start in the emulated VM, so the runs are few and
-short, and timing is reported, never asserted."""
+short, and timing is reported, never asserted. Readiness is what the nodes say on the bus
+(the ECU's announcement, the plant's handshake), not a sleep."""
 
 from __future__ import annotations
 
@@ -31,11 +32,34 @@ SINE = [
     "--set",
     "scenario.torque=150",
     "--set",
-    "tcu.lead_strokes=30",
-    "--set",
     "scenario.settle_strokes=50",
 ]
+"""The TCU keeps its default lead of 4 strokes: the lockstep plant paces it."""
 STROKES = 200
+
+
+def _wait_for_lines(path: Path, n: int, timeout: float = 60.0) -> int:
+    """Wait until the text file ``path`` has ``n`` lines (a recorder caught up); the count."""
+    t_end = time.monotonic() + timeout
+    lines = 0
+    while time.monotonic() < t_end:
+        lines = len(path.read_text(errors="replace").splitlines()) if path.exists() else 0
+        if lines >= n:
+            break
+        time.sleep(0.1)
+    return lines
+
+
+def _wait_for_ecu(bus: can.BusABC, timeout: float = 120.0) -> None:
+    """Wait for an ``ecu run`` to announce itself on the bus (its ``EcuStatus`` before the
+    first crank event: the start-up handshake), so it is listening."""
+    codec = FrameCodec()
+    t_end = time.monotonic() + timeout
+    while time.monotonic() < t_end:
+        msg = bus.recv(timeout=0.5)
+        if msg is not None and codec.decode(msg).name == "EcuStatus":
+            return
+    raise AssertionError(f"the ECU did not announce itself on vcan0 within {timeout:g} s")
 
 
 def _wait_for(path: Path, text: str, timeout: float = 60.0) -> None:
@@ -94,7 +118,9 @@ def lockstep(tmp_path_factory):
             timeout=600,
             check=False,
         )
-        time.sleep(0.5)
+        if out.exists():  # candump has every frame the nodes sent (it writes as it reads)
+            sent = sum(json.loads(out.read_text())["frames_sent"].values())
+            _wait_for_lines(dump, sent, timeout=10)  # (a frame a sender lost never comes)
     finally:
         for p in (candump, logger):
             p.send_signal(2)  # SIGINT: both flush and close their files
@@ -170,6 +196,7 @@ def _ecu_fed_by(cmd: list[str], d: Path, name: str) -> dict:
     """Start `ecu run`, feed it with ``cmd``, return its summary (and what it received)."""
     out = d / f"{name}.json"
     rx = d / f"{name}-rx.log"
+    listen = can.Bus(interface="socketcan", channel="vcan0")  # before the ECU starts
     ecu = subprocess.Popen(
         [
             str(BIN / "ecu"),
@@ -188,8 +215,10 @@ def _ecu_fed_by(cmd: list[str], d: Path, name: str) -> dict:
         stderr=subprocess.PIPE,
         text=True,
     )
-    assert ecu.stdout is not None
-    assert ecu.stdout.readline().strip() == "ready"
+    try:
+        _wait_for_ecu(listen)
+    finally:
+        listen.shutdown()
     player = subprocess.run(cmd, timeout=300, capture_output=True, text=True, check=False)
     status = ecu.wait(timeout=120)
     summary = json.loads(out.read_text()) if out.exists() else {}
@@ -284,6 +313,8 @@ def test_realtime_bench_at_1500_rpm_reports_deadline_misses(tmp_path: Path):
             "plant.pacing=realtime",
             "--set",
             "plant.rpm=1500",
+            "--set",
+            "tcu.lead_strokes=30",  # real time cannot wait for the TCU: a wide margin
             "--json",
             str(out),
         ],
@@ -393,12 +424,14 @@ def test_ecu_run_on_a_foreign_matrix_on_vcan0(tmp_path: Path):
 
 
 def test_faults_across_processes_on_vcan0(tmp_path: Path):
-    """drop, corrupt-crc and silence injected by the plant and TCU processes on vcan0."""
+    """drop, corrupt-crc and silence injected by the plant and TCU processes on vcan0, and
+    the ECU process restarted (warm, from its keep-alive file) after stroke 169."""
     out = tmp_path / "bench.json"
     r = subprocess.run(
         [str(BIN / "hil"), "bench", "--strokes", str(STROKES), *VCAN, *SINE,
          "--fault", "drop:torque@60+3", "--fault", "corrupt-crc:air@100+4",
-         "--fault", "silence:request@140+8", "--json", str(out)],
+         "--fault", "silence:request@140+8", "--fault", "ecu-restart:ecu@170+3",
+         "--json", str(out)],
         capture_output=True, text=True, timeout=900, check=False,
     )  # fmt: skip
     assert r.returncode == 0, r.stderr
@@ -408,3 +441,7 @@ def test_faults_across_processes_on_vcan0(tmp_path: Path):
     assert m["assembly"]["incomplete"] >= 3
     assert m["supervision"]["TorqueRequest"]["timeouts"] >= 1
     assert m["final_mode"] == "OBSERVER_ACTIVE"
+    assert m["faults"]["injected"] == {"drop": 3, "corrupt-crc": 4, "silence": 8, "ecu-restart": 3}
+    assert m["ecu_restarts"] == [{"window": [170, 173], "warm": True, "keep_alive": "restored",
+                                  "first_stroke": 173}]  # fmt: skip
+    assert m["commands_out_of_limits"] == 0 and m["unhandled_exceptions"] == 0
