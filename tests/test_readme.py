@@ -145,6 +145,7 @@ def test_readme_blocks_run_as_written(tmp_path: Path):
     for name in ("configs", "tests", "dbc", "scripts", ".venv"):
         (repo / name).symlink_to(ROOT / name)
     (tmp_path / "shared").symlink_to(ROOT.parent / "shared")
+    (repo / "out").mkdir()  # what make demo leaves (the README says so)
     failures = []
     for line, block in _sh_blocks():
         if any(s in block for s in SKIP_BLOCK):
