@@ -284,12 +284,14 @@ def test_every_json_report_has_units():
     from hil.bench import BenchReport
     from hil.experiments import ThrottleStepReport
     from hil.fleet.summary import FleetSummary
+    from hil.nodes.plant import PlantReport
+    from hil.nodes.tcu import TcuReport
     from hil.replay import GoldenReport, ReplayReport, TakeoverReport
     from hil.simulate import SimulationReport
 
     for cls in (
         IdentificationReport, TuneReport, BenchReport, ThrottleStepReport, FleetSummary,
-        GoldenReport, ReplayReport, TakeoverReport, SimulationReport,
+        GoldenReport, ReplayReport, TakeoverReport, SimulationReport, PlantReport, TcuReport,
     ):  # fmt: skip
         units = {f.name: f for f in dataclasses.fields(cls)}.get("units")
         assert units is not None, cls.__name__

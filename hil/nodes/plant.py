@@ -70,6 +70,15 @@ class PlantReport(Report):
     """``ecu-restart`` windows after which the plant waited for the ECU to announce itself."""
     faults_by_injector: dict[str, int] | None = optional()
     """What its ``--fault`` injector did (a node process of the bench)."""
+    units: dict[str, str] = field(
+        default_factory=lambda: {
+            "strokes": "strokes (crank events)",
+            "counts": "frames (commands, frames, faults) or segments (ignition)",
+            "elapsed_s": "s",
+            "handshake_s": "s",
+            "spark_efficiency": "– (η_sp)",
+        }
+    )
 
 
 class PlantApplication:

@@ -38,6 +38,9 @@ class TcuReport(Report):
     """ECU announcements answered with the first requests (before the first crank event)."""
     faults_injected: dict[str, int] | None = optional()
     """What its ``--fault`` injector did to its frames (a node process of the bench)."""
+    units: dict[str, str] = field(
+        default_factory=lambda: {"events": "crank events", "counts": "frames"}
+    )
 
 
 class TcuApplication:
