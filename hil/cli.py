@@ -537,11 +537,13 @@ def _import(args: argparse.Namespace) -> int:
     name = Path(args.log).name
     # a stroke log without a figure is streamed: bounded memory, the same file byte for byte
     streamed = suffix == ".parquet" and not args.plot
-    with BatchProgress.for_command(args, f"hil import {name}", None, stoppable=False):
+    with BatchProgress.for_command(args, f"hil import {name}", None, stoppable=False) as bar:
         if streamed:
             from hil.recording.importer import import_committed
 
-            summary = import_committed(outputs, out, args.json, args.log, mapping, args.dbc)
+            summary = import_committed(
+                outputs, out, args.json, args.log, mapping, args.dbc, on_stroke=bar
+            )
         else:
             log, summary = import_recording(args.log, mapping, dbc=args.dbc)
     warnings = list(summary.warnings)

@@ -237,3 +237,19 @@ def test_a_stage_that_cannot_stop_early_stops_at_once():
         bar.phase("decoding", 10, "frames")  # counted work: a stop request again
         signal.raise_signal(signal.SIGINT)
         assert bar(1) is True
+
+
+def test_a_streamed_import_reports_the_strokes_written(tmp_path: Path):
+    """``hil import`` streams its strokes to the Parquet file and counts them on the bar's
+    hook as it goes: rising, ending at the strokes of the summary."""
+    from hil.recording import load_mapping
+    from hil.recording.importer import import_to_parquet
+
+    seen: list[int] = []
+    out = tmp_path / "drive.parquet"
+    log = DATA / "real" / "log_typical_20180429_140259.csv"
+    summary = import_to_parquet(
+        log, load_mapping("me7logger"), out, chunk_samples=200, on_stroke=seen.append
+    )
+    assert len(seen) > 3 and seen == sorted(seen)
+    assert seen[-1] == summary.strokes

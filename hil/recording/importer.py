@@ -415,6 +415,7 @@ def import_to_parquet(
     dbc: str | Path | None = None,
     *,
     chunk_samples: int = CHUNK_SAMPLES,
+    on_stroke: Callable[[int], object] | None = None,
 ) -> ImportSummary:
     """``hil import LOG --out X.parquet`` in bounded memory: the recording is read in chunks
     and its strokes written as they come (:class:`~hil.recording.strokelog.StrokeLogWriter`);
@@ -433,6 +434,8 @@ def import_to_parquet(
         DBC of a CAN log.
     chunk_samples : int
         Samples per chunk.
+    on_stroke : callable, optional
+        Called with the number of strokes written so far, after each piece (a progress bar).
 
     Returns
     -------
@@ -443,8 +446,12 @@ def import_to_parquet(
 
     imp = ImportStream(path, mapping, dbc, chunk_samples)
     writer = StrokeLogWriter(out)
+    written = 0
     for piece in imp.logs():
         writer.write(piece)
+        written += len(piece)
+        if on_stroke is not None:
+            on_stroke(written)
     writer.close(imp.empty())
     f = StrokeLogFile(out, error=RecordingError)
 
@@ -463,6 +470,7 @@ def import_committed(
     path: str | Path,
     mapping: ImportMapping,
     dbc: str | Path | None = None,
+    on_stroke: Callable[[int], object] | None = None,
 ) -> ImportSummary:
     """``hil import … --out X.parquet [--json S]`` streamed through ``outputs``: the stroke
     log is written on :meth:`~ecu.io.Outputs.commit` as the strokes come
@@ -471,7 +479,7 @@ def import_committed(
     done: list[ImportSummary] = []
 
     def stream(p: Path) -> None:
-        done.append(import_to_parquet(path, mapping, p, dbc))
+        done.append(import_to_parquet(path, mapping, p, dbc, on_stroke=on_stroke))
 
     def summary(p: Path) -> None:
         write_json(p, done[0].to_json())
