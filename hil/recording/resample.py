@@ -90,6 +90,19 @@ def event_times(t: FloatArray, rpm: FloatArray, step_deg: float) -> FloatArray:
     theta = crank_angle_deg(t, rpm)
     m = int(np.floor(theta[-1] / step_deg))
     target = step_deg * np.arange(1, m + 1, dtype=np.float64)
+    out = np.empty(m + 1, dtype=np.float64)
+    out[0] = t[0]
+    out[1:] = angle_roots(t, rpm, theta, target)
+    return out
+
+
+def angle_roots(
+    t: FloatArray, rpm: FloatArray, theta: FloatArray, target: FloatArray
+) -> FloatArray:
+    """The times at which the crank angle ``theta`` (degrees at the samples ``t``, speed
+    ``rpm`` linear between them) reaches each ``target`` angle: in its sample interval the
+    angle is quadratic in time, and the root ``τ = 2Δ / (ω₀ + √(ω₀² + 2aΔ))`` is taken in
+    its cancellation-free form, clipped to the interval."""
     i = np.clip(np.searchsorted(theta, target, side="left"), 1, t.size - 1)
     j = i - 1
     h = t[i] - t[j]
@@ -100,9 +113,7 @@ def event_times(t: FloatArray, rpm: FloatArray, step_deg: float) -> FloatArray:
     root = np.sqrt(np.maximum(w0 * w0 + 2.0 * acc * d, 0.0))
     with np.errstate(divide="ignore", invalid="ignore"):
         tau = np.where(w0 + root > 0.0, 2.0 * d / (w0 + root), h)
-    out = np.empty(m + 1, dtype=np.float64)
-    out[0] = t[0]
-    out[1:] = t[j] + np.clip(tau, 0.0, h)
+    out: FloatArray = t[j] + np.clip(tau, 0.0, h)
     return out
 
 
@@ -391,17 +402,7 @@ class StreamResampler:
             return
         target = self.step_deg * np.arange(self._m_done + 1, m + 1, dtype=np.float64)
         self._m_done = m
-        i = np.clip(np.searchsorted(theta, target, side="left"), 1, tw.size - 1)
-        j = i - 1
-        h = tw[i] - tw[j]
-        w0 = 6.0 * np.maximum(rw[j], 0.0)
-        w1 = 6.0 * np.maximum(rw[i], 0.0)
-        acc = (w1 - w0) / h
-        d = target - theta[j]
-        root = np.sqrt(np.maximum(w0 * w0 + 2.0 * acc * d, 0.0))
-        with np.errstate(divide="ignore", invalid="ignore"):
-            tau = np.where(w0 + root > 0.0, 2.0 * d / (w0 + root), h)
-        self._events.extend((tw[j] + np.clip(tau, 0.0, h)).tolist())
+        self._events.extend(angle_roots(tw, rw, theta, target).tolist())
 
     # -- the strokes -------------------------------------------------------------------------
 
