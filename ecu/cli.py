@@ -90,18 +90,24 @@ def _analyze(args: argparse.Namespace) -> int:
     from ecu.progress import BatchProgress
 
     # A bar of the stages (stderr, a terminal only); Ctrl-C stops at once, nothing written.
-    stages = BatchProgress.for_command(args, "ecu analyze: frequency study", None,
-                                       stoppable=False)  # fmt: skip
+    points = cfg.analysis.box.points
+    stages = BatchProgress.for_command(args, "ecu analyze: robust box", points**4,
+                                       unit="plants", stoppable=False)  # fmt: skip
     with stages:
-        report = analyze(cfg, uncertainty)
+        report = analyze(cfg, uncertainty, on_plant=stages)
         data = report.to_json()
         sampled = None
         if args.samples:
             from ecu.analysis.sampling import sample_study
 
-            stages.phase(f"ecu analyze: {args.samples} random plants", None)
+            stages.phase("ecu analyze: random plants", args.samples, "plants")
             sampled = sample_study(
-                cfg, args.samples, seed=args.seed, scheduler=args.scheduler, workers=args.workers
+                cfg,
+                args.samples,
+                seed=args.seed,
+                scheduler=args.scheduler,
+                workers=args.workers,
+                on_plant=stages,
             )
             data["samples"] = sampled.to_json()
         elif args.scheduler or args.workers:

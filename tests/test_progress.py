@@ -253,3 +253,20 @@ def test_a_streamed_import_reports_the_strokes_written(tmp_path: Path):
     )
     assert len(seen) > 3 and seen == sorted(seen)
     assert seen[-1] == summary.strokes
+
+
+def test_analyze_counts_the_plants_of_its_box_and_its_samples():
+    """``ecu analyze`` reports the robust box's plants (points⁴ in all) and the random
+    sweep's plants chunk by chunk to the bar's hook; the figures do not depend on it."""
+    from ecu.analysis.sampling import sample_study
+    from ecu.analysis.study import analyze
+    from ecu.config import load_config
+
+    cfg = load_config(overrides=["analysis.box.points=3", "analysis.frequencies=128"])
+    seen: list[int] = []
+    with_hook = analyze(cfg, on_plant=seen.append)
+    assert seen == list(range(1, 82))
+    assert with_hook.to_json() == analyze(cfg).to_json()
+    chunks: list[int] = []
+    s = sample_study(cfg, 2500, chunk_size=1000, on_plant=chunks.append)
+    assert chunks == [1000, 2000, 2500] and s.samples == 2500

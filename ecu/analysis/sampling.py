@@ -352,6 +352,7 @@ def sample_study(
     scheduler: str | None = None,
     workers: int | None = None,
     mapper: ChunkMapper | None = None,
+    on_plant: Callable[[int], object] | None = None,
 ) -> SamplingReport:
     """Draw ``samples`` plants from the box of ``cfg`` and evaluate them, chunk by chunk.
 
@@ -373,6 +374,9 @@ def sample_study(
         127.0.0.1 (None or 0: in this process).
     mapper : callable, optional
         Runs the chunk function over the chunks instead (``map``-like).
+    on_plant : callable, optional
+        Called with the plants evaluated so far, as each chunk's result comes in (a
+        progress bar).
 
     Raises
     ------
@@ -383,14 +387,23 @@ def sample_study(
         raise ConfigError(f"--samples must be a positive number of plants, got {samples}")
     problem = SamplingProblem.from_config(cfg)
     specs = _chunks(problem, samples, seed, chunk_size)
-    results: list[ChunkResult]
+    results: list[ChunkResult] = []
+
+    def gather(done: Iterable[ChunkResult]) -> None:
+        n = 0
+        for r in done:
+            results.append(r)
+            n += r.sup_abs_q_delta.size
+            if on_plant is not None:
+                on_plant(n)
+
     if mapper is not None:
-        results = list(mapper(sample_chunk, specs))
+        gather(mapper(sample_chunk, specs))
     elif scheduler is None and not workers:
-        results = [sample_chunk(s) for s in specs]
+        gather(sample_chunk(s) for s in specs)
     else:
         with dask_map(scheduler, workers) as run:
-            results = list(run(sample_chunk, specs))
+            gather(run(sample_chunk, specs))
     results.sort(key=lambda r: r.index)
     sup = np.concatenate([r.sup_abs_q_delta for r in results])
     mm = np.concatenate([r.model_matching_error_db for r in results])

@@ -8,6 +8,7 @@ of the command (the keys of DESIGN.md §5, in this order).
 from __future__ import annotations
 
 import itertools
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
@@ -310,12 +311,18 @@ def sweep_entry(cfg: Config, actual: DemParameters, w: np.ndarray) -> SweepRow:
     )
 
 
-def robust_box(cfg: Config, w: np.ndarray, uncertainty: UncertaintyBox | None = None) -> RobustBox:
+def robust_box(
+    cfg: Config,
+    w: np.ndarray,
+    uncertainty: UncertaintyBox | None = None,
+    on_plant: Callable[[int], object] | None = None,
+) -> RobustBox:
     """sup |QΔ| over a grid of the box of actual K, F, X, η; the worst case and where.
 
     The box is ``analysis.box`` with the ``plant`` section's other parameters, or
     ``uncertainty`` (e.g. an identification's) with its own; ``analysis.box.points`` per
-    axis either way.
+    axis either way. ``on_plant(n)`` is called with the plants evaluated so far (a progress
+    bar; ``points⁴`` in all).
     """
     box = cfg.analysis.box
     base = cfg.plant.dem() if uncertainty is None else uncertainty.base
@@ -344,6 +351,8 @@ def robust_box(cfg: Config, w: np.ndarray, uncertainty: UncertaintyBox | None = 
             worst = WorstCase(
                 max_abs_q_delta=qd_max, omega=qd_w, at=at, closed_loop_spectral_radius=rho
             )
+        if on_plant is not None:
+            on_plant(n)
     assert worst is not None
     return RobustBox(
         ranges=ranges,
@@ -357,7 +366,11 @@ def robust_box(cfg: Config, w: np.ndarray, uncertainty: UncertaintyBox | None = 
     )
 
 
-def analyze(cfg: Config, uncertainty: UncertaintyBox | None = None) -> AnalysisReport:
+def analyze(
+    cfg: Config,
+    uncertainty: UncertaintyBox | None = None,
+    on_plant: Callable[[int], object] | None = None,
+) -> AnalysisReport:
     """``ecu analyze``: the K_act sweep and the robust box of ``cfg``.
 
     Parameters
@@ -370,6 +383,8 @@ def analyze(cfg: Config, uncertainty: UncertaintyBox | None = None) -> AnalysisR
         certified sup |QΔ| over it and the widening at which the small-gain condition is
         lost, with the plant and ω where (:func:`ecu.tune.report.small_gain_limit`); the
         K_act sweep then runs around the box's own plant (the identified engine).
+    on_plant : callable, optional
+        Called with the plants of the robust box evaluated so far (a progress bar).
 
     Raises
     ------
@@ -392,7 +407,7 @@ def analyze(cfg: Config, uncertainty: UncertaintyBox | None = None) -> AnalysisR
         loop_delay=cfg.nominal.d + cfg.observer.transport_delay,
         nominal_zero_coefficient=nominal.zero_coefficient,
         frequencies=len(w),
-        robust_box=robust_box(cfg, w, uncertainty),
+        robust_box=robust_box(cfg, w, uncertainty, on_plant),
         box_source=None if uncertainty is None else uncertainty.source,
         small_gain_limits=None if uncertainty is None else _small_gain_limits(cfg, uncertainty),
     )
