@@ -207,7 +207,13 @@ def _identify(args: argparse.Namespace) -> int:
         seed=args.seed,
         max_strokes=max_strokes,
     )
-    report = identify(logs, validation, opts)
+    from ecu.progress import BatchProgress
+
+    bar = BatchProgress.for_command(
+        args, "ecu identify: fit and bootstrap", opts.bootstrap, unit="refits", stoppable=False
+    )
+    with bar:
+        report = identify(logs, validation, opts, on_refit=bar)
     outputs.add_json(args.json, report.to_json())
     if args.toml:
         text = nominal_toml(report, args.json)  # refuses what --config would refuse

@@ -270,3 +270,20 @@ def test_analyze_counts_the_plants_of_its_box_and_its_samples():
     chunks: list[int] = []
     s = sample_study(cfg, 2500, chunk_size=1000, on_plant=chunks.append)
     assert chunks == [1000, 2000, 2500] and s.samples == 2500
+
+
+def test_identify_counts_its_bootstrap_refits():
+    """``ecu identify``'s bar counts the bootstrap's refits (most of its time on a long log);
+    the result does not depend on the hook."""
+    from ecu.identify import IdentifyOptions, identify
+    from ecu.identify.strokelog import StrokeData
+
+    rng = np.random.default_rng(1)
+    air = 200.0 + np.repeat(rng.uniform(-40.0, 40.0, 40), 15)
+    torque = 0.6 * np.convolve(air, np.ones(3) / 3.0, mode="same") + rng.normal(0, 0.5, air.size)
+    log = StrokeData.from_arrays(air, torque, name="steps")
+    opts = IdentifyOptions(bootstrap=6, delays=(1, 2))
+    seen: list[int] = []
+    a = identify([log], options=opts, on_refit=seen.append)
+    assert seen == list(range(6))
+    assert a.to_json() == identify([log], options=opts).to_json()

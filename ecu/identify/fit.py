@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import math
 import warnings
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -416,6 +416,8 @@ def identify(
     logs: Sequence[StrokeData],
     validation: Sequence[StrokeData] = (),
     options: IdentifyOptions | None = None,
+    *,
+    on_refit: Callable[[int], object] | None = None,
 ) -> IdentificationReport:
     """Fit the DEM to the fitting ``logs``; evaluate it on the ``validation`` logs.
 
@@ -427,6 +429,9 @@ def identify(
         Logs the fit is only evaluated on.
     options : IdentifyOptions, optional
         Method settings.
+    on_refit : callable, optional
+        Called with the bootstrap refits done so far (a progress bar: the bootstrap is most
+        of the time on a long log).
 
     Returns
     -------
@@ -496,7 +501,9 @@ def identify(
     boot: list[FloatArray] = []
     failed = 0
     if opts.bootstrap > 0 and n_blocks >= 2:
-        for _ in range(opts.bootstrap):
+        for i in range(opts.bootstrap):
+            if on_refit is not None:
+                on_refit(i)
             counts = np.bincount(rng.integers(0, n_blocks, n_blocks), minlength=n_blocks)
             sqrt_w = np.sqrt(counts[blocks].astype(float))
             f = _solve(model, segs, y, theta, sqrt_w=sqrt_w, max_nfev=max(60, opts.max_nfev // 4))
