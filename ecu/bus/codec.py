@@ -51,7 +51,15 @@ import cantools
 import e2e
 from cantools.database.conversion import BaseConversion, IdentityConversion
 
-from ecu.bus.frames import FRAME_TYPES, LAYOUTS, STROKE_WRAP, Frame, FrameLayout, layout
+from ecu.bus.frames import (
+    DEFAULT_DBC_PATH,
+    FRAME_TYPES,
+    LAYOUTS,
+    STROKE_WRAP,
+    Frame,
+    FrameLayout,
+    layout,
+)
 from ecu.bus.secoc import (
     DATA_ID_ATTRIBUTE as SECOC_DATA_ID_ATTRIBUTE,
 )
@@ -84,7 +92,6 @@ __all__ = [
     "UnknownNameError",
 ]
 
-DEFAULT_DBC_PATH: Final[Path] = Path(__file__).resolve().parents[2] / "dbc" / "engine.dbc"
 """The repository's CAN matrix, found relative to this file."""
 
 CRC_SIGNAL_SUFFIX: Final[str] = "Crc"

@@ -17,7 +17,11 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, ClassVar, Final, TypeAlias
+
+DEFAULT_DBC_PATH: Final[Path] = Path(__file__).resolve().parents[2] / "dbc" / "engine.dbc"
+"""The repository's CAN matrix, ``dbc/engine.dbc``: the one place a frame is defined."""
 
 STROKE_WRAP: Final[int] = 1 << 16
 """Stroke indices (``StrokeIndex``, ``TargetStroke``) are sent modulo this (16-bit signals)."""

@@ -24,8 +24,14 @@ from typing import Any, Final, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
-from ecu.bus.codec import DEFAULT_DBC_PATH
-from ecu.bus.frames import EcuStatus, EngineAir, EngineTorque, Frame, ThrottleAirCommand
+from ecu.bus.frames import (
+    DEFAULT_DBC_PATH,
+    EcuStatus,
+    EngineAir,
+    EngineTorque,
+    Frame,
+    ThrottleAirCommand,
+)
 from ecu.bus.frames import TorqueRequest as TorqueRequestFrame
 from ecu.config import format_error, parse_override, set_dotted
 from ecu.errors import ConfigError

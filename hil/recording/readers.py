@@ -27,6 +27,7 @@ from __future__ import annotations
 import array
 import contextlib
 import csv as _csv
+import functools
 import gc
 import io
 import math
@@ -44,13 +45,13 @@ from ecu.errors import EcuDobError
 from hil.recording.mapping import CsvSection, Format, ImportMapping
 
 __all__ = [
-    "CAN_SUFFIXES",
     "CHUNK_SAMPLES",
     "MDF_SUFFIXES",
     "RecordingError",
     "RecordingStream",
     "StepMedian",
     "TimeSeriesTable",
+    "can_suffixes",
     "detect_format",
     "open_recording",
     "read_can",
@@ -180,7 +181,10 @@ MDF_SUFFIXES: Final[frozenset[str]] = frozenset({".mf4", ".mdf", ".dat"})
 TEXT_SUFFIXES: Final[frozenset[str]] = frozenset({".csv", ".txt", ".tsv"})
 
 
-def _can_suffixes() -> frozenset[str]:
+@functools.cache
+def can_suffixes() -> frozenset[str]:
+    """Suffixes python-can reads (also compressed: ``.asc.gz`` …); python-can (which pulls in
+    asammdf and pandas) is imported only when a file is not told apart by its suffix first."""
     try:
         from can.io.player import MESSAGE_READERS
 
@@ -188,9 +192,6 @@ def _can_suffixes() -> frozenset[str]:
     except ImportError:  # pragma: no cover - python-can without its player module
         return frozenset({".asc", ".blf", ".csv", ".db", ".log", ".mf4", ".trc"})
 
-
-CAN_SUFFIXES: Final[frozenset[str]] = _can_suffixes()
-"""Suffixes python-can reads (also compressed: ``.asc.gz`` …)."""
 
 _CANDUMP_LINE = re.compile(rb"^\(\s*\d+(\.\d+)?\)\s+\S+\s+[0-9A-Fa-f]+#")
 _MDF_MAGIC = (b"MDF     ", b"UnFinMF ")
@@ -312,7 +313,7 @@ def detect_format(path: str | Path, declared: Format | None = None) -> Format:
     detected: Format
     if suffix == ".gz":
         inner = suffixes[-2] if len(suffixes) >= 2 else ""
-        if inner not in CAN_SUFFIXES:
+        if inner not in can_suffixes():
             raise RecordingError(f"{str(p)!r}: only CAN logs can be read compressed (.asc.gz …)")
         if not head.startswith(b"\x1f\x8b"):
             raise RecordingError(f"{str(p)!r} is not gzip-compressed")
@@ -336,7 +337,7 @@ def detect_format(path: str | Path, declared: Format | None = None) -> Format:
         if not _is_text(head):
             raise RecordingError(f"{str(p)!r} is not a text file (binary content)")
         detected = _sniff_text_kind(head)
-    elif suffix in CAN_SUFFIXES:
+    elif suffix in can_suffixes():
         if not _is_text(head):
             raise RecordingError(f"{str(p)!r} is not a {suffix} CAN log (binary content)")
         _check_can_text(p, suffix, head)
@@ -356,7 +357,7 @@ def detect_format(path: str | Path, declared: Format | None = None) -> Format:
         return detected
     if declared == "csv" and detected == "me7logger":
         return "csv"
-    if declared == "can" and suffix in CAN_SUFFIXES:
+    if declared == "can" and suffix in can_suffixes():
         return "can"
     raise RecordingError(
         f"mapping.format is {declared!r} but {str(p)!r} is a {_DESCRIBE[detected]}"
