@@ -378,7 +378,7 @@ def _run(args: argparse.Namespace) -> int:
     if args.cpu is not None:
         check_cpu(args.cpu)  # bad input: exit 2 before anything starts
     cfg: Config = config_from(args)
-    codec: FrameCodec | MappedCodec | None = None
+    codec: FrameCodec | MappedCodec
     if args.dbc or args.mapping:
         from ecu.bus.matrix import load_matrix_mapping
 
@@ -390,7 +390,7 @@ def _run(args: argparse.Namespace) -> int:
                 "dbc/engine.dbc only (its SecOC attributes)"
             )
         codec = MappedCodec(args.dbc, load_matrix_mapping(args.mapping))
-    elif cfg.bus.secoc.enabled:
+    else:
         codec = FrameCodec.for_bus(cfg.bus)  # bad keys: one line, before the bus opens
     refuse_in_process_bus(cfg, "ecu run", command_line=args.command_line)
     if args.monitor:

@@ -12,10 +12,7 @@ from numpy.typing import NDArray
 
 def segments_of(valid: NDArray[np.bool_]) -> NDArray[np.int64]:
     """Number the runs of consecutive valid strokes 0, 1, …; −1 where invalid."""
-    v = np.asarray(valid, dtype=bool)
-    starts = v & ~np.concatenate([[False], v[:-1]])
-    seg = np.cumsum(starts) - 1
-    return np.where(v, seg, -1).astype(np.int64)
+    return SegmentCounter()(valid)  # the whole series as one piece
 
 
 class SegmentCounter:

@@ -248,6 +248,11 @@ class MappedCodec:
         """The user's frame as the codec decodes it (not mapped)."""
         return self.codec.decode(msg)
 
+    @property
+    def secoc(self) -> None:
+        """A user's matrix has no authenticated frames."""
+        return None
+
     def inspect(self, msg: can.Message) -> DecodedFrame:
         """:meth:`decode` (a user's matrix has no receiver state to keep)."""
         return self.decode(msg)

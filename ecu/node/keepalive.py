@@ -175,7 +175,7 @@ def current_point(app: EcuApplication) -> OperatingPoint | None:
     if out is None:
         return None
     pending = {str(t): v for t, v in app.schedule.requests.items() if t > out.k}
-    secoc = getattr(app.codec, "secoc", None)
+    secoc = app.codec.secoc
     fresh = None
     if secoc is not None:
         s = secoc.freshness.state()
@@ -243,7 +243,7 @@ class KeepAlive:
         self.report.reason = "restored"
 
     def _restore_freshness(self, p: OperatingPoint) -> None:
-        secoc = getattr(self.app.codec, "secoc", None)
+        secoc = self.app.codec.secoc
         if secoc is None or p.freshness is None:
             return
         from ecu.bus.secoc import FreshnessState
