@@ -186,6 +186,17 @@ def _raise_interrupted(signum: int, frame: FrameType | None) -> None:
     raise Interrupted(signum)
 
 
+def make_parser(prog: str, build: Callable[[OneLineParser], None]) -> OneLineParser:
+    """The command line of ``prog``: ``--version``, ``-v``/``-q`` and ``build``'s
+    sub-commands."""
+    parser = OneLineParser(prog=prog)
+    parser.add_argument("--version", action="version", version=f"%(prog)s {version()}")
+    parser.add_argument("-v", "--verbose", action="count", default=0, help="more log (stderr)")
+    parser.add_argument("-q", "--quiet", action="count", default=0, help="less log (stderr)")
+    build(parser)
+    return parser
+
+
 def run(
     prog: str,
     build: Callable[[OneLineParser], None],
@@ -198,12 +209,7 @@ def run(
     (A node's own :class:`~ecu.node.process.StopFlag` turns them into an orderly stop
     instead, with its report written.)
     """
-    parser = OneLineParser(prog=prog)
-    parser.add_argument("--version", action="version", version=f"%(prog)s {version()}")
-    parser.add_argument("-v", "--verbose", action="count", default=0, help="more log (stderr)")
-    parser.add_argument("-q", "--quiet", action="count", default=0, help="less log (stderr)")
-    build(parser)
-    args = parser.parse_args(argv)
+    args = make_parser(prog, build).parse_args(argv)
     args.command_line = argv is None  # a process of its own (not called from Python)
     level = logging.WARNING - 10 * (args.verbose - args.quiet)
     logging.basicConfig(level=max(logging.DEBUG, min(logging.CRITICAL, level)), stream=sys.stderr,

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-from ecu.commandline import OneLineParser
+from ecu.commandline import OneLineParser, make_parser
 
 ROOT = Path(__file__).resolve().parents[1]
 TOOLS = {".venv/bin/hil": "hil", ".venv/bin/ecu": "ecu"}
@@ -63,12 +63,7 @@ def _parser(tool: str) -> OneLineParser:
         from hil.cli import build
     else:
         from ecu.cli import build
-    parser = OneLineParser(prog=tool)
-    parser.add_argument("--version", action="version", version="x")
-    parser.add_argument("-v", "--verbose", action="count", default=0)
-    parser.add_argument("-q", "--quiet", action="count", default=0)
-    build(parser)
-    return parser
+    return make_parser(tool, build)
 
 
 def test_the_readme_has_commands():
