@@ -35,7 +35,7 @@ from ecu.model import DemParameters
 from hil.cli import main as hil_main
 from hil.config import load_config as hil_config
 from hil.plants import DemPlant
-from hil.plants.base import PlantSample
+from hil.plants.sensed import SensedPlant
 from hil.scenarios import reference_profile
 from hil.simulate import run_loop
 
@@ -91,39 +91,12 @@ def test_fit_percent_definition():
 # -- logs of the DEM plant with sensor noise ---------------------------------------------
 
 
-class NoisyDem:
-    """The bench's DEM plant with the nonlinear plant's torque sensor noise (1 % + 0.2 N·m)."""
-
-    def __init__(self, params: DemParameters, seed: int) -> None:
-        self.plant = DemPlant(params)
-        self.rng = np.random.default_rng(seed)
-
-    @property
-    def k(self) -> int:
-        return self.plant.k
-
-    def peek_torque(self) -> float:
-        return self.plant.peek_torque()
-
-    def reset_steady(self, air: float) -> None:
-        self.plant.reset_steady(air)
-
-    def steady_air_for_torque(self, torque: float) -> float:
-        return self.plant.steady_air_for_torque(torque)
-
-    def step(self, air_command: float) -> PlantSample:
-        s = self.plant.step(air_command)
-        sigma = math.hypot(0.01 * s.torque, 0.2)
-        return PlantSample(
-            s.k, s.torque + sigma * self.rng.standard_normal(), s.air, s.rpm, s.cylinder
-        )
-
-
 def dem_log(strokes: int, seed: int = 0) -> StrokeData:
     """A closed-loop gear-shift log of the DEM plant (observer on, default nominal)."""
     cfg = hil_config(overrides=["scenario.start_stroke=50"])
     ref = reference_profile(cfg.scenario, strokes)
-    trace = run_loop(cfg, ref, plant=NoisyDem(TRUTH, seed))
+    noisy = SensedPlant(DemPlant(TRUTH), 0.01, 0.2, seed)  # the nonlinear plant's torque sensor
+    trace = run_loop(cfg, ref, plant=noisy)
     return StrokeData.from_arrays(trace.air, trace.torque, name=f"dem{strokes}")
 
 
