@@ -28,7 +28,7 @@ from pydantic import (
 
 from ecu.errors import ConfigError, EcuDobError
 from ecu.lti import TransferFunction
-from ecu.model import DemParameters
+from ecu.model import DEFAULT_CYLINDERS, DemParameters
 
 
 class _Section(BaseModel):
@@ -681,6 +681,25 @@ def _toml_value(v: Any) -> str:
     if isinstance(v, list | tuple):
         return "[" + ", ".join(_toml_value(x) for x in v) + "]"
     raise ConfigError(f"cannot write {type(v).__name__} to TOML")
+
+
+NOMINAL_KEYS: tuple[str, ...] = ("K", "F", "X", "eta", "Hu", "afr", "d", "cylinders")
+"""The keys of a ``[nominal]`` section, in the order the calibration files write them."""
+
+
+def nominal_section(values: Mapping[str, float]) -> list[str]:
+    """The TOML lines of a ``[nominal]`` model (``values`` has :data:`NOMINAL_KEYS`; floats
+    written exactly, ``d`` and ``cylinders`` as integers), followed by ``[plant]
+    cylinders`` when the engine has not the default four: the model part of the files
+    ``ecu identify --toml`` and ``ecu tune-q --toml`` write."""
+    lines = ["[nominal]"]
+    for key in NOMINAL_KEYS:
+        v = values[key]
+        lines.append(f"{key} = {int(v)}" if key in ("d", "cylinders") else f"{key} = {float(v)!r}")
+    lines.append("")
+    if int(values["cylinders"]) != DEFAULT_CYLINDERS:
+        lines += ["[plant]", f"cylinders = {int(values['cylinders'])}", ""]
+    return lines
 
 
 def dump_toml(cfg: BaseModel, *, defaults: BaseModel | None = None) -> str:

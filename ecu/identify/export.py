@@ -5,17 +5,12 @@ from __future__ import annotations
 import tomllib
 from pathlib import Path
 
-from ecu.config import Config, build_config
+from ecu.config import Config, build_config, nominal_section
 from ecu.errors import ConfigError
 from ecu.identify.report import IdentificationReport
 from ecu.identify.strokelog import IdentifyError
-from ecu.model import DEFAULT_CYLINDERS
 
 __all__ = ["nominal_toml"]
-
-
-def _f(x: float) -> str:
-    return repr(float(x))
 
 
 def nominal_toml(report: IdentificationReport, json_path: str | Path | None = None) -> str:
@@ -69,20 +64,15 @@ def nominal_toml(report: IdentificationReport, json_path: str | Path | None = No
             f"(F {s.F_range[0]:.3g}…{s.F_range[1]:.3g} over {s.rpm_range[0]:.0f}–"
             f"{s.rpm_range[1]:.0f} rpm)"
         )
-    lines += [
-        "[nominal]",
-        f"K = {_f(p['K'])}",
-        f"F = {_f(p['F'])}",
-        f"X = {_f(p['X'])}",
-        f"eta = {_f(p['eta'])}",
-        f"Hu = {_f(report.given.get('Hu', 44.0))}",
-        f"afr = {_f(report.given.get('afr', 14.7))}",
-        f"d = {report.d}",
-        f"cylinders = {report.cylinders}",
-        "",
-    ]
-    if report.cylinders != DEFAULT_CYLINDERS:
-        lines += ["[plant]", f"cylinders = {report.cylinders}", ""]
+    lines += nominal_section(
+        {
+            **{k: p[k] for k in ("K", "F", "X", "eta")},
+            "Hu": report.given.get("Hu", 44.0),
+            "afr": report.given.get("afr", 14.7),
+            "d": report.d,
+            "cylinders": report.cylinders,
+        }
+    )
     if json_path is not None:
         where = str(Path(json_path).resolve()).replace("\\", "\\\\").replace('"', '\\"')
         lines += [

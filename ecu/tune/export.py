@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import tomllib
 
-from ecu.config import Config, build_config
+from ecu.config import Config, build_config, nominal_section
 from ecu.errors import ConfigError, EcuDobError
-from ecu.model import DEFAULT_CYLINDERS, DemParameters
+from ecu.model import DemParameters
 from ecu.tune.report import TuneReport
 
 __all__ = ["TuneError", "observer_toml"]
@@ -35,27 +35,13 @@ def observer_toml(report: TuneReport, nominal: DemParameters, transport_delay: i
             f"{report.margin:g} (best certified sup|QΔ| {report.certified_max_abs_q_delta:.3f}): "
             "no [observer] section written"
         )
-    n = nominal
     lines = [
         f"# ecu tune-q: order {report.order}, rejection bandwidth {report.bandwidth:.4f} "
         f"rad/stroke ({report.bandwidth_ratio_to_paper or 0.0:.3f}× the paper's Q), certified "
         f"sup|QΔ| ≤ {report.certified_max_abs_q_delta:.4f} (margin {report.margin:g})",
         f"# over K {report.box['K']}, F {report.box['F']}, X {report.box['X']}, "
         f"eta {report.box['eta']} ({report.box['source']})",
-        "[nominal]",
-        f"K = {n.K!r}",
-        f"F = {n.F!r}",
-        f"X = {n.X!r}",
-        f"eta = {n.eta!r}",
-        f"Hu = {n.Hu!r}",
-        f"afr = {n.afr!r}",
-        f"d = {n.d}",
-        f"cylinders = {n.cylinders}",
-        "",
-    ]
-    if n.cylinders != DEFAULT_CYLINDERS:
-        lines += ["[plant]", f"cylinders = {n.cylinders}", ""]
-    lines += [
+        *nominal_section(nominal.model_dump()),
         "[observer]",
         f"q_num = {_list(report.q_num)}",
         f"q_den = {_list(report.q_den)}",
