@@ -20,6 +20,19 @@ FIRING_ORDER = FIRING_ORDERS[4]
 """The four-cylinder firing order (the default engine)."""
 
 
+def spark_efficiency(efficiency: float) -> float:
+    """η_sp ∈ (0, 1] as a float (1: base spark; retard only lowers it).
+
+    Raises
+    ------
+    ValueError
+        If ``efficiency`` is not in (0, 1] (NaN included).
+    """
+    if not 0.0 < efficiency <= 1.0:
+        raise ValueError(f"spark efficiency must lie in (0, 1], got {efficiency}")
+    return float(efficiency)
+
+
 def firing_order(cylinders: int) -> tuple[int, ...]:
     """The cylinder labels 1…n in firing order."""
     return FIRING_ORDERS.get(cylinders, tuple(range(1, cylinders + 1)))

@@ -14,7 +14,7 @@ from __future__ import annotations
 from collections import deque
 
 from ecu.model import DemParameters
-from hil.plants.base import PlantSample, firing_order, plant_sample
+from hil.plants.base import PlantSample, firing_order, plant_sample, spark_efficiency
 
 
 class DemPlant:
@@ -77,9 +77,7 @@ class DemPlant:
         ValueError
             If ``efficiency`` is not in (0, 1].
         """
-        if not 0.0 < efficiency <= 1.0:
-            raise ValueError(f"spark efficiency must lie in (0, 1], got {efficiency}")
-        self._spark = float(efficiency)
+        self._spark = spark_efficiency(efficiency)
 
     def step(self, air_command: float) -> PlantSample:
         """Segment k with throttle air m_at[k] = ``air_command``."""

@@ -44,7 +44,7 @@ from pathlib import Path
 from typing import Any
 
 from ecu.model import AFR_STOICH, DemParameters
-from hil.plants.base import PlantSample
+from hil.plants.base import PlantSample, spark_efficiency
 from hil.plants.mvem.linearise import LocalModel, local_model
 from hil.plants.mvem.params import CYLINDERS, FIRING_ORDER, MvemParameters, load_parameters
 from hil.plants.mvem.paths import (
@@ -211,10 +211,9 @@ class MvemPlant:
         ValueError
             If ``efficiency`` is not in (0, 1].
         """
-        if not 0.0 < efficiency <= 1.0:
-            raise ValueError(f"spark efficiency must lie in (0, 1], got {efficiency}")
+        efficiency = spark_efficiency(efficiency)
         if isinstance(self.physics, DemPhysics):
-            self._spark_scale = float(efficiency)
+            self._spark_scale = efficiency
         else:
             self._spark_next_deg = self.physics.spark_for_efficiency(
                 efficiency, self.spark_advance_deg
