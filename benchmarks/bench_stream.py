@@ -16,6 +16,11 @@ running on; 10⁶ strokes are some 160 000 rows, 90 MB of text), imported to Par
 streamed path (``hil.recording.import_to_parquet``: chunks of samples, the resampling state
 carried across them) and by the whole-file path (``import_recording`` + ``write_parquet``,
 up to 10⁵), and replayed through the observer straight from the CSV (``replay_stream``).
+Their baseline is numpy, pydantic, the package and pyarrow as the stroke log's writer loads
+it (``ecu.identify.strokelog.load_pyarrow``); pandas is not loaded (``*_pandas_loaded``: 0).
+CAN logs with a DBC (``can_dbc_*``): the .blf logs above (2 frames a stroke) imported to
+Parquet by the same streamed path with the ``ecu-dob`` mapping (python-can and cantools in
+the baseline); 10⁶ strokes take some 30 s, the frames decoded one by one twice.
 """
 
 from __future__ import annotations
@@ -68,9 +73,14 @@ def hwm_mb():
         if line.startswith("VmHWM:"):
             return int(line.split()[1]) / 1024
 
-import pandas, pyarrow.parquet  # noqa: F401  (imported by the readers on first use)
+from ecu.commandline import without_mdf_support
+without_mdf_support()  # as hil's commands do
+from ecu.identify.strokelog import load_pyarrow
+load_pyarrow()  # as the stroke log's writer loads it on first use
 from hil.recording import import_recording, import_to_parquet, load_mapping
-m = load_mapping("me7logger")
+m = load_mapping(sys.argv[5])
+if m.format == "can":
+    import can, cantools  # noqa: F401  (the CAN reader's, on first use)
 if sys.argv[2] == "replay":
     import scipy.signal  # noqa: F401  (the observer's filters)
     from hil import stream as st
@@ -87,7 +97,9 @@ elif sys.argv[2] == "whole":
 else:
     n = st.replay_stream(sys.argv[1], cfg, mapping=m).strokes
 wall = time.perf_counter() - t0
-print(json.dumps({"peak_mb": hwm_mb(), "base_mb": base, "s": wall, "strokes": n}))
+peak = hwm_mb()
+pandas = "pandas" in sys.modules
+print(json.dumps({"peak_mb": peak, "base_mb": base, "s": wall, "strokes": n, "pandas": pandas}))
 """
 
 ME7_LOG = "log_typical_20171230_102030.csv"
@@ -119,7 +131,7 @@ def make_time_log(path: Path, n: int) -> None:
     path.write_text("\n".join(out) + "\n", encoding="latin-1")
 
 
-def _time_child(path: Path, how: str, out: Path) -> dict[str, float]:
+def _time_child(path: Path, how: str, out: Path, mapping: str = "me7logger") -> dict[str, float]:
     res = subprocess.run(
         [
             sys.executable,
@@ -129,6 +141,7 @@ def _time_child(path: Path, how: str, out: Path) -> dict[str, float]:
             how,
             str(out),
             str(ROOT / "configs" / "me7-audi-2.7t.toml"),
+            mapping,
         ],
         capture_output=True,
         text=True,
@@ -154,6 +167,7 @@ def run_time_based(sizes: tuple[int, ...] = (10_000, 100_000, 1_000_000)) -> dic
             out[f"time_{tag}_import_stream_peak_mb"] = new["peak_mb"]
             out[f"time_{tag}_import_baseline_mb"] = new["base_mb"]
             out[f"time_{tag}_import_stream_strokes_per_s"] = new["strokes"] / new["s"]
+            out[f"time_{tag}_import_stream_pandas_loaded"] = float(new["pandas"])
             if n <= 100_000:
                 old = _time_child(path, "whole", pq)
                 out[f"time_{tag}_import_whole_peak_mb"] = old["peak_mb"]
@@ -161,6 +175,25 @@ def run_time_based(sizes: tuple[int, ...] = (10_000, 100_000, 1_000_000)) -> dic
             rep = _time_child(path, "replay", pq)
             out[f"time_{tag}_replay_stream_peak_mb"] = rep["peak_mb"]
             out[f"time_{tag}_replay_stream_strokes_per_s"] = rep["strokes"] / rep["s"]
+            path.unlink()
+    return out
+
+
+def run_can_dbc(sizes: tuple[int, ...] = (10_000, 100_000, 1_000_000)) -> dict[str, float]:
+    """Peak resident memory and strokes/s of the streamed import of CAN logs read with a
+    DBC (``import_to_parquet`` with the ``ecu-dob`` mapping: our matrix decoded by
+    cantools, 2 frames a stroke, each signal resampled onto the speed signal's frames)."""
+    out: dict[str, float] = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for n in sizes:
+            path = Path(tmp) / f"log{n}.blf"
+            make_log(path, n)
+            tag = f"{n:.0e}".replace("+0", "")
+            new = _time_child(path, "stream", Path(tmp) / "s.parquet", mapping="ecu-dob")
+            out[f"can_dbc_{tag}_strokes"] = new["strokes"]
+            out[f"can_dbc_{tag}_import_stream_peak_mb"] = new["peak_mb"]
+            out[f"can_dbc_{tag}_import_baseline_mb"] = new["base_mb"]
+            out[f"can_dbc_{tag}_import_stream_strokes_per_s"] = new["strokes"] / new["s"]
             path.unlink()
     return out
 
@@ -178,7 +211,7 @@ def make_log(path: Path, n: int, seed: int = 1) -> None:
     valid[rng.integers(0, n, max(1, n // 1000))] = False
     log = StrokeLog(
         k=k,
-        t_s=k * 0.02,
+        t_s=k.astype(np.float64) * 0.02,
         segment=np.zeros(n, dtype=np.int64),
         valid=valid,
         rpm=np.full(n, 1500.0),
@@ -236,7 +269,7 @@ def replay_speed(n: int = 1_000_000) -> dict[str, float]:
         frames_rejected=0,
         supervision={},
         assembly={},
-        t_s=k[:m] * 0.02,
+        t_s=k[:m].astype(np.float64) * 0.02,
         segment=segments_of(valid),
         valid=valid,
     )
@@ -269,10 +302,16 @@ def run() -> dict[str, float]:
             path.unlink()
     out.update(replay_speed())
     out.update(run_time_based())
+    out.update(run_can_dbc())
     return out
+
+
+def run_imports() -> dict[str, float]:
+    """The time-based imports alone (``--time-based``): ME7Logger CSVs, CAN logs with a DBC."""
+    return {**run_time_based(), **run_can_dbc()}
 
 
 if __name__ == "__main__":
     only_time = sys.argv[1:] == ["--time-based"]
-    for k, v in (run_time_based() if only_time else run()).items():
-        print(f"{k:40s} {v:14.4f}")
+    for k, v in (run_imports() if only_time else run()).items():
+        print(f"{k:44s} {v:14.4f}")

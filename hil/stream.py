@@ -41,7 +41,7 @@ from __future__ import annotations
 import itertools
 import math
 from collections.abc import Callable, Iterator, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any, Final, Protocol
 
@@ -559,8 +559,43 @@ class RecordingSource:
             else ImportStream(self.path, self.mapping, self.dbc)
         )
         self._import = imp
+        # a piece is the strokes of one chunk of samples, of any length: the chunks served
+        # are of chunk_strokes (the last aside), what is left of a piece held for the next
+        size = self.chunk_strokes
+        held: list[StrokeChunk] = []
+        count = 0
         for piece in imp.logs():
-            yield from StrokeLogArraySource(piece, self.chunk_strokes).chunks()
+            held.extend(StrokeLogArraySource(piece, len(piece)).chunks())
+            count += len(piece)
+            if count < size:
+                continue
+            whole = _joined(held)
+            full = count - count % size
+            for a in range(0, full, size):
+                yield _taken(whole, slice(a, a + size))
+            held = [_taken(whole, slice(full, count))] if full < count else []
+            count -= full
+        if count:
+            yield _joined(held)
+
+
+def _joined(parts: Sequence[StrokeChunk]) -> StrokeChunk:
+    """Consecutive chunks as one."""
+    if len(parts) == 1:
+        return parts[0]
+    cols = {
+        f.name: np.concatenate([getattr(p, f.name) for p in parts])
+        for f in fields(StrokeChunk)
+        if f.name != "extra"
+    }
+    extra = {n: np.concatenate([p.extra[n] for p in parts]) for n in parts[0].extra}
+    return StrokeChunk(**cols, extra=extra)
+
+
+def _taken(c: StrokeChunk, s: slice) -> StrokeChunk:
+    """The strokes ``s`` of a chunk (views)."""
+    cols = {f.name: getattr(c, f.name)[s] for f in fields(StrokeChunk) if f.name != "extra"}
+    return StrokeChunk(**cols, extra={n: v[s] for n, v in c.extra.items()})
 
 
 # -- the observer over chunks ------------------------------------------------------------
@@ -1067,6 +1102,9 @@ class SeriesWriter:
         self._writer: Any = None
 
     def __call__(self, chunk: StrokeChunk, res: ChunkResult) -> None:
+        from ecu.identify.strokelog import arrow_array, load_pyarrow
+
+        load_pyarrow()
         import pyarrow as pa
         import pyarrow.parquet as pq
 
@@ -1083,7 +1121,7 @@ class SeriesWriter:
         }
         for name, c in chunk.extra.items():
             cols.setdefault(name, c)
-        table = pa.table({n: pa.array(c) for n, c in cols.items()})
+        table = pa.table({n: arrow_array(c) for n, c in cols.items()})
         if self._writer is None:
             self._writer = pq.ParquetWriter(str(self.path), table.schema)
         self._writer.write_table(table)

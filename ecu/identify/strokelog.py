@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import json
 import math
+import os
+import sys
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -32,6 +34,9 @@ __all__ = [
     "IdentifyError",
     "StrokeData",
     "StrokeLogFile",
+    "arrow_array",
+    "load_pyarrow",
+    "numpy_array",
     "read_stroke_log",
     "spread_segments",
 ]
@@ -180,6 +185,7 @@ class StrokeLogFile:
     """
 
     def __init__(self, path: str | Path, *, error: type[EcuDobError] = IdentifyError) -> None:
+        load_pyarrow()
         import pyarrow.parquet as pq
 
         self.path = Path(path)
@@ -218,11 +224,9 @@ class StrokeLogFile:
         for name in columns:
             c = batch.column(batch.schema.get_field_index(name))
             try:
-                out[name] = np.asarray(
-                    c.to_numpy(zero_copy_only=False), dtype=dtypes.get(name, np.float64)
-                )
-            except (TypeError, ValueError):
-                raise self.error(f"{str(self.path)!r}: column {name!r} is not numeric") from None
+                out[name] = numpy_array(c, dtypes.get(name, np.float64))
+            except (TypeError, ValueError) as exc:
+                raise self.error(f"{str(self.path)!r}: column {name!r} {exc}") from None
         return out
 
     def batches(
@@ -244,8 +248,13 @@ class StrokeLogFile:
         try:
             if not groups:
                 return
+            # one thread: decoding the columns of a stroke log's row groups in parallel is
+            # no faster here, and it holds twice the memory (per thread arenas, buffers)
             it = self._file.iter_batches(
-                batch_size=max(1, int(batch_size)), columns=cols, row_groups=groups
+                batch_size=max(1, int(batch_size)),
+                columns=cols,
+                row_groups=groups,
+                use_threads=False,
             )
             pos = int(edges[groups[0]])
             for batch in it:
@@ -274,6 +283,91 @@ class StrokeLogFile:
             c: np.concatenate(v) if v else np.zeros(0, dtype=DTYPES.get(c, np.float64))
             for c, v in parts.items()
         }
+
+
+def load_pyarrow() -> None:
+    """Import pyarrow and ``pyarrow.parquet`` for stroke logs (call it before ``import
+    pyarrow`` in a function that reads or writes one).
+
+    When this is the first import of pyarrow in the process, Arrow is set to allocate with
+    the C library's ``malloc`` (``ARROW_DEFAULT_MEMORY_POOL=system``; a value already in
+    the environment is kept, and the variable stays for the processes started later).
+    Arrow's default allocator, mimalloc, keeps the pages that the Parquet writer's page and
+    compression buffers (of many sizes) went through: writing a million strokes of twelve
+    columns took 27 MB with it against 8 MB with ``malloc``, and 11 against 5 for 25 000
+    strokes. Limit: once pyarrow is loaded (pandas loads it), its allocator stays.
+    """
+    if "pyarrow" not in sys.modules:
+        os.environ.setdefault("ARROW_DEFAULT_MEMORY_POOL", "system")
+    import pyarrow.parquet  # noqa: F401
+
+
+# pyarrow's own numpy conversions (``pa.array(ndarray)``, ``Array.to_numpy``, even zero-copy)
+# import pandas when it is installed: 45 MB of resident memory in a process that needs none
+# of it (a streamed import, replay or identification). The two below go through the Arrow
+# buffers instead: the same arrays, value for value, for the types a stroke log holds.
+
+
+def arrow_array(values: NDArray[Any]) -> Any:
+    """A 1-D numpy array of numbers or booleans as a ``pyarrow.Array`` (no nulls; NaN stays
+    a value), without pyarrow's numpy converter: what ``pyarrow.array(values)`` gives.
+
+    Raises
+    ------
+    TypeError
+        Not a 1-D array of booleans, integers or floats.
+    """
+    load_pyarrow()
+    import pyarrow as pa
+
+    x = np.ascontiguousarray(values)
+    if x.ndim != 1 or x.dtype.kind not in "biuf":
+        raise TypeError(f"not a 1-D numeric array ({x.dtype}, {x.ndim}-D)")
+    if x.dtype.kind == "b":
+        bits = np.packbits(x, bitorder="little")  # Arrow's validity-style bit order
+        return pa.Array.from_buffers(pa.bool_(), x.size, [None, pa.py_buffer(bits)])
+    return pa.Array.from_buffers(pa.from_numpy_dtype(x.dtype), x.size, [None, pa.py_buffer(x)])
+
+
+def numpy_array(column: Any, dtype: Any = np.float64) -> NDArray[Any]:
+    """A ``pyarrow.Array`` of numbers or booleans as a numpy array of ``dtype`` (a copy),
+    without pyarrow's numpy converter: what ``np.asarray(column.to_numpy(False), dtype)``
+    gives. Missing values (a foreign file's; ours have none) become NaN in a float array
+    and False in a boolean one.
+
+    Raises
+    ------
+    TypeError
+        Not a numeric or boolean column.
+    ValueError
+        Missing values in a column read as integers.
+    """
+    import pyarrow as pa
+
+    t = column.type
+    n, off = len(column), column.offset
+    bufs = column.buffers()
+    if pa.types.is_boolean(t):
+        raw = (
+            np.frombuffer(bufs[1], dtype=np.uint8) if bufs[1] is not None else np.zeros(0, np.uint8)
+        )
+        values = np.unpackbits(raw, count=off + n, bitorder="little")[off:].astype(np.bool_)
+    elif pa.types.is_integer(t) or pa.types.is_floating(t):
+        np_type = np.dtype(t.to_pandas_dtype())  # a type mapping only: pandas is not imported
+        values = np.frombuffer(bufs[1], dtype=np_type, count=n, offset=off * np_type.itemsize)
+    else:
+        raise TypeError(f"is not numeric ({t})")
+    out = np.array(values, dtype=dtype)
+    if column.null_count:
+        bits = np.frombuffer(bufs[0], dtype=np.uint8)
+        missing = ~np.unpackbits(bits, count=off + n, bitorder="little")[off:].astype(np.bool_)
+        if out.dtype.kind == "f":
+            out[missing] = np.nan
+        elif out.dtype.kind == "b":
+            out[missing] = False
+        else:
+            raise ValueError("has missing values")
+    return out
 
 
 def _one_line(exc: BaseException) -> str:

@@ -16,11 +16,18 @@ from hil.recording.readers import (
     CHUNK_SAMPLES,
     RecordingError,
     TimeSeriesTable,
+    ValueCounts,
     detect_format,
     open_recording,
 )
 from hil.recording.resample import ResampleStats, StreamResampler, concat_logs
-from hil.recording.strokelog import ImportSummary, StrokeLog, StrokeLogWriter, StrokeRate
+from hil.recording.strokelog import (
+    ROW_GROUP_STROKES,
+    ImportSummary,
+    StrokeLog,
+    StrokeLogWriter,
+    StrokeRate,
+)
 
 __all__ = [
     "ImportStream",
@@ -136,7 +143,9 @@ def exact_median(source: Callable[[], Iterable[NDArray[np.float64]]], cap: int =
 
     The values are read again (``source()``) a few times: the range is cut into 1024 bins,
     the bin that holds the middle rank is kept, until at most ``cap`` values are left,
-    which are then sorted. NaN without values.
+    which are then sorted, or the bin cannot be cut any finer in floating point, when its
+    few distinct values are counted (:class:`~hil.recording.readers.ValueCounts`). NaN
+    without values.
     """
     n = 0
     lo, hi = math.inf, -math.inf
@@ -154,12 +163,12 @@ def exact_median(source: Callable[[], Iterable[NDArray[np.float64]]], cap: int =
         stuck: tuple[float, float] | None = None
         while True:
             if inside > cap and (a, b) == stuck:
-                # no narrower bin in floating point: equal values, or sort what is left
-                ins = [x[(x >= a) & (x < b)] for x in source()]
-                ins = [x for x in ins if x.size]
-                if min(float(x.min()) for x in ins) == max(float(x.max()) for x in ins):
-                    return float(ins[0][0])
-                return float(np.sort(np.concatenate(ins))[rank - below])
+                # no narrower bin in floating point: [a, b) holds few distinct doubles (a
+                # million equal speeds: one), counted rather than held
+                left = ValueCounts()
+                for x in source():
+                    left.add(x[(x >= a) & (x < b)])
+                return left.at(rank - below)
             if inside <= cap:
                 kept = [x[(x >= a) & (x < b)] for x in source()]
                 return float(np.sort(np.concatenate(kept))[rank - below])
@@ -307,7 +316,9 @@ class ImportStream:
         self.path = path
         self.mapping = mapping
         fmt = detect_format(path, mapping.format)
-        self.recording = open_recording(path, mapping, dbc, fmt=fmt, chunk_samples=chunk_samples)
+        self.recording = open_recording(
+            path, mapping, dbc, fmt=fmt, chunk_samples=chunk_samples, mapped=True
+        )
         table = self.recording.table
         for key, source in mapping.sources().items():
             table.channel(source, f"mapping.{key}")
@@ -456,7 +467,8 @@ def import_to_parquet(
     f = StrokeLogFile(out, error=RecordingError)
 
     def sps() -> Iterator[NDArray[np.float64]]:
-        for b in f.batches(["rpm", "valid"]):
+        # a row group at a time: longer batches make the reader hold more of the file
+        for b in f.batches(["rpm", "valid"], ROW_GROUP_STROKES):
             r = b["rpm"][b["valid"]]
             yield np.asarray(mapping.engine.strokes_per_s(r), dtype=np.float64)
 

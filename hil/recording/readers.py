@@ -29,11 +29,11 @@ import contextlib
 import csv as _csv
 import functools
 import gc
-import io
 import math
+import operator
 import re
 import sys
-from collections.abc import Callable, Collection, Generator, Iterator, Sequence
+from collections.abc import Callable, Collection, Generator, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Final
@@ -51,6 +51,7 @@ __all__ = [
     "RecordingStream",
     "StepMedian",
     "TimeSeriesTable",
+    "ValueCounts",
     "can_suffixes",
     "detect_format",
     "open_recording",
@@ -516,42 +517,107 @@ def _banner(lines: Sequence[str]) -> dict[str, str]:
     return header
 
 
-def _to_float_columns(
-    data_lines: Sequence[str], ncol: int, delim: str, decimal: str, only: int | None = None
-) -> list[FloatArray]:
-    """The columns as float64 (text cells NaN); with ``only``, that column alone (the
-    others empty)."""
-    import pandas as pd
+_PARSE_ROWS: Final[int] = 4096
+"""Rows turned into numbers at a time by :func:`_to_float_columns` (the whole-file reader's
+rows; a streamed chunk is fewer): the cells of the columns read are Python strings while
+they are parsed, some 60 bytes each (4096 rows of 45 columns: 11 MB)."""
 
-    # bytes, not a StringIO: that holds the text as UCS-4, four times its size
-    frame = pd.read_csv(
-        io.BytesIO("\n".join(data_lines).encode("utf-8")),
-        encoding="utf-8",
-        sep=delim,
-        header=None,
-        names=list(range(ncol)),
-        usecols=None if only is None else [only],
-        skipinitialspace=True,
-        decimal=decimal,
-        na_values=["", "nan", "NaN", "-nan", "inf", "-inf"],
-        keep_default_na=False,
-        engine="c",
-        low_memory=False,
-    )
-    cols: list[FloatArray] = []
-    for j in range(ncol):
-        if only is not None and j != only:
-            cols.append(np.zeros(0))
-            continue
-        c = frame[j]
-        if c.dtype.kind not in "biuf":
-            # text among the numbers (a status word, a marker): those cells become NaN
-            s = c.astype(str).str.strip()
-            if decimal != ".":
-                s = s.str.replace(decimal, ".", regex=False)
-            c = pd.to_numeric(s, errors="coerce")
-        cols.append(np.asarray(c, dtype=np.float64))
-    return cols
+_NA_CELLS: Final[frozenset[str]] = frozenset({"", "nan", "NaN", "-nan", "inf", "-inf"})
+"""Cells that are missing values (``inf`` and ``-inf`` written out are a logger's "no
+value", as the readers always took them; ``Inf``, ``+inf``, ``infinity`` … are infinite)."""
+
+_INFINITY = re.compile(r"[+-]?inf(inity)?", re.IGNORECASE)
+
+
+def _cell_value(cell: str, decimal: str) -> float:
+    """One cell of a delimited file as a number; NaN for a missing value or text.
+
+    The rule of the readers' former engine (pandas' C parser with ``skipinitialspace``,
+    the ``na_values`` of :data:`_NA_CELLS` and text coerced to NaN): a decimal number with
+    an optional sign and exponent, the decimal mark ``decimal``, blanks around it; Python's
+    ``float`` reads more (digit separators ``1_000``, non-ASCII digits), which is text here
+    as it was there (``tests/test_import_cells.py`` compares the two).
+
+    Limits: ``float`` rounds correctly; pandas' parser ("high" precision) gave the same
+    double for every number of at most 15 significant digits whose decimal exponent is
+    within ±22 (every logger's numbers), and might differ in the last bit beyond. An
+    infinity spelled otherwise than in :data:`_NA_CELLS` (``Inf``, ``+infinity``) is
+    infinite, a number too large for a double (``1e999``) text: pandas read those by the
+    other cells of their column (and so of their chunk), here the cell alone decides.
+    """
+    s = cell.strip()
+    if decimal != ".":
+        s = s.replace(decimal, ".")
+    if s in _NA_CELLS or "_" in s or not s.isascii():
+        return math.nan
+    try:
+        v = float(s)
+    except ValueError:
+        return math.nan
+    if math.isinf(v) and not _INFINITY.fullmatch(s):
+        return math.nan  # "1e999": too large for a double, text to the former engine
+    return v
+
+
+def _column_values(cells: Sequence[str], decimal: str, plain: bool) -> FloatArray:
+    """:func:`_cell_value` of every cell of a column. With ``plain`` (the cells are ASCII
+    without ``_``), numpy converts them all at once (its string to float cast is ``float``);
+    an empty or text cell sends the column cell by cell, and a non-finite value is read
+    again by the rule (``inf`` is a missing value, ``1e999`` text)."""
+    if plain:
+        a = np.array(cells, dtype=np.str_)
+        if decimal != ".":
+            a = np.char.replace(a, decimal, ".")
+        try:
+            v: FloatArray = a.astype(np.float64)
+        except ValueError:
+            pass
+        else:
+            for i in np.flatnonzero(~np.isfinite(v)).tolist():
+                v[i] = _cell_value(cells[i], decimal)
+            return v
+    return np.array([_cell_value(c, decimal) for c in cells], dtype=np.float64)
+
+
+def _to_float_columns(
+    data_lines: Sequence[str],
+    ncol: int,
+    delim: str,
+    decimal: str,
+    usecols: Sequence[int] | None = None,
+) -> dict[int, FloatArray]:
+    """The columns ``usecols`` (None: all ``ncol``) of data lines as float64, by index (text
+    and missing cells NaN: :func:`_cell_value`). The lines are split as :func:`_split` splits
+    them (the :mod:`csv` module), :data:`_PARSE_ROWS` at a time, keeping only the cells of
+    the columns asked for: memory in proportion to those, never to the whole line."""
+    cols = list(range(ncol)) if usecols is None else list(dict.fromkeys(usecols))
+    parts: dict[int, list[FloatArray]] = {j: [] for j in cols}
+    if not cols:
+        return {}
+    pick = operator.itemgetter(*cols)
+    last = max(cols)
+    for a in range(0, len(data_lines), _PARSE_ROWS):
+        block = data_lines[a : a + _PARSE_ROWS]
+        text = "\n".join(block)
+        plain = text.isascii() and "_" not in text
+        if '"' in text:
+            split: Iterable[Sequence[str]] = _csv.reader(
+                block, delimiter=delim, skipinitialspace=True
+            )
+        else:
+            # without quotes the csv module's fields are str.split's (but for the blanks
+            # after a delimiter, which no number is read with), up to the last one needed
+            split = (ln.split(delim, last + 1) for ln in block)
+        rows = map(pick, split)
+        cells: list[Sequence[str]] = (
+            [list(rows)] if len(cols) == 1 else list(zip(*rows, strict=True))
+        )
+        for j, column in zip(cols, cells, strict=True):
+            parts[j].append(_column_values(column, decimal, plain))
+    return {
+        j: (np.concatenate(p) if len(p) > 1 else p[0]) if p else np.zeros(0)
+        for j, p in parts.items()
+    }
 
 
 @dataclass
@@ -622,7 +688,7 @@ def _parse_delimited(
     if len(body) < 2:
         raise RecordingError(f"{str(path)!r} has fewer than two data rows")
     values = _to_float_columns([ln for _, ln in body], ncol, lay.delim, lay.decimal)
-    channels = dict(zip(cols, values, strict=True))
+    channels = {c: values[j] for j, c in enumerate(cols)}
     units = dict(head.units)
     table = TimeSeriesTable(
         time=np.empty(0),
@@ -1124,8 +1190,12 @@ def read_recording(
 
 # --------------------------------------------------------------------------- streams
 
-CHUNK_SAMPLES: Final[int] = 4096
-"""Samples per chunk of a streamed recording by default."""
+CHUNK_SAMPLES: Final[int] = 1024
+"""Samples per chunk of a streamed recording by default. What a chunk holds grows with its
+samples (an ME7Logger row is some 540 characters) and with the strokes they make: at
+20 Hz and 3 000 rpm a sample is six strokes of a six-cylinder, and 1024 samples hold some
+6 000 strokes, the resampler's and the Parquet writer's pieces (4096 took some 10 MB more,
+and is no faster: the parsing or decoding of every line or frame is the time)."""
 
 _HEAD_LINES: Final[int] = 4096
 """Lines of a delimited file searched for its layout (names, units, first data rows)."""
@@ -1140,13 +1210,48 @@ Chunk = tuple[FloatArray, dict[str, FloatArray]]
 """Sample times (s) and the channels by name, for consecutive samples."""
 
 
-class StepMedian:
-    """The exact median of the time steps of a recording that arrives in pieces: the steps'
-    distinct values and their counts (a logger's steps take few values; 16 bytes each)."""
+class ValueCounts:
+    """Numbers that arrive in pieces, kept as their distinct values and how often each came
+    (16 bytes a distinct value): exact ranks and median in memory bounded by the distinct
+    values, not by the numbers."""
 
     def __init__(self) -> None:
         self.values: FloatArray = np.zeros(0)
         self.counts: NDArray[np.int64] = np.zeros(0, dtype=np.int64)
+
+    def add(self, x: FloatArray) -> None:
+        """Count the numbers ``x`` too."""
+        if x.size == 0:
+            return
+        allv = np.concatenate([self.values, x])
+        allc = np.concatenate([self.counts, np.ones(x.size, dtype=np.int64)])
+        v, inv = np.unique(allv, return_inverse=True)
+        counts = np.zeros(v.size, dtype=np.int64)
+        np.add.at(counts, inv, allc)
+        self.values, self.counts = v, counts
+
+    def at(self, rank: int) -> float:
+        """The ``rank``-th smallest number counted (from 0)."""
+        cum = np.cumsum(self.counts)
+        return float(self.values[int(np.searchsorted(cum, rank + 1, side="left"))])
+
+    def median(self) -> float:
+        """``np.median`` of the numbers counted (NaN without any)."""
+        n = int(self.counts.sum())
+        if n == 0:
+            return math.nan
+        if n % 2:
+            return self.at(n // 2)
+        return float(np.mean(np.array([self.at(n // 2 - 1), self.at(n // 2)])))
+
+
+class StepMedian:
+    """The exact median of the time steps of a recording that arrives in pieces: the steps'
+    distinct values and their counts (:class:`ValueCounts`; a logger's steps take few
+    values)."""
+
+    def __init__(self) -> None:
+        self.steps = ValueCounts()
         self.last: float | None = None
 
     def add(self, t: FloatArray) -> None:
@@ -1155,29 +1260,11 @@ class StepMedian:
             return
         tt = t if self.last is None else np.concatenate([[self.last], t])
         self.last = float(t[-1])
-        steps = np.diff(tt)
-        if steps.size == 0:
-            return
-        allv = np.concatenate([self.values, steps])
-        allc = np.concatenate([self.counts, np.ones(steps.size, dtype=np.int64)])
-        v, inv = np.unique(allv, return_inverse=True)
-        counts = np.zeros(v.size, dtype=np.int64)
-        np.add.at(counts, inv, allc)
-        self.values, self.counts = v, counts
+        self.steps.add(np.diff(tt))
 
     def median(self) -> float:
         """``np.median`` of all the steps (NaN without any)."""
-        n = int(self.counts.sum())
-        if n == 0:
-            return math.nan
-        cum = np.cumsum(self.counts)
-
-        def at(rank: int) -> float:
-            return float(self.values[int(np.searchsorted(cum, rank + 1, side="left"))])
-
-        if n % 2:
-            return at(n // 2)
-        return float(np.mean(np.array([at(n // 2 - 1), at(n // 2)])))
+        return self.steps.median()
 
 
 @dataclass
@@ -1246,16 +1333,10 @@ class RecordingStream:
         )
 
 
-def _strip_break(piece: str) -> str:
-    if piece.endswith("\r\n"):
-        return piece[:-2]
-    if piece and piece[-1] in _LINE_BREAKS:
-        return piece[:-1]
-    return piece
-
-
-def _iter_lines(path: Path, encoding: str, block: int = 1 << 20) -> Iterator[str]:
-    """The lines of a text file as ``text.splitlines()`` gives them, a block at a time."""
+def _iter_lines(path: Path, encoding: str, block: int = 1 << 18) -> Iterator[str]:
+    """The lines of a text file as ``text.splitlines()`` gives them, read ``block`` bytes
+    at a time (the text of a block is held twice, and its lines once, while they are
+    served)."""
     import codecs
 
     dec = codecs.getincrementaldecoder(encoding)("strict")
@@ -1265,12 +1346,16 @@ def _iter_lines(path: Path, encoding: str, block: int = 1 << 20) -> Iterator[str
             while True:
                 raw = f.read(block)
                 final = not raw
-                pieces = (carry + dec.decode(raw, final=final)).splitlines(keepends=True)
-                carry = "" if final or not pieces else pieces.pop()
-                for piece in pieces:
-                    yield _strip_break(piece)
+                text = carry + dec.decode(raw, final=final)
                 if final:
+                    yield from text.splitlines()
                     return
+                # the line after the last break goes on in the next block, and so may a
+                # "\r" at the end (the first half of a "\r\n")
+                end = len(text) - 1 if text.endswith("\r") else len(text)
+                cut = max(text.rfind(c, 0, end) for c in _LINE_BREAKS)
+                carry = text[cut + 1 :]
+                yield from text[: cut + 1].splitlines()
     except OSError as exc:
         raise RecordingError(f"cannot read {str(path)!r}: {exc.strerror}") from None
 
@@ -1313,7 +1398,8 @@ def _scan(path: Path, encoding: str) -> tuple[_Scan, list[str]]:
 
 class _DelimitedStream:
     """A CSV or ME7Logger file read in chunks of rows, with the whole-file reader's layout,
-    checks, numbers and warnings (:func:`_parse_delimited`)."""
+    checks, numbers and warnings (:func:`_parse_delimited`); the chunks carry the columns
+    named in ``channels`` (None: all), the skeleton table lists them all."""
 
     def __init__(
         self,
@@ -1324,6 +1410,7 @@ class _DelimitedStream:
         time_source: str | None,
         source_format: str,
         chunk_samples: int,
+        channels: Collection[str] | None = None,
     ) -> None:
         self.path = path
         self.encoding = scan.encoding
@@ -1346,6 +1433,11 @@ class _DelimitedStream:
         self.rows = self.finite = 0
         del self.table.channels[self.tname]
         units.pop(self.tname, None)
+        # the columns the chunks carry, by name and index: those asked for that the file
+        # has (TimeSeriesTable.find), or every one; the others are split off, never parsed
+        names = self.table.channels if channels is None else channels
+        found = (self.table.find(c) for c in names)
+        self.read = {c: self.cols.index(c) for c in dict.fromkeys(found) if c is not None}
 
     def _rows(self) -> Iterator[tuple[list[str], bool]]:
         """Batches of data lines (checked), and at the end whether the last was dropped."""
@@ -1379,16 +1471,17 @@ class _DelimitedStream:
         yield batch, dropped
 
     def _parsed(self, only_time: bool) -> Iterator[tuple[FloatArray, dict[str, FloatArray]]]:
-        """Time and channels of every row, the rows whose time does not increase dropped."""
+        """Time and the channels read (:attr:`read`) of every row, the rows whose time does
+        not increase dropped."""
         ncol = len(self.cols)
+        read = {} if only_time else self.read
+        usecols = [self.tcol, *read.values()]
         carry = -math.inf
         self.rows = self.finite = 0
         for batch, _ in self._rows():
             if not batch:
                 continue
-            values = _to_float_columns(
-                batch, ncol, self.lay.delim, self.lay.decimal, only=self.tcol if only_time else None
-            )
+            values = _to_float_columns(batch, ncol, self.lay.delim, self.lay.decimal, usecols)
             t = values[self.tcol]
             finite = np.isfinite(t)
             pm = np.maximum.accumulate(np.concatenate([[carry], np.where(finite, t, -np.inf)]))
@@ -1396,15 +1489,7 @@ class _DelimitedStream:
             carry = float(pm[-1])
             self.rows += int(t.size)
             self.finite += int(np.count_nonzero(finite))
-            chans = (
-                {}
-                if only_time
-                else {
-                    c: np.ascontiguousarray(values[j][keep])
-                    for j, c in enumerate(self.cols)
-                    if j != self.tcol
-                }
-            )
+            chans = {c: np.ascontiguousarray(values[j][keep]) for c, j in read.items()}
             yield np.ascontiguousarray(t[keep], dtype=np.float64), chans
 
     def stream(self) -> RecordingStream:
@@ -1871,9 +1956,10 @@ def _delimited_stream(
     time_source: str | None,
     source_format: str,
     chunk_samples: int,
+    channels: Collection[str] | None,
 ) -> RecordingStream | None:
     """The streamed reader of a CSV / ME7Logger file (None: its layout is not in its first
-    lines, read it whole)."""
+    lines, read it whole); the chunks carry ``channels`` (None: every column)."""
     scan, tail = _scan(path, csv.encoding)
     lines = scan.head + tail
     try:
@@ -1892,7 +1978,10 @@ def _delimited_stream(
             "(no units and descriptions rows under the names)"
         )
     head = _header_of(lines, lay)
-    rs = _DelimitedStream(path, scan, lay, head, time_source, source_format, chunk_samples)
+    rs = _DelimitedStream(
+        path, scan, lay, head, time_source, source_format, chunk_samples, channels
+    )
+    del scan, tail, lines  # up to _HEAD_LINES lines, not to be held through the passes
     return rs.stream()
 
 
@@ -1914,12 +2003,19 @@ def open_recording(
     *,
     fmt: Format | None = None,
     chunk_samples: int = CHUNK_SAMPLES,
+    mapped: bool = False,
 ) -> RecordingStream:
     """A recording as a stream of sample chunks: CSV and ME7Logger files are read from the
     file chunk by chunk (two passes: the time column first, for the checks, the span and
     the median period; then every column), CAN logs with a DBC and MDF files likewise (the
     signals' time steps first, then the frames or data blocks; a log whose time stamps go
     back is read whole by :func:`read_recording`, which sorts them, and served in chunks).
+
+    With ``mapped`` the chunks of a CSV or ME7Logger file carry only the channels the
+    mapping names (speed, air, torque, the optional quantities, the extras), as those of
+    MDF files and CAN logs always do: the other columns are split off but never turned into
+    numbers (an ME7Logger log has some 45 columns, an import needs 9). The skeleton
+    :attr:`RecordingStream.table` lists every column either way.
 
     Raises
     ------
@@ -1939,7 +2035,8 @@ def open_recording(
         else:
             cfg = mapping.csv or CsvSection()
             tsrc = mapping.time.source
-        got = _delimited_stream(p, cfg, tsrc, kind, chunk_samples)
+        req, opt, _ = _stream_channels(mapping)
+        got = _delimited_stream(p, cfg, tsrc, kind, chunk_samples, [*req, *opt] if mapped else None)
         if got is not None:
             return got
     if kind == "mdf":

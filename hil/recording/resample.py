@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from fractions import Fraction
 from typing import Any, Final
 
 import numpy as np
@@ -323,7 +324,8 @@ class StreamResampler:
         # what the summary counts
         self._k = 0
         self._segments = SegmentCounter()
-        self._gap_steps: list[float] = []
+        self._dropouts = 0
+        self._dropout_s = Fraction(0)  # the steps over `limit`, added exactly: s, any chunking
         self._in_gap = self._stopped = self._nonfinite = self._samples_nonfinite = 0
 
     # -- input ---------------------------------------------------------------------------
@@ -341,7 +343,9 @@ class StreamResampler:
         # the counts over sample intervals and samples, each once
         tt = t if self._prev_t is None else np.concatenate([[self._prev_t], t])
         steps = np.diff(tt)
-        self._gap_steps.extend(steps[steps > self.limit].tolist())
+        gaps = steps[steps > self.limit]
+        self._dropouts += int(gaps.size)
+        self._dropout_s += sum(map(Fraction, gaps.tolist()), Fraction(0))
         fin_core = np.isfinite(cols["rpm"]) & np.isfinite(cols["air"]) & np.isfinite(cols["torque"])
         self._samples_nonfinite += int(np.count_nonzero(~fin_core))
         self._prev_t = float(t[-1])
@@ -369,8 +373,8 @@ class StreamResampler:
     def stats(self) -> ResampleStats:
         """The counts so far (complete after :meth:`finish`)."""
         return ResampleStats(
-            dropouts=len(self._gap_steps),
-            dropout_s=float(np.sum(np.asarray(self._gap_steps, dtype=np.float64))),
+            dropouts=self._dropouts,
+            dropout_s=float(self._dropout_s),
             strokes_in_dropouts=self._in_gap,
             strokes_stopped=self._stopped,
             strokes_nonfinite=self._nonfinite,

@@ -19,7 +19,7 @@ from typing import TYPE_CHECKING, Any, Final
 import numpy as np
 from numpy.typing import NDArray
 
-from ecu.identify.strokelog import METADATA_KEY, StrokeLogFile
+from ecu.identify.strokelog import METADATA_KEY, StrokeLogFile, arrow_array, load_pyarrow
 from ecu.io import write_with
 from hil.recording.mapping import CORE_COLUMNS, OPTIONAL_QUANTITIES
 from hil.recording.readers import RecordingError
@@ -190,10 +190,11 @@ class StrokeLogWriter:
 
     def write(self, log: StrokeLog) -> None:
         """Append the strokes of ``log`` (every piece with the same columns and header)."""
+        load_pyarrow()
         import pyarrow as pa
         import pyarrow.parquet as pq
 
-        table = pa.table({name: pa.array(col) for name, col in log.columns().items()})
+        table = pa.table({name: arrow_array(col) for name, col in log.columns().items()})
         if self._schema is None:
             meta = dict(table.schema.metadata or {})
             meta[METADATA_KEY] = json.dumps(log._header()).encode("utf-8")
