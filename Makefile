@@ -6,7 +6,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 OUT    := out
 
-.PHONY: demo test test-vcan lint typecheck bench golden clean
+.PHONY: demo test test-vcan lint typecheck bench golden clean accel
 
 $(STAMP): pyproject.toml
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV) || python3 -m venv $(VENV)
@@ -14,16 +14,21 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install --quiet -e '.[dev]'
 	@touch $(STAMP)
 
-demo: $(STAMP)
+# The hot path compiled by Cython where a C compiler is there (ecu/accel.py): only the
+# modules whose source changed since the last build; without one, everything runs as Python.
+accel: $(STAMP)
+	@$(BIN)/python scripts/build_accel.py -q
+
+demo: accel
 	@mkdir -p $(OUT)
 	$(BIN)/hil bench --strokes 1200 \
 		--json $(OUT)/demo.json --plot $(OUT)/demo.png
 
-test: $(STAMP)
+test: accel
 	$(BIN)/python -m pytest
 
 # SocketCAN tests on a real vcan0 inside a small VM (QEMU + virtme-ng; a few minutes).
-test-vcan: $(STAMP)
+test-vcan: accel
 	bash scripts/vm-test
 
 # Regenerate the synthetic test logs and the golden ECU outputs (after an intended change).
@@ -40,8 +45,8 @@ lint: $(STAMP)
 typecheck: $(STAMP)
 	$(BIN)/mypy
 
-bench: $(STAMP)
+bench: accel
 	$(BIN)/python benchmarks/run.py
 
 clean:
-	rm -rf $(OUT) .pytest_cache .mypy_cache .ruff_cache
+	rm -rf $(OUT) .pytest_cache .mypy_cache .ruff_cache build/accel

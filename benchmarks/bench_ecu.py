@@ -16,6 +16,9 @@ moment ``ThrottleAirCommand(k+1)`` is handed to ``send`` (``perf_counter_ns``). 
   latency (p50/p99/p99.9/max from the runner's histogram) and ``strokes_per_s``; once as
   ``hil bench`` runs (``lockstep_``), once with the collector frozen and off during the run
   (``lockstep_gcoff_``, what the node hygiene of ``ecu run`` gives the in-process bench).
+* ``inproc_pure_*`` — the ECU on the same frames as Python (``ECU_DOB_PURE=1``, in a child
+  process): the fallback where the hot path is not compiled (``ecu.accel``); the other
+  figures are of what ``make`` built (``accel_compiled_modules`` of ``COMPILED``).
 * ``realtime_*`` — the same bench paced in real time at ``REALTIME_RPM``: deadline misses.
 * ``simulate_strokes_per_s`` — ``hil simulate`` (no bus).
 * ``startup_*`` — ``ecu run`` as a process on ``udp_multicast`` inside a private network
@@ -72,7 +75,7 @@ TARGETS = {
     "lockstep_gcoff_max_us": 300.0,
     "inproc_p50_ratio": 2.0,
     "inproc_p99_ratio": 2.0,
-    "lockstep_strokes_per_s": 5000.0,
+    "lockstep_target_strokes_per_s": 5000.0,
     "realtime_deadline_misses": 0.0,
     "simulate_strokes_per_s": 1e5,
 }
@@ -169,6 +172,29 @@ def run_peer(cfg: Any, frames: Sequence[can.Message]) -> tuple[LatencyHistogram,
         gc.enable()
         gc.unfreeze()
     return hist, peer.commands
+
+
+def inprocess_ecu(cfg: Any, path: Path, repeats: int, prefix: str) -> dict[str, float]:
+    """The ECU alone on the recorded frames, the least of ``repeats`` per percentile."""
+    frames = _frames(path, FrameCodec())
+    best: dict[str, float] = {}
+    for _ in range(repeats):
+        for k, v in _figures(prefix, run_ecu(cfg, frames)[0]).items():
+            best[k] = min(best.get(k, v), v)
+    return best
+
+
+def inprocess_pure(path: Path, repeats: int) -> dict[str, float]:
+    """:func:`inprocess_ecu` with every module as Python, in a child process."""
+    from ecu import accel
+
+    env = dict(os.environ, **{accel.PURE_ENV: "1"})
+    r = subprocess.run(
+        [sys.executable, __file__, "--inproc-pure", str(path), str(repeats)],
+        env=env, capture_output=True, text=True, check=True, cwd=ROOT,
+    )  # fmt: skip
+    out: dict[str, float] = json.loads(r.stdout.strip().splitlines()[-1])
+    return out
 
 
 def inprocess(cfg: Any, path: Path, repeats: int) -> dict[str, float]:
@@ -353,6 +379,7 @@ def run() -> dict[str, float]:
         log = Path(tmp) / "lockstep.log"
         res.update(record(cfg, n, log))
         res.update(inprocess(cfg, log, repeats))
+        res.update(inprocess_pure(log, repeats))
     res.update(lockstep(cfg, n_target, "lockstep_gcoff", gc_off=True))
     res.update(lockstep(cfg, n_target, "lockstep_target"))
     res.update(simulate_speed(cfg, n))
@@ -360,6 +387,10 @@ def run() -> dict[str, float]:
         rt = ["plant.pacing=realtime", f"plant.rpm={REALTIME_RPM}"]
         res.update(lockstep(cfg, n_rt, "realtime", gc_off=True, overrides=rt))
     res.update(startup())
+    from ecu import accel
+
+    res["accel_compiled_modules"] = float(len(accel.compiled()))
+    res["accel_modules"] = float(len(accel.COMPILED))
     met = {}
     for key, bound in TARGETS.items():
         if key in res:
@@ -386,6 +417,7 @@ def table(res: dict[str, float], met: dict[str, bool]) -> str:
     ]
     for label, p in (
         ("ECU, recorded frames in process", "inproc"),
+        ("ECU as Python (ECU_DOB_PURE=1), same frames", "inproc_pure"),
         ("peer loop, same frames", "peer"),
         ("ECU on the virtual bus, lockstep (hil bench as is)", "lockstep_target"),
         ("ECU on the virtual bus, lockstep, gc frozen/off", "lockstep_gcoff"),
@@ -401,7 +433,9 @@ def table(res: dict[str, float], met: dict[str, bool]) -> str:
     )
     rows += [
         "",
-        f"lockstep strokes/s {f('lockstep_strokes_per_s', '{:.0f}')} "
+        f"hot path compiled: {f('accel_compiled_modules', '{:.0f}')} of "
+        f"{f('accel_modules', '{:.0f}')} modules; "
+        f"lockstep strokes/s {f('lockstep_target_strokes_per_s', '{:.0f}')} "
         f"(gc off {f('lockstep_gcoff_strokes_per_s', '{:.0f}')}); "
         f"hil simulate strokes/s {f('simulate_strokes_per_s', '{:.0f}')}; "
         f"real-time deadline misses {f('realtime_deadline_misses', '{:.0f}')} "
@@ -415,4 +449,10 @@ def table(res: dict[str, float], met: dict[str, bool]) -> str:
 
 
 if __name__ == "__main__":
-    run()
+    if sys.argv[1:2] == ["--inproc-pure"]:  # the child of inprocess_pure
+        from hil.config import load_config
+
+        figures = inprocess_ecu(load_config(), Path(sys.argv[2]), int(sys.argv[3]), "inproc_pure")
+        print(json.dumps(figures))
+    else:
+        run()

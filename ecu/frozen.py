@@ -16,7 +16,7 @@ from typing import Any, TypeVar
 
 _T = TypeVar("_T")
 
-__all__ = ["fast_frozen_init", "frozen_builder"]
+__all__ = ["fast_frozen_init", "frozen_builder", "slot_twin"]
 
 
 def fast_frozen_init(cls: type[_T]) -> type[_T]:
@@ -48,6 +48,25 @@ def fast_frozen_init(cls: type[_T]) -> type[_T]:
     init.__module__ = cls.__module__
     setattr(cls, "__init__", init)  # noqa: B010  (mypy: assigning a method)
     return cls
+
+
+def slot_twin(cls: type) -> type | None:
+    """A plain class with the slots of the frozen, slotted class ``cls``: an instance of it,
+    its fields stored (``o.name = value``, a specialised ``STORE_ATTR`` each), becomes the
+    instance of ``cls`` with ``o.__class__ = cls`` (CPython checks that the layouts agree).
+    ``None`` where they do not (slots inherited from a base) or ``cls`` has no slots of its
+    own. The fastest way to build a frozen object; :func:`frozen_builder` and the codec's
+    generated decoders use it."""
+    slots = cls.__dict__.get("__slots__")
+    if slots is None:
+        return None
+    twin = type(f"_{cls.__name__}Twin", (), {"__slots__": tuple(slots)})
+    probe: Any = object.__new__(twin)
+    try:
+        probe.__class__ = cls
+    except TypeError:  # the layouts differ
+        return None
+    return twin
 
 
 def frozen_builder(cls: type[_T]) -> Callable[..., _T]:
@@ -84,20 +103,18 @@ def frozen_builder(cls: type[_T]) -> Callable[..., _T]:
         names.append(f.name)
     if not names:
         raise TypeError(f"{cls.__name__}: at least one field expected")
-    # Fastest: the fields stored into a plain twin with the same slots (a specialised
-    # STORE_ATTR each), then the instance given its class (a layout CPython checks).
-    twin = type(f"_{cls.__name__}Twin", (), {"__slots__": tuple(cls.__dict__["__slots__"])})
-    env: dict[str, Any] = {"_new": object.__new__, "_C": cls, "_W": twin}
-    params = f"{', '.join(names)}, *, _new=_new, _C=_C, _W=_W"
-    body = "".join(f"    o.{n} = {n}\n" for n in names)
-    src = f"def build({params}):\n    o = _new(_W)\n{body}    o.__class__ = _C\n    return o\n"
-    exec(src, env)  # our own source, from the field names
-    build: Callable[..., _T] = env["build"]
-    try:
-        probe = build(*names)
-    except (AttributeError, TypeError):  # slots inherited from a base: layouts differ
-        probe = None
-    if type(probe) is not cls:
+    # Fastest: the fields stored into a plain twin with the same slots, then the instance
+    # given its class.
+    twin = slot_twin(cls)
+    build: Callable[..., _T]
+    if twin is not None:
+        env: dict[str, Any] = {"_new": object.__new__, "_C": cls, "_W": twin}
+        params = f"{', '.join(names)}, *, _new=_new, _C=_C, _W=_W"
+        body = "".join(f"    o.{n} = {n}\n" for n in names)
+        src = f"def build({params}):\n    o = _new(_W)\n{body}    o.__class__ = _C\n    return o\n"
+        exec(src, env)  # our own source, from the field names
+        build = env["build"]
+    else:
         # The slot descriptors' setters, bound as defaults.
         env = {"_new": object.__new__, "_C": cls}
         binds = ["_new=_new", "_C=_C"]

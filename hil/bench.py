@@ -45,7 +45,7 @@ from ecu.node.process import stop_with_parent
 from ecu.node.recorder import FrameRecorder
 from ecu.node.report import EcuReport, LatencySummary
 from ecu.node.runner import send_all
-from ecu.node.step import EcuStep, Outgoing, Step
+from ecu.node.step import EcuStep, Step
 from ecu.progress import progress_only
 from ecu.report import Report, optional
 from ecu.supervision import unwrap
@@ -364,10 +364,10 @@ def run_in_process(
 
     def ecu_sends(step: Step, t_wall: int) -> None:
         if step.frames:
-            # Latency is wall time from this frame's receipt to the send; a generator, so the
-            # status frame is packed after the command went out (as ecu run does).
-            send_all(buses["ecu"], (Outgoing(o.msg, t_wall) for o in step.frames), ecu_stats,
-                     measured_id=command_id)  # fmt: skip
+            # Latency is wall time from this frame's receipt to the send (the application's
+            # own times are virtual); the status frame is packed after the command went out.
+            send_all(buses["ecu"], step.frames, ecu_stats, measured_id=command_id,
+                     t_ref_ns=t_wall)  # fmt: skip
         if isinstance(step, EcuStep):  # the bench's bookkeeping, after the send
             book.commands(step.outputs, cur["k"])
 
@@ -395,8 +395,10 @@ def run_in_process(
         if realtime:
             ecu_timer(time.perf_counter_ns())
         n += _drain(buses["plant"], to_plant)
-        n += _drain(buses["log"], record)
-        _drain(raw["wire"], _ignore)  # the attacker's bus hears everyone: it keeps nothing
+        if recording:
+            n += _drain(buses["log"], record)
+        if faults:
+            _drain(raw["wire"], _ignore)  # the attacker's bus hears everyone: it keeps nothing
         return n
 
     def record(m: can.Message) -> None:
@@ -457,14 +459,19 @@ def run_in_process(
         pump()
 
     recorder = FrameRecorder(log)  # its temporary file: removed by the finally below
+    # A bus that nobody reads costs a copy of every frame (python-can's virtual bus hands
+    # each receiver its own): the log's only when there is a log or a listener, the
+    # attacker's only with faults.
+    recording = log is not None or listener is not None
     try:
-        for name in ("plant", "ecu", "tcu", "log", "wire"):
+        for name in ("plant", "ecu", "tcu") + ("log",) * recording + ("wire",) * bool(faults):
             raw[name] = open_bus(cfg)
         for name in ("plant", "ecu", "tcu"):
             buses[name] = (
                 InjectingBus(raw[name], injector, lambda: cur["k"]) if faults else raw[name]
             )
-        buses["log"] = raw["log"]
+        if recording:
+            buses["log"] = raw["log"]
         send_all(buses["tcu"], tcu_app.prefill().frames, other)
         elapsed = run_events(
             strokes,

@@ -5,7 +5,9 @@
 * ``ReferenceSchedule`` with its sorted targets answers as the scan it replaced;
 * ``frozen_builder`` builds the instance the class builds;
 * a deferred ``Outgoing`` packs once, when read, the frame an eager pack makes;
-* ``FrameSupervisor.close`` is ``tick``, ``age`` and ``spoof_suspected``.
+* ``FrameSupervisor.close`` is ``tick``, ``age`` and ``spoof_suspected``;
+* the E2E calls without keywords (the codec's generated packer and its check) give the bytes
+  and verdicts of the keyword calls, and the packer's ``can.Message`` is the general path's.
 """
 
 from __future__ import annotations
@@ -15,6 +17,8 @@ import itertools
 import math
 from typing import Any
 
+import can
+import e2e.p01
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -252,3 +256,51 @@ def test_ecu_packs_its_status_after_the_command_is_sent():
     assert counters == [k % 15 for k in range(30)]  # packed in stroke order, once each
     assert app.report().frames_sent == {"ThrottleAirCommand": 30, "EcuStatus": 30}
     assert app.report().modes["OBSERVER_ACTIVE"] == 30
+
+
+_MESSAGE_SLOTS = [n for n in can.Message.__slots__ if n != "__weakref__"]
+
+
+def test_p01_positional_calls_are_the_keyword_calls():
+    from ecu.bus.codec import _p01_checker
+
+    rng = np.random.default_rng(14)
+    for _ in range(3000):
+        data = bytearray(rng.integers(0, 256, 8, dtype=np.uint8).tobytes())
+        data_id = int(rng.integers(0, 1 << 16))
+        ctr = int(rng.integers(0, 15))
+        kw, pos = bytearray(data), bytearray(data)
+        kw[1] = (kw[1] & 0xF0) | ctr
+        e2e.p01.e2e_p01_protect(kw, data_id, data_id_mode=0, offset=0, increment_counter=False)
+        pos[1] = (pos[1] & 0xF0) | (ctr - 1 if ctr else 14)  # the default increments it
+        e2e.p01.e2e_p01_protect(pos, data_id)
+        assert pos == kw
+        for buf in (kw, data):  # a protected frame and (mostly) a corrupt one
+            want = e2e.p01.e2e_p01_check(buf, data_id, data_id_mode=0, offset=0)
+            assert _p01_checker(0)(buf, data_id) is want
+            want2 = e2e.p01.e2e_p01_check(buf, data_id, data_id_mode=0, offset=2)
+            assert _p01_checker(2)(buf, data_id) is want2
+
+
+def test_generated_packer_is_the_general_encode_slot_for_slot():
+    from ecu.bus.frames import EngineAir, EngineTorque, IgnitionCommand, TorqueRequest
+
+    fast, general = FrameCodec(), FrameCodec()
+    frames = [
+        ThrottleAirCommand(7, 312.5, int(Mode.OBSERVER_ACTIVE)),
+        EcuStatus(9, -3.25, 5, 1),
+        EngineTorque(70000, 123.4, 3),
+        EngineAir(11, 250.0, 1500.0),
+        TorqueRequest(12, 99.5),
+        IgnitionCommand(13, 0.93, 2),
+    ]
+    for frame in frames:
+        spec = fast._by_name[frame.NAME]
+        assert spec.packer is not None  # the generated path is the one under test
+        for ctr in range(31):  # two wraps of the alive counter
+            m = fast.pack(frame)
+            lay = general._spec(frame.NAME).layout
+            assert lay is not None
+            g = general._encode(general._spec(frame.NAME), lay.to_signals(frame), ctr % 15)
+            got = {n: getattr(m, n) for n in _MESSAGE_SLOTS}
+            assert got == {n: getattr(g, n) for n in _MESSAGE_SLOTS}, (frame, ctr)

@@ -72,7 +72,7 @@ from ecu.bus.secoc import (
     load_keys,
 )
 from ecu.errors import ConfigError, EcuDobError
-from ecu.frozen import fast_frozen_init
+from ecu.frozen import fast_frozen_init, slot_twin
 
 if TYPE_CHECKING:
     from ecu.config import BusConfig
@@ -111,6 +111,23 @@ _COUNTER_MASK: Final[int] = 0x0F
 _DATA_ID_MODE: Final[int] = e2e.p01.E2E_P01_DATAID_BOTH
 _p01_protect = e2e.p01.e2e_p01_protect
 _p01_check = e2e.p01.e2e_p01_check
+# The C functions parse keyword arguments at a cost of ~0.25 µs a call, as much as the CRC
+# itself: where the header is at byte 0 and the data id mode is BOTH (their defaults, and
+# every message of our matrix), the hot path calls them with positional arguments only
+# (tests/test_hotpath.py checks both forms give the same bytes and verdicts).
+_P01_DEFAULT_MODE: Final[int] = e2e.p01.E2E_P01_DATAID_BOTH
+assert _DATA_ID_MODE == _P01_DEFAULT_MODE
+
+
+def _p01_checker(offset: int) -> Callable[[bytearray, int], bool]:
+    """``check(data, data_id)``: the E2E P01 CRC check of a header at byte ``offset``."""
+    if offset == 0:
+        return _p01_check
+
+    def check(data: bytearray, data_id: int) -> bool:
+        return _p01_check(data, data_id, data_id_mode=_DATA_ID_MODE, offset=offset)
+
+    return check
 
 
 class CodecError(EcuDobError):
@@ -234,6 +251,7 @@ class _MessageSpec:
     data_id: int
     e2e_offset: int
     counter_byte: int
+    e2e_check: Callable[[bytearray, int], bool]  # (data, data_id): the CRC is right
     e2e_names: frozenset[str]
     checks: tuple[_Check, ...]
     fields: tuple[_Field, ...] | None  # None: cantools packs (big-endian, float, multiplexed)
@@ -384,6 +402,7 @@ def _compile_message(msg: Any, *, e2e_required: bool) -> _MessageSpec:
         data_id=data_id,
         e2e_offset=e2e_offset,
         counter_byte=counter_byte,
+        e2e_check=_p01_checker(e2e_offset),
         e2e_names=e2e_names,
         checks=tuple(checks),
         fields=fields,
@@ -397,25 +416,28 @@ def _compile_message(msg: Any, *, e2e_required: bool) -> _MessageSpec:
     )
 
 
-def _fast_init(cls: type) -> str:
-    """Source lines that build an instance of the frozen, slotted dataclass ``cls`` from the
-    local names of its fields, without the generated ``__init__``.
-
-    A frozen dataclass' ``__init__`` sets each field through ``object.__setattr__``; the
-    slot descriptors' ``__set__`` do the same in half the time. The instance is the one
-    ``cls(...)`` would make (no ``__post_init__``, no defaults left unset): the hot path
-    builds ``DecodedFrame`` and the typed frame this way.
+def _build_lines(cls: type, values: Mapping[str, str], env: dict[str, Any]) -> list[str]:
+    """Source lines that leave in ``o`` the instance of the frozen, slotted dataclass ``cls``
+    with each field set to the expression ``values[field]``, without the generated
+    ``__init__`` (which sets each field through ``object.__setattr__``): the fields stored
+    into its :func:`~ecu.frozen.slot_twin`, which then becomes a ``cls``, or where the
+    layouts differ, through the slot descriptors. The names the lines use go into ``env``.
+    The instance is the one ``cls(...)`` would make (no ``__post_init__``, no field unset).
     """
-    assert "__post_init__" not in cls.__dict__
-    prefix = f"_S_{cls.__name__}_"
-    return "".join(f"    {prefix}{f.name}(o, {f.name})\n" for f in dataclasses.fields(cls))
-
-
-def _fast_init_globals(cls: type) -> dict[str, Any]:
-    """The slot setters :func:`_fast_init`'s lines use."""
-    return {
-        f"_S_{cls.__name__}_{f.name}": cls.__dict__[f.name].__set__ for f in dataclasses.fields(cls)
-    }
+    names = [f.name for f in dataclasses.fields(cls)]
+    assert "__post_init__" not in cls.__dict__ and set(values) == set(names)
+    tag = cls.__name__
+    env["_new"], env[f"_C_{tag}"] = object.__new__, cls
+    twin = slot_twin(cls)
+    if twin is not None:
+        env[f"_W_{tag}"] = twin
+        return [
+            f"    o = _new(_W_{tag})",
+            *(f"    o.{n} = {values[n]}" for n in names),
+            f"    o.__class__ = _C_{tag}",
+        ]
+    env.update({f"_S_{tag}_{n}": getattr(cls, n).__set__ for n in names})
+    return [f"    o = _new(_C_{tag})", *(f"    _S_{tag}_{n}(o, {values[n]})" for n in names)]
 
 
 def _make_decoder(spec: _MessageSpec) -> _Decoder | None:
@@ -425,13 +447,10 @@ def _make_decoder(spec: _MessageSpec) -> _Decoder | None:
     if plan is None:
         return None
     env: dict[str, Any] = {
-        "_new": object.__new__,
-        "_DF": DecodedFrame,
         "_OK": DecodeStatus.OK,
         "_OOR": DecodeStatus.OUT_OF_RANGE,
         "_NAME": spec.name,
         "_E2E": spec.e2e,
-        **_fast_init_globals(DecodedFrame),
     }
     lines = ["def decode(word, arb, ctr, ts):"]
     var = {}
@@ -449,11 +468,7 @@ def _make_decoder(spec: _MessageSpec) -> _Decoder | None:
     lines.append(f"    signals = {{{items}}}")
     lay = spec.layout
     if lay is not None:
-        cls = lay.cls
-        env["_T"] = cls
-        env.update(_fast_init_globals(cls))
-        lines.append("    o = _new(_T)")
-        lines.extend(f"    _S_{cls.__name__}_{attr}(o, {var[sig]})" for attr, sig, _ in lay.fields)
+        lines += _build_lines(lay.cls, {attr: var[sig] for attr, sig, _ in lay.fields}, env)
         lines.append("    value = o")
     else:
         lines.append("    value = None")
@@ -468,14 +483,19 @@ def _make_decoder(spec: _MessageSpec) -> _Decoder | None:
         "        out_of_range = tuple(n for n, ok in ("
         + "".join(f"({sig!r}, {t}), " for (sig, *_), t in zip(plan, tests, strict=True))
         + ") if not ok)",
-        "    name = _NAME",
-        "    arbitration_id = arb",
-        "    counter = ctr",
-        "    timestamp = ts",
-        "    protected = _E2E",
-        "    o = _new(_DF)",
     ]
-    lines.append(_fast_init(DecodedFrame).rstrip("\n"))
+    frame = {
+        "name": "_NAME",
+        "arbitration_id": "arb",
+        "status": "status",
+        "signals": "signals",
+        "counter": "ctr",
+        "timestamp": "ts",
+        "out_of_range": "out_of_range",
+        "value": "value",
+        "protected": "_E2E",
+    }
+    lines += _build_lines(DecodedFrame, frame, env)
     lines.append("    return o")
     exec("\n".join(lines), env)  # our own source, built from the DBC
     fn: _Decoder = env["decode"]
@@ -535,19 +555,29 @@ def _make_packer(
     ]
     if spec.e2e:  # as FrameCodec._encode: the counter advances once the frame exists
         cb = spec.counter_byte
-        lines += [
-            "    ctr = _NEXT[_NAME]",
-            f"    data[{cb}] = (data[{cb}] & 0xF0) | ctr",
-            f"    _protect(data, {spec.data_id}, data_id_mode=_MODE, offset={spec.e2e_offset},"
-            " increment_counter=False)",
-            f"    _NEXT[_NAME] = 0 if ctr >= {P01_COUNTER_MAX} else ctr + 1",
-        ]
+        lines.append("    ctr = _NEXT[_NAME]")
+        if spec.e2e_offset == 0:
+            # The call without keywords (see _P01_DEFAULT_MODE) increments the counter it
+            # finds, 14 -> 0, before the CRC: it is handed the one before ``ctr``.
+            lines += [
+                f"    data[{cb}] = (data[{cb}] & 0xF0) | (ctr - 1 if ctr else {P01_COUNTER_MAX})",
+                f"    _protect(data, {spec.data_id})",
+            ]
+        else:
+            lines += [
+                f"    data[{cb}] = (data[{cb}] & 0xF0) | ctr",
+                f"    _protect(data, {spec.data_id}, data_id_mode=_MODE, "
+                f"offset={spec.e2e_offset}, increment_counter=False)",
+            ]
+        lines.append(f"    _NEXT[_NAME] = 0 if ctr >= {P01_COUNTER_MAX} else ctr + 1")
     if secure is not None:
         lines.append("    return _secure(data)")
     else:
+        # Positional: (timestamp, arbitration_id, is_extended_id, is_remote_frame,
+        # is_error_frame, channel, dlc, data), 0.17 µs less than by keyword.
         lines.append(
-            f"    return _Message(arbitration_id={spec.frame_id}, is_extended_id="
-            f"{spec.is_extended}, dlc={spec.length}, data=data)"
+            f"    return _Message(0.0, {spec.frame_id}, {spec.is_extended}, False, False, None, "
+            f"{spec.length}, data)"
         )
     exec("\n".join(lines), env)  # our own source, built from the DBC
     fn: _Packer = env["pack"]
@@ -1091,9 +1121,7 @@ class FrameCodec:
             ctr = data[spec.counter_byte] & _COUNTER_MASK
             if ctr == _P01_COUNTER_INVALID:
                 return DecodedFrame(spec.name, arb, DecodeStatus.INVALID_COUNTER, _EMPTY, None, ts)
-            if not _p01_check(
-                data, spec.data_id, data_id_mode=_DATA_ID_MODE, offset=spec.e2e_offset
-            ):
+            if not spec.e2e_check(data, spec.data_id):
                 return DecodedFrame(spec.name, arb, DecodeStatus.CRC_ERROR, _EMPTY, None, ts)
         decoder = spec.decoder
         if decoder is not None:  # Intel integer signals: one pass, as cantools computes them
@@ -1121,9 +1149,7 @@ class FrameCodec:
             ctr = authentic[spec.counter_byte] & _COUNTER_MASK
             if ctr == _P01_COUNTER_INVALID:
                 return DecodedFrame(spec.name, arb, DecodeStatus.INVALID_COUNTER, _EMPTY, None, ts)
-            if not _p01_check(
-                authentic, spec.data_id, data_id_mode=_DATA_ID_MODE, offset=spec.e2e_offset
-            ):
+            if not spec.e2e_check(authentic, spec.data_id):
                 return DecodedFrame(spec.name, arb, DecodeStatus.CRC_ERROR, _EMPTY, None, ts)
         secoc = self._secoc
         if secoc is None or not secoc.verify(spec.name, data):

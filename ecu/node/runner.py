@@ -65,13 +65,18 @@ def send_all(
     stats: NodeStats,
     *,
     measured_id: int | None = None,
+    t_ref_ns: int | None = None,
 ) -> None:
-    """Send frames; the latency of frames with ``measured_id`` is recorded. Never raises:
-    a frame that cannot be sent within :data:`SEND_TIMEOUT_S` is counted and dropped."""
+    """Send frames; the latency of frames with ``measured_id`` is recorded (from each
+    frame's ``t_ref_ns``, or from ``t_ref_ns`` when given: a runner whose application runs
+    on another clock, as the lockstep bench's virtual time). Never raises: a frame that
+    cannot be sent within :data:`SEND_TIMEOUT_S` is counted and dropped."""
     for out in frames:
-        msg = out.msg
-        if measured_id is not None and msg.arbitration_id == measured_id and out.t_ref_ns:
-            stats.latency.add(time.perf_counter_ns() - out.t_ref_ns)
+        msg = out.msg  # (a deferred frame is packed here: after the frames before it went out)
+        if measured_id is not None and msg.arbitration_id == measured_id:
+            t0 = out.t_ref_ns if t_ref_ns is None else t_ref_ns
+            if t0:
+                stats.latency.add(time.perf_counter_ns() - t0)
         try:
             bus.send(msg, timeout=SEND_TIMEOUT_S)
         except can.CanError:

@@ -85,7 +85,7 @@ class ReceivePipeline:
         self.codec = codec
         self.supervisor = FrameSupervisor(timeouts, max_delta=cfg.max_counter_delta)
         self.assembler = StrokeAssembler(reorder_window=cfg.reorder_window)
-        self.received: Counter[str] = Counter()
+        self._received: dict[str, int] = {}  # (a plain dict: half the time of a Counter)
         self.rejected = 0
         self._check = self.supervisor.check
         self._put = self.assembler.put
@@ -98,6 +98,11 @@ class ReceivePipeline:
             and type(codec).decode_inputs is FrameCodec.decode_inputs
             else None
         )
+
+    @property
+    def received(self) -> Counter[str]:
+        """Frames received, by message name (unknown ids by their hex id)."""
+        return Counter(self._received)
 
     def push(self, msg: can.Message, t_ns: int) -> Received:
         """Decode, supervise and assemble one frame received at ``t_ns``."""
@@ -118,7 +123,9 @@ class ReceivePipeline:
 
     def _one(self, frame: DecodedFrame, t_ns: int) -> Received:
         name = frame.name
-        self.received[name or f"0x{frame.arbitration_id:x}"] += 1
+        key = name or f"0x{frame.arbitration_id:x}"
+        counts = self._received
+        counts[key] = counts.get(key, 0) + 1
         if name not in self._watched:
             return _received(frame, False, _NO_RECORDS, None)  # not an input (e.g. our own)
         verdict = self._check(frame, self.assembler.next_stroke)

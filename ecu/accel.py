@@ -1,0 +1,147 @@
+"""The compiled hot path: the same sources, compiled by Cython, loaded only while they match.
+
+The ECU's work per stroke is interpreter overhead spread over some thirty small functions
+(decode, supervise, assemble, the ladder, pack), not arithmetic: compiling those modules as
+they are — no Cython types, no second source — takes about a quarter of it off
+(``benchmarks/bench_ecu.py``). The controller and the filters are not compiled: their code
+is attribute reads and float arithmetic on objects, which CPython 3.11's specialising
+interpreter runs faster than the generic attribute access of compiled code
+(``TorqueController.step`` 1.87 µs as Python, 2.1 µs compiled, in one run).
+``scripts/build_accel.py`` (run by ``make``) compiles the modules of :data:`COMPILED` into
+``build/accel/<interpreter>/``, never beside the sources, with a manifest of each source's
+SHA-256.
+
+:func:`install` (called when :mod:`ecu` is imported) puts a finder in front of the import
+system that loads a compiled module only if the manifest's hash is the one of the source
+on disk now: an edited source is imported as Python until the next build, so an edit can
+never be shadowed by an old binary. ``ECU_DOB_PURE=1`` (or no build, another interpreter,
+no C compiler at build time) imports everything as Python: the fallback, which the tests
+run too (``tests/test_accel.py``).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import importlib.abc
+import importlib.machinery
+import importlib.util
+import json
+import os
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from types import ModuleType
+from typing import Final
+
+COMPILED: Final[tuple[str, ...]] = (
+    "ecu.bus.codec",
+    "ecu.supervision.pipeline",
+    "ecu.supervision.supervisor",
+    "ecu.supervision.assembler",
+    "ecu.supervision.ladder",
+    "ecu.node.app",
+    "ecu.node.step",
+    "ecu.node.runner",
+    "ecu.node.latency",
+)
+"""The modules on the way from a received frame to the command handed to ``send``."""
+
+PURE_ENV: Final[str] = "ECU_DOB_PURE"
+"""Set to 1: import every module as Python."""
+
+DIR_ENV: Final[str] = "ECU_DOB_ACCEL_DIR"
+"""Where the compiled modules are (default: ``build/accel`` beside the ``ecu`` package)."""
+
+MANIFEST: Final[str] = "manifest.json"
+
+_ROOT = Path(__file__).resolve().parent.parent  # the directory holding the ecu package
+
+
+def source_path(module: str) -> Path:
+    """The source file of ``module`` (a name of :data:`COMPILED`)."""
+    return _ROOT.joinpath(*module.split(".")).with_suffix(".py")
+
+
+def source_hash(path: Path) -> str:
+    """SHA-256 of a source file, hex."""
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def build_dir(base: Path | None = None) -> Path:
+    """The compiled modules of this interpreter (``<base>/<cache tag>``)."""
+    if base is None:
+        env = os.environ.get(DIR_ENV)
+        base = Path(env) if env else _ROOT / "build" / "accel"
+    return base / str(sys.implementation.cache_tag)
+
+
+def extension_path(directory: Path, module: str) -> Path:
+    """Where the compiled ``module`` lies in ``directory``."""
+    suffix = importlib.machinery.EXTENSION_SUFFIXES[0]
+    return directory.joinpath(*module.split(".")).with_name(module.rsplit(".", 1)[1] + suffix)
+
+
+class _CompiledFinder(importlib.abc.MetaPathFinder):
+    """Finds the compiled form of a module of :data:`COMPILED` whose source is unchanged."""
+
+    def __init__(self, directory: Path, hashes: dict[str, str]) -> None:
+        self.directory = directory
+        self.hashes = hashes
+        self.loaded: list[str] = []
+        self.stale: list[str] = []
+
+    def find_spec(
+        self,
+        fullname: str,
+        path: Sequence[str] | None = None,
+        target: ModuleType | None = None,
+    ) -> importlib.machinery.ModuleSpec | None:
+        want = self.hashes.get(fullname)
+        if want is None:
+            return None
+        so = extension_path(self.directory, fullname)
+        try:
+            fresh = source_hash(source_path(fullname)) == want and so.is_file()
+        except OSError:
+            fresh = False
+        if not fresh:
+            self.stale.append(fullname)
+            return None  # the source, as Python
+        spec = importlib.util.spec_from_file_location(fullname, so)
+        if spec is None:
+            return None
+        self.loaded.append(fullname)
+        return spec
+
+
+_finder: _CompiledFinder | None = None
+
+
+def install() -> None:
+    """Load the compiled modules where their build matches the sources (idempotent)."""
+    global _finder
+    if _finder is not None or os.environ.get(PURE_ENV, "") not in ("", "0"):
+        return
+    directory = build_dir()
+    try:
+        manifest = json.loads((directory / MANIFEST).read_text())
+        hashes = {m: str(h) for m, h in manifest["sources"].items() if m in COMPILED}
+    except (OSError, ValueError, KeyError, TypeError, AttributeError):
+        return  # not built (or a build from another version): pure Python
+    _finder = _CompiledFinder(directory, hashes)
+    sys.meta_path.insert(0, _finder)
+
+
+def compiled() -> list[str]:
+    """The modules of :data:`COMPILED` that are loaded and compiled, sorted."""
+    return sorted(
+        m
+        for m in COMPILED
+        if (mod := sys.modules.get(m)) is not None
+        and isinstance(getattr(mod, "__loader__", None), importlib.machinery.ExtensionFileLoader)
+    )
+
+
+def stale() -> list[str]:
+    """Modules imported as Python because their source changed since the build, sorted."""
+    return sorted(set(_finder.stale)) if _finder is not None else []

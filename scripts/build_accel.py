@@ -1,0 +1,159 @@
+"""Compile the ECU's hot path with Cython (``make`` runs this; see :mod:`ecu.accel`).
+
+    python scripts/build_accel.py [--force] [--quiet]
+
+Each module of ``ecu.accel.COMPILED`` whose source changed since its last build (SHA-256)
+is compiled into ``build/accel/<interpreter>/`` — never beside the sources — and the
+manifest records the hash it was built from. Up to date: nothing is compiled (a second).
+Without Cython or a C compiler it says so in one line and leaves the modules to Python
+(status 0: the pure-Python fallback is a working ECU, only slower).
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import os
+import shutil
+import sys
+import tempfile
+from collections.abc import Iterator
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from ecu import accel  # noqa: E402  (after the path set-up above)
+
+DIRECTIVES = {"annotation_typing": False}
+"""Cython's compiler directives. The sources as Python means: annotations are not C types
+(with them an ``x: float`` is a C double, and ``x = int(x)`` would stay a float)."""
+
+
+def _settings(cython: str) -> dict[str, object]:
+    """What a build depends on besides the sources (a change rebuilds every module)."""
+    return {"cython": cython, "directives": DIRECTIVES}
+
+
+def _load_manifest(directory: Path, cython: str) -> dict[str, str]:
+    """The source hashes of the last build with these settings ({} if none)."""
+    try:
+        data = json.loads((directory / accel.MANIFEST).read_text())
+        if data.get("settings") != json.loads(json.dumps(_settings(cython))):
+            return {}
+        return {str(k): str(v) for k, v in data["sources"].items()}
+    except (OSError, ValueError, KeyError, TypeError, AttributeError):
+        return {}
+
+
+def _write_manifest(directory: Path, sources: dict[str, str], cython: str) -> None:
+    tmp = directory / (accel.MANIFEST + ".tmp")
+    doc = {"settings": _settings(cython), "sources": sources}
+    tmp.write_text(json.dumps(doc, indent=1, sort_keys=True))
+    os.replace(tmp, directory / accel.MANIFEST)
+
+
+@contextlib.contextmanager
+def _output_to(path: Path) -> Iterator[None]:
+    """Send this process's stdout and stderr (the C compiler's too) to ``path``."""
+    sys.stdout.flush()
+    sys.stderr.flush()
+    saved = os.dup(1), os.dup(2)
+    with open(path, "wb") as log:
+        os.dup2(log.fileno(), 1)
+        os.dup2(log.fileno(), 2)
+        try:
+            yield
+        finally:
+            sys.stdout.flush()
+            sys.stderr.flush()
+            os.dup2(saved[0], 1)
+            os.dup2(saved[1], 2)
+            os.close(saved[0])
+            os.close(saved[1])
+
+
+def build(force: bool = False, quiet: bool = False) -> int:
+    """Compile what is out of date; the number of modules compiled."""
+    directory = accel.build_dir()
+    try:
+        import Cython
+    except ImportError as exc:
+        print(f"build_accel: no Cython ({exc}); the hot path runs as Python")
+        return 0
+    have = {} if force else _load_manifest(directory, Cython.__version__)
+    for mod in [m for m in have if m not in accel.COMPILED]:  # no longer compiled
+        accel.extension_path(directory, mod).unlink(missing_ok=True)
+        del have[mod]
+        _write_manifest(directory, have, Cython.__version__)
+    todo: dict[str, str] = {}
+    for mod in accel.COMPILED:
+        h = accel.source_hash(accel.source_path(mod))
+        if have.get(mod) != h or not accel.extension_path(directory, mod).is_file():
+            todo[mod] = h
+    if not todo:
+        if not quiet:
+            print(f"build_accel: {len(accel.COMPILED)} compiled modules up to date ({directory})")
+        return 0
+    try:
+        from Cython.Build import cythonize
+        from setuptools import Distribution, Extension
+    except ImportError as exc:
+        print(f"build_accel: no Cython ({exc}); the hot path runs as Python")
+        return 0
+    with tempfile.TemporaryDirectory(prefix="ecu-accel-") as tmp:
+        t = Path(tmp)
+        exts = [Extension(mod, [str(accel.source_path(mod))]) for mod in todo]
+        log = t / "build.log"  # the compiler's warnings: shown only when it fails
+        try:
+            with _output_to(log):
+                compiled = cythonize(
+                    exts,
+                    build_dir=str(t / "c"),
+                    language_level=3,
+                    quiet=True,
+                    force=True,
+                    compiler_directives=DIRECTIVES,
+                )
+                dist = Distribution({"ext_modules": compiled, "script_name": "build_accel.py"})
+                cmd = dist.get_command_obj("build_ext")
+                cmd.build_lib = str(t / "lib")
+                cmd.build_temp = str(t / "tmp")
+                cmd.parallel = os.cpu_count() or 1
+                dist.run_command("build_ext")
+        except (Exception, SystemExit) as exc:  # a compiler error, no compiler, …
+            first = str(exc).strip().splitlines()[-1:] or [type(exc).__name__]
+            tail = log.read_text(errors="replace").strip().splitlines()[-5:] if log.exists() else []
+            print("\n".join(tail))
+            print(f"build_accel: compiling failed ({first[0]}); the hot path runs as Python")
+            return 0
+        directory.mkdir(parents=True, exist_ok=True)
+        sources = {m: h for m, h in have.items() if m in accel.COMPILED and m not in todo}
+        for mod, h in todo.items():
+            built = accel.extension_path(t / "lib", mod)
+            target = accel.extension_path(directory, mod)
+            target.parent.mkdir(parents=True, exist_ok=True)
+            # A new file moved into place: a process that has the old one loaded keeps it.
+            staged = target.with_name(target.name + ".tmp")
+            shutil.copyfile(built, staged)
+            os.replace(staged, target)
+            if accel.source_hash(accel.source_path(mod)) == h:  # not edited meanwhile
+                sources[mod] = h
+        _write_manifest(directory, sources, Cython.__version__)
+    if not quiet:
+        print(f"build_accel: compiled {len(todo)} modules into {directory}")
+    return len(todo)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--force", action="store_true", help="compile every module again")
+    p.add_argument("--quiet", "-q", action="store_true", help="no line when up to date")
+    args = p.parse_args(argv)
+    build(force=args.force, quiet=args.quiet)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
