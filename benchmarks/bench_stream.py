@@ -21,6 +21,10 @@ it (``ecu.identify.strokelog.load_pyarrow``); pandas is not loaded (``*_pandas_l
 CAN logs with a DBC (``can_dbc_*``): the .blf logs above (2 frames a stroke) imported to
 Parquet by the same streamed path with the ``ecu-dob`` mapping (python-can and cantools in
 the baseline); 10⁶ strokes take some 30 s, the frames decoded one by one twice.
+MDF files (``mdf_*``): an MF4 of 10⁴, 10⁵ and 10⁶ strokes as asammdf writes one (1 500 rpm
+of a four-cylinder; speed and torque at 100 Hz, air and gear at 20 Hz; 10⁶ strokes are
+58 MB), imported by the same streamed path (speed, air, torque); asammdf (and pandas,
+which it imports) is in the baseline.
 """
 
 from __future__ import annotations
@@ -74,13 +78,17 @@ def hwm_mb():
             return int(line.split()[1]) / 1024
 
 from ecu.commandline import without_mdf_support
-without_mdf_support()  # as hil's commands do
-from ecu.identify.strokelog import load_pyarrow
-load_pyarrow()  # as the stroke log's writer loads it on first use
+if not sys.argv[1].endswith(".mf4"):
+    without_mdf_support()  # as hil's commands do
+if sys.argv[2] != "replay":  # (a replay of a recording writes no stroke log: no pyarrow)
+    from ecu.identify.strokelog import load_pyarrow
+    load_pyarrow()  # as the stroke log's writer loads it on first use
 from hil.recording import import_recording, import_to_parquet, load_mapping
 m = load_mapping(sys.argv[5])
 if m.format == "can":
     import can, cantools  # noqa: F401  (the CAN reader's, on first use)
+if sys.argv[1].endswith(".mf4"):
+    import asammdf  # noqa: F401  (the MDF reader's, on first use; it imports pandas)
 if sys.argv[2] == "replay":
     import scipy.signal  # noqa: F401  (the observer's filters)
     from hil import stream as st
@@ -198,6 +206,63 @@ def run_can_dbc(sizes: tuple[int, ...] = (10_000, 100_000, 1_000_000)) -> dict[s
     return out
 
 
+MDF_MAPPING = """
+[speed]
+source = "EngSpeed"
+[air]
+source = "MAF"
+unit = "kg/h"
+[torque]
+source = "IndTorque"
+"""
+
+
+def make_mdf_log(path: Path, n: int) -> None:
+    """An MF4 file of about ``n`` strokes: 1 500 rpm of a four-cylinder (50 strokes a
+    second), speed and torque at 100 Hz, air and gear at 20 Hz, as asammdf writes it."""
+    from asammdf import MDF, Signal
+
+    t = np.arange(0, n / 50.0, 0.01)
+    ta = np.arange(0, n / 50.0, 0.05)
+    mdf = MDF(version="4.10")
+    mdf.append(
+        [
+            Signal(1500.0 + 30.0 * np.sin(t / 50), t, name="EngSpeed", unit="1/min"),
+            Signal(50.0 + 5.0 * np.sin(t / 7), t, name="IndTorque", unit="Nm"),
+        ],
+        comment="fast",
+    )
+    mdf.append(
+        [
+            Signal(36.0 + np.sin(ta / 9), ta, name="MAF", unit="kg/h"),
+            Signal(np.floor(ta) % 6 + 1, ta, name="Gear", unit="-"),
+        ],
+        comment="slow",
+    )
+    mdf.save(path, overwrite=True)
+    mdf.close()
+
+
+def run_mdf(sizes: tuple[int, ...] = (10_000, 100_000, 1_000_000)) -> dict[str, float]:
+    """Peak resident memory and strokes/s of the streamed import of MF4 files (each channel
+    read a piece of its data blocks at a time through asammdf's ``iter_get``)."""
+    out: dict[str, float] = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        mapping = Path(tmp) / "mdf.toml"
+        mapping.write_text(MDF_MAPPING, encoding="utf-8")
+        for n in sizes:
+            path = Path(tmp) / f"log{n}.mf4"
+            make_mdf_log(path, n)
+            tag = f"{n:.0e}".replace("+0", "")
+            new = _time_child(path, "stream", Path(tmp) / "s.parquet", mapping=str(mapping))
+            out[f"mdf_{tag}_strokes"] = new["strokes"]
+            out[f"mdf_{tag}_import_stream_peak_mb"] = new["peak_mb"]
+            out[f"mdf_{tag}_import_baseline_mb"] = new["base_mb"]
+            out[f"mdf_{tag}_import_stream_strokes_per_s"] = new["strokes"] / new["s"]
+            path.unlink()
+    return out
+
+
 def make_log(path: Path, n: int, seed: int = 1) -> None:
     """A synthetic CAN log of ``n`` strokes (our matrix), as the bench writes them."""
     from hil.recording.canlog import write_strokelog_can
@@ -303,12 +368,14 @@ def run() -> dict[str, float]:
     out.update(replay_speed())
     out.update(run_time_based())
     out.update(run_can_dbc())
+    out.update(run_mdf())
     return out
 
 
 def run_imports() -> dict[str, float]:
-    """The time-based imports alone (``--time-based``): ME7Logger CSVs, CAN logs with a DBC."""
-    return {**run_time_based(), **run_can_dbc()}
+    """The time-based imports alone (``--time-based``): ME7Logger CSVs, CAN logs with a DBC,
+    MDF files."""
+    return {**run_time_based(), **run_can_dbc(), **run_mdf()}
 
 
 if __name__ == "__main__":

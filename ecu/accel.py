@@ -31,7 +31,7 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 from types import ModuleType
-from typing import Final
+from typing import Any, Final
 
 COMPILED: Final[tuple[str, ...]] = (
     "ecu.bus.codec",
@@ -47,12 +47,14 @@ COMPILED: Final[tuple[str, ...]] = (
 """The modules on the way from a received frame to the command handed to ``send``."""
 
 PURE_ENV: Final[str] = "ECU_DOB_PURE"
-"""Set to 1: import every module as Python."""
+"""Set (to anything but "" or "0"): import every module as Python."""
 
 DIR_ENV: Final[str] = "ECU_DOB_ACCEL_DIR"
 """Where the compiled modules are (default: ``build/accel`` beside the ``ecu`` package)."""
 
 MANIFEST: Final[str] = "manifest.json"
+STATUS: Final[str] = "status.json"
+"""The last build's outcome: ``{"ok": bool, "message": str}`` (a failed compiler says why)."""
 
 _ROOT = Path(__file__).resolve().parent.parent  # the directory holding the ecu package
 
@@ -81,6 +83,38 @@ def extension_path(directory: Path, module: str) -> Path:
     return directory.joinpath(*module.split(".")).with_name(module.rsplit(".", 1)[1] + suffix)
 
 
+class _CompiledLoader(importlib.abc.Loader):
+    """Loads the compiled module, or — where it does not load (a truncated file, a build
+    for another C library) — the source, so a bad binary costs speed, never a command."""
+
+    def __init__(self, finder: _CompiledFinder, fullname: str, so: Path, path: Any) -> None:
+        self.finder = finder
+        self.fullname = fullname
+        self.path = path
+        self._ext = importlib.machinery.ExtensionFileLoader(fullname, str(so))
+        self._source: importlib.machinery.ModuleSpec | None = None
+
+    def create_module(self, spec: importlib.machinery.ModuleSpec) -> ModuleType | None:
+        try:
+            module = self._ext.create_module(spec)
+        except (ImportError, OSError) as exc:
+            self.finder.failed[self.fullname] = f"{type(exc).__name__}: {exc}"
+            source = importlib.machinery.PathFinder.find_spec(self.fullname, self.path)
+            if source is None or source.loader is None:
+                raise
+            self._source = source
+            return importlib.util.module_from_spec(source)
+        self.finder.loaded.append(self.fullname)
+        return module
+
+    def exec_module(self, module: ModuleType) -> None:
+        if self._source is not None:
+            assert self._source.loader is not None
+            self._source.loader.exec_module(module)
+        else:
+            self._ext.exec_module(module)
+
+
 class _CompiledFinder(importlib.abc.MetaPathFinder):
     """Finds the compiled form of a module of :data:`COMPILED` whose source is unchanged."""
 
@@ -89,6 +123,7 @@ class _CompiledFinder(importlib.abc.MetaPathFinder):
         self.hashes = hashes
         self.loaded: list[str] = []
         self.stale: list[str] = []
+        self.failed: dict[str, str] = {}  # built and current, but would not load: why
 
     def find_spec(
         self,
@@ -107,11 +142,8 @@ class _CompiledFinder(importlib.abc.MetaPathFinder):
         if not fresh:
             self.stale.append(fullname)
             return None  # the source, as Python
-        spec = importlib.util.spec_from_file_location(fullname, so)
-        if spec is None:
-            return None
-        self.loaded.append(fullname)
-        return spec
+        loader = _CompiledLoader(self, fullname, so, path)
+        return importlib.util.spec_from_file_location(fullname, so, loader=loader)
 
 
 _finder: _CompiledFinder | None = None
@@ -134,14 +166,25 @@ def install() -> None:
 
 def compiled() -> list[str]:
     """The modules of :data:`COMPILED` that are loaded and compiled, sorted."""
-    return sorted(
-        m
-        for m in COMPILED
-        if (mod := sys.modules.get(m)) is not None
-        and isinstance(getattr(mod, "__loader__", None), importlib.machinery.ExtensionFileLoader)
-    )
+    if _finder is None:
+        return []
+    return sorted(m for m in set(_finder.loaded) if m in sys.modules)
 
 
 def stale() -> list[str]:
     """Modules imported as Python because their source changed since the build, sorted."""
     return sorted(set(_finder.stale)) if _finder is not None else []
+
+
+def failed() -> dict[str, str]:
+    """Modules built and current that would not load (imported as Python), with the reason."""
+    return dict(_finder.failed) if _finder is not None else {}
+
+
+def build_status(base: Path | None = None) -> dict[str, Any]:
+    """What the last build said (``ok``, ``message``), ``{}`` if none ran."""
+    try:
+        data = json.loads((build_dir(base) / STATUS).read_text())
+    except (OSError, ValueError):
+        return {}
+    return data if isinstance(data, dict) else {}

@@ -31,7 +31,6 @@ from ecu.bus.frames import (
 )
 from ecu.control import DisturbanceObserver
 from ecu.errors import ConfigError, EcuDobError
-from ecu.io import readable_log_suffixes
 from ecu.lti import LinearFilter
 from ecu.model import stroke_period_s
 from ecu.node import EcuApplication
@@ -40,6 +39,8 @@ from ecu.segments import segments_of
 from ecu.supervision import unwrap
 from ecu.supervision.pipeline import ReceivePipeline
 from hil.config import HilConfig
+from hil.logfiles import ReplayError as ReplayError  # (re-exported: hil.replay's API)
+from hil.logfiles import check_log_path as check_log_path
 from hil.nodes import PlantApplication
 from hil.recording.strokelog import StrokeLog
 from hil.simulate import make_plant
@@ -52,25 +53,8 @@ Array = NDArray[np.float64]
 INPUTS = tuple(f.NAME for f in ECU_INPUTS)
 
 
-class ReplayError(EcuDobError):
-    """A log that cannot be replayed (unreadable, empty, no engine frames)."""
-
-
 class GoldenMismatchError(EcuDobError):
     """The ECU's outputs differ from the stored golden outputs."""
-
-
-def check_log_path(path: str | Path) -> Path:
-    """A CAN log that exists, in a format python-can reads (else a one-line ReplayError)."""
-    p = Path(path)
-    if not p.is_file():
-        raise ReplayError(f"log {str(p)!r} does not exist")
-    suffixes = readable_log_suffixes()
-    if p.suffix.lower() not in suffixes:
-        raise ReplayError(
-            f"log {str(p)!r}: unsupported format {p.suffix!r} (use {', '.join(suffixes)})"
-        )
-    return p
 
 
 def read_log(path: str | Path) -> list[can.Message]:

@@ -54,7 +54,7 @@ from ecu.lti import LinearFilter
 from ecu.report import Report
 from ecu.segments import SegmentCounter
 from hil.config import HilConfig
-from hil.replay import ReplayError, check_log_path
+from hil.logfiles import ReplayError, check_log_path
 
 __all__ = [
     "CHUNK_STROKES",

@@ -13,10 +13,12 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import fcntl
 import json
 import os
 import shutil
 import sys
+import sysconfig
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
@@ -30,10 +32,17 @@ DIRECTIVES = {"annotation_typing": False}
 """Cython's compiler directives. The sources as Python means: annotations are not C types
 (with them an ``x: float`` is a C double, and ``x = int(x)`` would stay a float)."""
 
+_OPTIONS = {"language_level": 3, "compiler_directives": DIRECTIVES}
+"""What ``cythonize`` is given besides the files (part of the build's settings)."""
+
 
 def _settings(cython: str) -> dict[str, object]:
     """What a build depends on besides the sources (a change rebuilds every module)."""
-    return {"cython": cython, "directives": DIRECTIVES}
+    return {
+        "cython": cython,
+        "options": _OPTIONS,
+        "cc": os.environ.get("CC") or sysconfig.get_config_var("CC"),
+    }
 
 
 def _load_manifest(directory: Path, cython: str) -> dict[str, str]:
@@ -48,9 +57,10 @@ def _load_manifest(directory: Path, cython: str) -> dict[str, str]:
 
 
 def _write_manifest(directory: Path, sources: dict[str, str], cython: str) -> None:
-    tmp = directory / (accel.MANIFEST + ".tmp")
     doc = {"settings": _settings(cython), "sources": sources}
-    tmp.write_text(json.dumps(doc, indent=1, sort_keys=True))
+    fd, tmp = tempfile.mkstemp(dir=directory, prefix=accel.MANIFEST, suffix=".tmp")
+    with os.fdopen(fd, "w") as f:
+        f.write(json.dumps(doc, indent=1, sort_keys=True))
     os.replace(tmp, directory / accel.MANIFEST)
 
 
@@ -74,25 +84,64 @@ def _output_to(path: Path) -> Iterator[None]:
             os.close(saved[1])
 
 
+def _status(directory: Path, ok: bool, message: str, *, say: bool = True) -> None:
+    """Record the outcome (``ecu.accel.build_status``) and say it in one line."""
+    if say:
+        print(f"build_accel: {message}")
+    with contextlib.suppress(OSError):
+        fd, tmp = tempfile.mkstemp(dir=directory, prefix=accel.STATUS, suffix=".tmp")
+        with os.fdopen(fd, "w") as f:
+            json.dump({"ok": ok, "message": message}, f)
+        os.replace(tmp, directory / accel.STATUS)
+
+
+def _install(built: Path, target: Path) -> None:
+    """Move a built module into place atomically (a process that has the old one loaded
+    keeps it)."""
+    target.parent.mkdir(parents=True, exist_ok=True)
+    fd, staged = tempfile.mkstemp(dir=target.parent, prefix=target.name, suffix=".tmp")
+    os.close(fd)
+    try:
+        shutil.copyfile(built, staged)
+        os.replace(staged, target)
+    except BaseException:
+        Path(staged).unlink(missing_ok=True)
+        raise
+
+
 def build(force: bool = False, quiet: bool = False) -> int:
-    """Compile what is out of date; the number of modules compiled."""
+    """Compile what is out of date; the number of modules compiled (0 on any failure,
+    which leaves the hot path to Python)."""
     directory = accel.build_dir()
     try:
         import Cython
     except ImportError as exc:
         print(f"build_accel: no Cython ({exc}); the hot path runs as Python")
         return 0
-    have = {} if force else _load_manifest(directory, Cython.__version__)
+    try:
+        directory.mkdir(parents=True, exist_ok=True)
+        lock = open(directory / ".lock", "w")  # noqa: SIM115  (held for the whole build)
+    except OSError as exc:
+        print(f"build_accel: cannot write {directory} ({exc.strerror}); the hot path runs as "
+              "Python")  # fmt: skip
+        return 0
+    with lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)  # one build at a time (two makes in one checkout)
+        return _build_locked(directory, Cython.__version__, force, quiet)
+
+
+def _build_locked(directory: Path, cython: str, force: bool, quiet: bool) -> int:
+    have = {} if force else _load_manifest(directory, cython)
     for mod in [m for m in have if m not in accel.COMPILED]:  # no longer compiled
         accel.extension_path(directory, mod).unlink(missing_ok=True)
         del have[mod]
-        _write_manifest(directory, have, Cython.__version__)
     todo: dict[str, str] = {}
     for mod in accel.COMPILED:
         h = accel.source_hash(accel.source_path(mod))
         if have.get(mod) != h or not accel.extension_path(directory, mod).is_file():
             todo[mod] = h
     if not todo:
+        _write_manifest(directory, have, cython)
         if not quiet:
             print(f"build_accel: {len(accel.COMPILED)} compiled modules up to date ({directory})")
         return 0
@@ -100,21 +149,20 @@ def build(force: bool = False, quiet: bool = False) -> int:
         from Cython.Build import cythonize
         from setuptools import Distribution, Extension
     except ImportError as exc:
-        print(f"build_accel: no Cython ({exc}); the hot path runs as Python")
+        _status(directory, False, f"no Cython build tools ({exc}); the hot path runs as Python")
         return 0
+    log = directory / "build.log"  # the compiler's output (warnings): named when it fails
     with tempfile.TemporaryDirectory(prefix="ecu-accel-") as tmp:
         t = Path(tmp)
         exts = [Extension(mod, [str(accel.source_path(mod))]) for mod in todo]
-        log = t / "build.log"  # the compiler's warnings: shown only when it fails
         try:
             with _output_to(log):
                 compiled = cythonize(
                     exts,
                     build_dir=str(t / "c"),
-                    language_level=3,
                     quiet=True,
                     force=True,
-                    compiler_directives=DIRECTIVES,
+                    **_OPTIONS,
                 )
                 dist = Distribution({"ext_modules": compiled, "script_name": "build_accel.py"})
                 cmd = dist.get_command_obj("build_ext")
@@ -122,27 +170,23 @@ def build(force: bool = False, quiet: bool = False) -> int:
                 cmd.build_temp = str(t / "tmp")
                 cmd.parallel = os.cpu_count() or 1
                 dist.run_command("build_ext")
-        except (Exception, SystemExit) as exc:  # a compiler error, no compiler, …
-            first = str(exc).strip().splitlines()[-1:] or [type(exc).__name__]
-            tail = log.read_text(errors="replace").strip().splitlines()[-5:] if log.exists() else []
-            print("\n".join(tail))
-            print(f"build_accel: compiling failed ({first[0]}); the hot path runs as Python")
+        except (Exception, SystemExit) as exc:  # a compiler error, no compiler, no Python.h …
+            why = (str(exc).strip().splitlines() or [type(exc).__name__])[-1]
+            _status(directory, False, f"compiling failed ({why}; see {log}); the hot path "
+                    "runs as Python")  # fmt: skip
             return 0
-        directory.mkdir(parents=True, exist_ok=True)
-        sources = {m: h for m, h in have.items() if m in accel.COMPILED and m not in todo}
-        for mod, h in todo.items():
-            built = accel.extension_path(t / "lib", mod)
-            target = accel.extension_path(directory, mod)
-            target.parent.mkdir(parents=True, exist_ok=True)
-            # A new file moved into place: a process that has the old one loaded keeps it.
-            staged = target.with_name(target.name + ".tmp")
-            shutil.copyfile(built, staged)
-            os.replace(staged, target)
-            if accel.source_hash(accel.source_path(mod)) == h:  # not edited meanwhile
-                sources[mod] = h
-        _write_manifest(directory, sources, Cython.__version__)
-    if not quiet:
-        print(f"build_accel: compiled {len(todo)} modules into {directory}")
+        sources = {m: h for m, h in have.items() if m not in todo}
+        try:
+            for mod, h in todo.items():
+                _install(accel.extension_path(t / "lib", mod), accel.extension_path(directory, mod))
+                if accel.source_hash(accel.source_path(mod)) == h:  # not edited meanwhile
+                    sources[mod] = h
+            _write_manifest(directory, sources, cython)
+        except OSError as exc:
+            _status(directory, False, f"cannot install into {directory} ({exc}); the hot path "
+                    "runs as Python")  # fmt: skip
+            return 0
+    _status(directory, True, f"compiled {len(todo)} modules into {directory}", say=not quiet)
     return len(todo)
 
 

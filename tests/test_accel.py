@@ -26,14 +26,6 @@ ROOT = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent
 
 
-def _can_build() -> bool:
-    try:
-        import Cython  # noqa: F401
-    except ImportError:
-        return False
-    return shutil.which("cc") is not None or shutil.which("gcc") is not None
-
-
 def _env(**extra: str) -> dict[str, str]:
     env = {k: v for k, v in os.environ.items() if k not in (accel.PURE_ENV, accel.DIR_ENV)}
     env.update(extra)
@@ -57,12 +49,14 @@ def _status(env: dict[str, str]) -> tuple[list[str], list[str]]:
 
 
 def test_build_is_current_where_it_can_be_built() -> None:
-    """``make`` built every module, from the sources as they are (or there is no Cython or
-    compiler here, and everything runs as Python)."""
+    """``make`` built every module, from the sources as they are — or its build said in
+    its status why it could not (no Cython, no compiler, no Python headers), and everything
+    runs as Python."""
     if os.environ.get(accel.PURE_ENV, "") not in ("", "0"):
         pytest.skip("the suite runs pure (ECU_DOB_PURE)")
-    if not _can_build():
-        pytest.skip("no Cython or C compiler: the pure-Python fallback is what runs")
+    status = accel.build_status()
+    if not status.get("ok"):
+        pytest.skip(f"no compiled hot path here: {status.get('message', 'never built')}")
     compiled, stale = _status(_env())
     assert stale == [], f"sources changed since the build: {stale} (make test rebuilds them)"
     assert compiled == sorted(accel.COMPILED)
@@ -118,9 +112,36 @@ def test_compiled_and_pure_bench_runs_are_the_same(tmp_path: Path) -> None:
 def test_hot_path_unit_tests_pass_as_python() -> None:
     """The hot path's own tests on the fallback (the suite runs them compiled)."""
     files = ["tests/test_hotpath.py", "tests/test_codec.py", "tests/test_supervision.py",
-             "tests/test_controller.py", "tests/test_observer.py"]  # fmt: skip
+             "tests/test_controller.py", "tests/test_observer.py", "tests/test_realtime.py",
+             "tests/test_fuzz.py"]  # fmt: skip
     r = subprocess.run(
         [sys.executable, "-m", "pytest", "-q", "-x", "-p", "no:cacheprovider", *files],
         env=_env(**{accel.PURE_ENV: "1"}), cwd=ROOT, capture_output=True, text=True,
     )  # fmt: skip
     assert r.returncode == 0, r.stdout[-3000:]
+
+
+def test_a_module_that_does_not_load_is_imported_as_python(tmp_path: Path) -> None:
+    """A current build whose binary does not load (here not an ELF file at all; a build for
+    another C library fails the same way) costs speed, not the command: that module is
+    imported from its source. (A binary cut short can crash ``dlopen`` with SIGBUS, which
+    nothing catches: ``scripts/build_accel.py`` moves every file into place atomically.)"""
+    built = accel.build_dir()
+    if not (built / accel.MANIFEST).is_file():
+        pytest.skip("not built")
+    copy = tmp_path / "accel"
+    shutil.copytree(built, copy / built.name)
+    so = accel.extension_path(copy / built.name, "ecu.node.latency")
+    so.write_bytes(b"not a shared object\n" * 64)
+    code = (
+        "import json, ecu.accel as a, ecu.node.latency as m, hil.bench; "
+        "h = m.LatencyHistogram(); h.add(1500); "
+        "print(json.dumps([a.compiled(), sorted(a.failed()), h.count, m.__file__]))"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], env=_env(**{accel.DIR_ENV: str(copy)}),
+        capture_output=True, text=True, check=True, cwd=ROOT,
+    ).stdout  # fmt: skip
+    compiled, failed, count, file = json.loads(out)
+    assert failed == ["ecu.node.latency"] and "ecu.node.latency" not in compiled
+    assert "ecu.node.app" in compiled and count == 1 and file.endswith("latency.py")

@@ -12,8 +12,14 @@ from pathlib import Path
 
 import numpy as np
 
-from hil.recording import ImportStream, import_to_parquet, read_strokelog
-from tests.test_recording import mapping
+from hil.recording import (
+    ImportMapping,
+    ImportStream,
+    build_mapping,
+    import_to_parquet,
+    read_strokelog,
+)
+from tests.test_recording import MDF_MAPPING, mapping
 
 ROOT = Path(__file__).resolve().parents[1]
 CHUNK = 256  # samples a chunk: pieces of some 4 000 strokes
@@ -38,11 +44,11 @@ def _write_log(path: Path, rows: int) -> Path:
     return path
 
 
-def _traced_peak(src: Path, out: Path) -> tuple[int, int]:
+def _traced_peak(src: Path, out: Path, m: ImportMapping = MAPPING) -> tuple[int, int]:
     """Peak bytes that Python and numpy hold during a streamed import, and its strokes."""
     tracemalloc.start()
     try:
-        strokes = import_to_parquet(src, MAPPING, out, chunk_samples=CHUNK).strokes
+        strokes = import_to_parquet(src, m, out, chunk_samples=CHUNK).strokes
         peak = tracemalloc.get_traced_memory()[1]
     finally:
         tracemalloc.stop()
@@ -62,6 +68,53 @@ def test_a_five_times_longer_log_holds_no_more_in_a_streamed_import(tmp_path: Pa
     # block of the file's text, a row group's strokes): the stroke rates gathered for the
     # median (the long log's 4.5 MB) or any other array of the whole log would grow the
     # long log's peak with its length (lists kept per chunk: the test below)
+    assert peak_long < 1.25 * peak_short, (peak_short, peak_long)
+
+
+def _write_mf4(path: Path, seconds: float) -> Path:
+    """An MF4 file as ``tests.test_recording.write_mf4`` writes it, ``seconds`` long: speed
+    and torque at 100 Hz (records of 24 bytes), air (with invalidation bits: every 97th
+    sample invalid) and gear at 20 Hz; 50 strokes a second at 1 500 rpm of a four-cylinder."""
+    from asammdf import MDF, Signal
+
+    t = np.arange(0, seconds, 0.01)
+    ta = np.arange(0, seconds, 0.05)
+    bad = np.zeros(ta.size, dtype=bool)
+    bad[::97] = True
+    mdf = MDF(version="4.10")
+    mdf.append(
+        [
+            Signal(1500.0 + 30.0 * np.sin(t / 50.0), t, name="EngSpeed", unit="1/min"),
+            Signal(50.0 + 5.0 * np.sin(t / 7.0), t, name="IndTorque", unit="Nm"),
+        ],
+        comment="fast",
+    )
+    mdf.append(
+        [
+            Signal(36.0 + np.sin(ta / 9.0), ta, name="MAF", unit="kg/h", invalidation_bits=bad),
+            Signal(np.floor(ta) % 6 + 1, ta, name="Gear", unit="-"),
+        ],
+        comment="slow",
+    )
+    mdf.save(path, overwrite=True)
+    mdf.close()
+    return path
+
+
+def test_a_five_times_longer_mdf_file_holds_no_more_in_a_streamed_import(tmp_path: Path) -> None:
+    """The MDF reader holds a piece of each channel's records (64 KB), whatever the file's
+    length: the short file's fast raster (0.96 MB) is already longer than a piece, the long
+    one's (4.8 MB) longer than the 4 MB asammdf reads of a data block at a time unless its
+    blocks are cut (the peak was 7 MB against 32 MB with them, and with pieces of 4 MB)."""
+    m = build_mapping(MDF_MAPPING)
+    short = _write_mf4(tmp_path / "short.mf4", 400.0)
+    long = _write_mf4(tmp_path / "long.mf4", 2000.0)
+    _traced_peak(_write_mf4(tmp_path / "w.mf4", 20.0), tmp_path / "w.parquet", m)  # imports
+    peak_short, n_short = _traced_peak(short, tmp_path / "short.parquet", m)
+    peak_long, n_long = _traced_peak(long, tmp_path / "long.parquet", m)
+    assert n_long > 4.9 * n_short > 4.9 * 16_384  # row groups
+    log = read_strokelog(tmp_path / "long.parquet")
+    assert np.isnan(log.extra["MAF"]).any()  # the invalidation bits were read
     assert peak_long < 1.25 * peak_short, (peak_short, peak_long)
 
 

@@ -115,8 +115,6 @@ _p01_check = e2e.p01.e2e_p01_check
 # itself: where the header is at byte 0 and the data id mode is BOTH (their defaults, and
 # every message of our matrix), the hot path calls them with positional arguments only
 # (tests/test_hotpath.py checks both forms give the same bytes and verdicts).
-_P01_DEFAULT_MODE: Final[int] = e2e.p01.E2E_P01_DATAID_BOTH
-assert _DATA_ID_MODE == _P01_DEFAULT_MODE
 
 
 def _p01_checker(offset: int) -> Callable[[bytearray, int], bool]:
@@ -557,7 +555,7 @@ def _make_packer(
         cb = spec.counter_byte
         lines.append("    ctr = _NEXT[_NAME]")
         if spec.e2e_offset == 0:
-            # The call without keywords (see _P01_DEFAULT_MODE) increments the counter it
+            # The call without keywords (see _p01_checker) increments the counter it
             # finds, 14 -> 0, before the CRC: it is handed the one before ``ctr``.
             lines += [
                 f"    data[{cb}] = (data[{cb}] & 0xF0) | (ctr - 1 if ctr else {P01_COUNTER_MAX})",

@@ -323,6 +323,8 @@ def arrow_array(values: NDArray[Any]) -> Any:
     x = np.ascontiguousarray(values)
     if x.ndim != 1 or x.dtype.kind not in "biuf":
         raise TypeError(f"not a 1-D numeric array ({x.dtype}, {x.ndim}-D)")
+    if not x.dtype.isnative:  # (a big-endian array: Arrow's buffers are native)
+        x = x.astype(x.dtype.newbyteorder("="))
     if x.dtype.kind == "b":
         bits = np.packbits(x, bitorder="little")  # Arrow's validity-style bit order
         return pa.Array.from_buffers(pa.bool_(), x.size, [None, pa.py_buffer(bits)])

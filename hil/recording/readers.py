@@ -222,36 +222,67 @@ def _is_python_can_csv(head: bytes) -> bool:
     )
 
 
-def _open_mdf(path: Path) -> Any:
-    """``asammdf.MDF(path)``; a file it cannot read raises a one-line RecordingError.
+@contextlib.contextmanager
+def _open_mdf(path: Path) -> Iterator[Any]:
+    """``asammdf.MDF`` of the file, closed on leaving; a file it cannot read raises a
+    one-line RecordingError.
+
+    A finalised file is given to asammdf as an open file object: asammdf then reads its
+    blocks with ``read``. Given a path, it maps the whole file (``mmap``), and every page
+    a read touches stays in the resident set until the file is closed: by the end of a
+    streamed pass, the whole file (56 MB of a 10⁶-stroke log). An unfinalised file
+    (``UnFinMF``) is given by its path, as asammdf finalises a copy of it written through
+    such a map (limit: its pages stay resident as it is read).
+
+    Arrow's allocator is set before asammdf is imported
+    (:func:`ecu.identify.strokelog.load_pyarrow`): asammdf imports pandas, which imports
+    pyarrow, and with Arrow's default allocator a streamed import kept some 20 MB more by
+    the millionth stroke written.
 
     A half-built MDF object whose constructor failed raises again in its ``__del__``; it is
     released here, with that second error silenced, so that nothing prints a traceback
     later (at garbage collection or interpreter exit).
     """
+    from ecu.identify.strokelog import load_pyarrow
+
+    load_pyarrow()
     from asammdf import MDF
 
-    error = ""
-    hook = sys.unraisablehook
-    sys.unraisablehook = lambda _: None
-    try:
+    file: Any = None
+    if _head(path, len(_MDF_MAGIC[0])) == _MDF_MAGIC[0]:
         try:
-            return MDF(str(path))
-        except Exception as exc:
-            error = _one_line(exc)
-        gc.collect()
+            file = path.open("rb")
+        except OSError as exc:
+            raise RecordingError(f"cannot read {str(path)!r}: {exc.strerror}") from None
+    try:
+        mdf: Any = None
+        error = ""
+        hook = sys.unraisablehook
+        sys.unraisablehook = lambda _: None
+        try:
+            try:
+                mdf = MDF(file if file is not None else str(path))
+            except Exception as exc:
+                error = _one_line(exc)
+            if mdf is None:
+                gc.collect()
+        finally:
+            sys.unraisablehook = hook
+        if mdf is None:
+            raise RecordingError(f"cannot read MDF file {str(path)!r}: {error}")
+        try:
+            yield mdf
+        finally:
+            mdf.close()
     finally:
-        sys.unraisablehook = hook
-    raise RecordingError(f"cannot read MDF file {str(path)!r}: {error}")
+        if file is not None:
+            file.close()
 
 
 def _is_mdf_bus_log(path: Path) -> bool:
     """An MDF file written by a bus logger (ASAM bus logging: ``CAN_DataFrame`` channels)."""
-    mdf = _open_mdf(path)
-    try:
+    with _open_mdf(path) as mdf:
         return any(str(n).startswith("CAN_DataFrame") for n in mdf.channels_db)
-    finally:
-        mdf.close()
 
 
 _DESCRIBE: Final[dict[str, str]] = {
@@ -888,8 +919,7 @@ def read_mdf(
     p = Path(path)
     if not p.is_file():
         raise RecordingError(f"recording {str(p)!r} does not exist")
-    mdf = _open_mdf(p)
-    try:
+    with _open_mdf(p) as mdf:
         names = list(mdf.channels_db)
         missing = [n for n in required if n not in mdf.channels_db]
         if missing:
@@ -911,8 +941,6 @@ def read_mdf(
         start = getattr(mdf.header, "start_time", None)
         if start is not None:
             header["start_time"] = str(start)
-    finally:
-        mdf.close()
     base_name = base or (required[0] if required else None)
     if base_name is None or base_name not in signals:
         raise RecordingError(f"no base channel to resample {str(p)!r} onto")
@@ -1750,8 +1778,67 @@ def _onto_window(
     return np.asarray(y, dtype=np.float64)
 
 
-_MDF_FRAGMENT: Final[int] = 1 << 22
-"""Bytes of an MDF data block asammdf reads at a time in a streamed read."""
+_MDF_FRAGMENT: Final[int] = 1 << 16
+"""Bytes of an MDF file's records a streamed read takes at a time, each channel (64 KB: some
+2 700 samples of a raster of three doubles; the data blocks are read in pieces of as many
+bytes, :func:`_split_data_blocks`). With 4 MB, the arrays made of a piece (times, values,
+their differences) held some 25 MB more from 10⁵ strokes on."""
+
+
+def _split_data_blocks(mdf: Any, size: int) -> None:
+    """Cut the uncompressed data blocks of an MDF 4 file into pieces of at most ``size``
+    bytes, as asammdf reads them: the same bytes in the same order, read a piece at a time.
+
+    asammdf reads a data block whole (an uncompressed one in pieces of 4 MB) before it cuts
+    the fragments ``iter_get`` yields out of it, and a streamed read has one such block in
+    hand for each channel it reads at once (four for a mapping of speed, air, torque and
+    an extra): its peak grew by 4 MB a channel until a raster's records filled 4 MB (some
+    10⁵ strokes of a 100 Hz raster of three doubles).
+
+    Limits: this goes through asammdf's internals (``Group.data_blocks`` and
+    ``DataBlockInfo`` of asammdf 8); where they differ nothing is cut (the same samples, a
+    block read 4 MB at a time). Compressed blocks (``##DZ``, decompressed whole: 4 MB
+    and less as asammdf and loggers write them), a block whose end asammdf trims
+    (``block_limit``), the blocks of a column-stored group (with their invalidation blocks)
+    and MDF 3 files are left as they are.
+    """
+    try:
+        from asammdf.blocks.utils import DataBlockInfo
+        from asammdf.blocks.v4_constants import DT_BLOCK
+
+        groups = list(mdf._mdf.groups) if str(mdf.version) >= "4" else []
+    except (ImportError, AttributeError):
+        return
+    for g in groups:
+        try:
+            if g.uses_ld:
+                continue
+            pieces: list[Any] = []
+            for b in g.data_blocks:
+                n = int(b.original_size or 0)
+                if (
+                    b.block_type != DT_BLOCK
+                    or b.invalidation_block is not None
+                    or b.block_limit is not None
+                    or n <= size
+                ):
+                    pieces.append(b)
+                    continue
+                for a in range(0, n, size):
+                    m = min(size, n - a)
+                    pieces.append(
+                        DataBlockInfo(
+                            address=b.address + a,
+                            block_type=DT_BLOCK,
+                            original_size=m,
+                            compressed_size=m,
+                            param=0,
+                            location=b.location,
+                        )
+                    )
+        except (AttributeError, TypeError):
+            continue
+        g.data_blocks = pieces
 
 
 class _MdfStream:
@@ -1779,9 +1866,16 @@ class _MdfStream:
 
     def _pieces(self, mdf: Any, n: str) -> Iterator[tuple[FloatArray, FloatArray, Any]]:
         group, index = mdf.channels_db[n][0]
+        # asammdf keeps the invalidation bits of every fragment that iter_get reads (only a
+        # whole-channel get empties that cache): a byte a sample of the whole log for each
+        # channel with invalidation bits, unless emptied after each fragment, as here (a
+        # private attribute of asammdf 8: where it is not, nothing is emptied)
+        cache = getattr(getattr(mdf, "_mdf", None), "_invalidation_cache", None)
         try:
             for sig in mdf.iter_get(n, group=group, index=index):
                 t, y = _signal_arrays(n, sig, self.path)
+                if isinstance(cache, dict):
+                    cache.clear()
                 yield t, y, sig
         except RecordingError:
             raise
@@ -1790,18 +1884,19 @@ class _MdfStream:
                 f"cannot read channel {n!r} of {str(self.path)!r}: {_one_line(exc)}"
             ) from None
 
-    def _open(self) -> Any:
-        mdf = _open_mdf(self.path)
-        with contextlib.suppress(Exception):
-            mdf.configure(read_fragment_size=_MDF_FRAGMENT)
-        return mdf
+    @contextlib.contextmanager
+    def _open(self) -> Iterator[Any]:
+        with _open_mdf(self.path) as mdf:
+            with contextlib.suppress(Exception):
+                mdf.configure(read_fragment_size=_MDF_FRAGMENT)
+            _split_data_blocks(mdf, _MDF_FRAGMENT)
+            yield mdf
 
     def stream(self) -> RecordingStream | None:
         p = self.path
         if not p.is_file():
             raise RecordingError(f"recording {str(p)!r} does not exist")
-        mdf = self._open()
-        try:
+        with self._open() as mdf:
             names = list(mdf.channels_db)
             missing = [n for n in self.required if n not in mdf.channels_db]
             if missing:
@@ -1857,8 +1952,6 @@ class _MdfStream:
             start = getattr(mdf.header, "start_time", None)
             if start is not None:
                 header["start_time"] = str(start)
-        finally:
-            mdf.close()
         if base is None or base not in info:
             raise RecordingError(f"no base channel to resample {str(p)!r} onto")
         if info[base].raw < 2:
@@ -1896,8 +1989,7 @@ class _MdfStream:
         base = self.base
         assert base is not None
         info = self.info
-        mdf = self._open()
-        try:
+        with self._open() as mdf:
             others = [n for n in self.taken if n != base]
             its = {n: self._pieces(mdf, n) for n in others}
             st = {n: np.zeros(0) for n in others}
@@ -1946,8 +2038,6 @@ class _MdfStream:
                         np.ascontiguousarray(tb[keep], dtype=np.float64),
                         {k: np.ascontiguousarray(v[keep]) for k, v in chans.items()},
                     )
-        finally:
-            mdf.close()
 
 
 def _delimited_stream(
