@@ -85,6 +85,8 @@ def test_readme_command_parses(line: int, argv: list[str], capsys):
         pytest.fail(f"{where}: {err or exc}")
     for word in argv[1:]:
         if word.startswith(REPO_PATHS) and not any(c in word for c in "*?"):
+            if word.startswith("../shared/") and not (ROOT.parent / "shared").is_dir():
+                continue  # a clone outside the workspace: the shared data is not beside it
             assert (ROOT / word).exists(), f"{where}: {word} does not exist"
     overrides = getattr(args, "overrides", None)
     if overrides and args.command not in {"import", "fleet", "monitor"}:
