@@ -174,13 +174,18 @@ def run_peer(cfg: Any, frames: Sequence[can.Message]) -> tuple[LatencyHistogram,
     return hist, peer.commands
 
 
+def _keep_least(best: dict[str, float], figures: dict[str, float]) -> None:
+    """Per figure the least of the repeats so far (the least noisy on a shared machine)."""
+    for k, v in figures.items():
+        best[k] = min(best.get(k, v), v)
+
+
 def inprocess_ecu(cfg: Any, path: Path, repeats: int, prefix: str) -> dict[str, float]:
     """The ECU alone on the recorded frames, the least of ``repeats`` per percentile."""
     frames = _frames(path, FrameCodec())
     best: dict[str, float] = {}
     for _ in range(repeats):
-        for k, v in _figures(prefix, run_ecu(cfg, frames)[0]).items():
-            best[k] = min(best.get(k, v), v)
+        _keep_least(best, _figures(prefix, run_ecu(cfg, frames)[0]))
     return best
 
 
@@ -205,8 +210,7 @@ def inprocess(cfg: Any, path: Path, repeats: int) -> dict[str, float]:
     for _ in range(repeats):
         for who, fn in (("inproc", run_ecu), ("peer", run_peer)):
             hist, commands = fn(cfg, frames)
-            for k, v in _figures(who, hist).items():
-                best[k] = min(best.get(k, v), v)
+            _keep_least(best, _figures(who, hist))
             if who == "inproc":
                 ecu_commands = commands
             else:

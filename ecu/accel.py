@@ -149,17 +149,37 @@ class _CompiledFinder(importlib.abc.MetaPathFinder):
 _finder: _CompiledFinder | None = None
 
 
+def _read_json(path: Path) -> dict[str, Any]:
+    """A JSON object from ``path``; ``{}`` if there is none or it is not one."""
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return {}
+    return data if isinstance(data, dict) else {}
+
+
+def read_manifest(directory: Path) -> dict[str, Any]:
+    """The build's manifest in ``directory`` (``settings``, ``sources``); ``{}`` if none."""
+    return _read_json(directory / MANIFEST)
+
+
+def manifest_hashes(manifest: dict[str, Any]) -> dict[str, str]:
+    """The source hash of each module a manifest lists (``{}`` for a broken one)."""
+    sources = manifest.get("sources")
+    if not isinstance(sources, dict):
+        return {}
+    return {str(m): str(h) for m, h in sources.items()}
+
+
 def install() -> None:
     """Load the compiled modules where their build matches the sources (idempotent)."""
     global _finder
     if _finder is not None or os.environ.get(PURE_ENV, "") not in ("", "0"):
         return
     directory = build_dir()
-    try:
-        manifest = json.loads((directory / MANIFEST).read_text())
-        hashes = {m: str(h) for m, h in manifest["sources"].items() if m in COMPILED}
-    except (OSError, ValueError, KeyError, TypeError, AttributeError):
-        return  # not built (or a build from another version): pure Python
+    hashes = {m: h for m, h in manifest_hashes(read_manifest(directory)).items() if m in COMPILED}
+    if not hashes:
+        return  # not built (or a broken build): pure Python
     _finder = _CompiledFinder(directory, hashes)
     sys.meta_path.insert(0, _finder)
 
@@ -183,8 +203,4 @@ def failed() -> dict[str, str]:
 
 def build_status(base: Path | None = None) -> dict[str, Any]:
     """What the last build said (``ok``, ``message``), ``{}`` if none ran."""
-    try:
-        data = json.loads((build_dir(base) / STATUS).read_text())
-    except (OSError, ValueError):
-        return {}
-    return data if isinstance(data, dict) else {}
+    return _read_json(build_dir(base) / STATUS)

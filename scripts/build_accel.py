@@ -27,6 +27,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from ecu import accel  # noqa: E402  (after the path set-up above)
+from ecu.io import write_json, write_with  # noqa: E402
 
 DIRECTIVES = {"annotation_typing": False}
 """Cython's compiler directives. The sources as Python means: annotations are not C types
@@ -47,21 +48,14 @@ def _settings(cython: str) -> dict[str, object]:
 
 def _load_manifest(directory: Path, cython: str) -> dict[str, str]:
     """The source hashes of the last build with these settings ({} if none)."""
-    try:
-        data = json.loads((directory / accel.MANIFEST).read_text())
-        if data.get("settings") != json.loads(json.dumps(_settings(cython))):
-            return {}
-        return {str(k): str(v) for k, v in data["sources"].items()}
-    except (OSError, ValueError, KeyError, TypeError, AttributeError):
+    data = accel.read_manifest(directory)
+    if data.get("settings") != json.loads(json.dumps(_settings(cython))):
         return {}
+    return accel.manifest_hashes(data)
 
 
 def _write_manifest(directory: Path, sources: dict[str, str], cython: str) -> None:
-    doc = {"settings": _settings(cython), "sources": sources}
-    fd, tmp = tempfile.mkstemp(dir=directory, prefix=accel.MANIFEST, suffix=".tmp")
-    with os.fdopen(fd, "w") as f:
-        f.write(json.dumps(doc, indent=1, sort_keys=True))
-    os.replace(tmp, directory / accel.MANIFEST)
+    write_json(directory / accel.MANIFEST, {"settings": _settings(cython), "sources": sources})
 
 
 @contextlib.contextmanager
@@ -88,25 +82,15 @@ def _status(directory: Path, ok: bool, message: str, *, say: bool = True) -> Non
     """Record the outcome (``ecu.accel.build_status``) and say it in one line."""
     if say:
         print(f"build_accel: {message}")
-    with contextlib.suppress(OSError):
-        fd, tmp = tempfile.mkstemp(dir=directory, prefix=accel.STATUS, suffix=".tmp")
-        with os.fdopen(fd, "w") as f:
-            json.dump({"ok": ok, "message": message}, f)
-        os.replace(tmp, directory / accel.STATUS)
+    with contextlib.suppress(OSError):  # (ecu.io's OutputError is an OSError)
+        write_json(directory / accel.STATUS, {"ok": ok, "message": message})
 
 
 def _install(built: Path, target: Path) -> None:
-    """Move a built module into place atomically (a process that has the old one loaded
-    keeps it)."""
+    """Copy a built module into place atomically (``ecu.io.write_with``: a process that has
+    the old one loaded keeps it, and a file cut short never appears under its name)."""
     target.parent.mkdir(parents=True, exist_ok=True)
-    fd, staged = tempfile.mkstemp(dir=target.parent, prefix=target.name, suffix=".tmp")
-    os.close(fd)
-    try:
-        shutil.copyfile(built, staged)
-        os.replace(staged, target)
-    except BaseException:
-        Path(staged).unlink(missing_ok=True)
-        raise
+    write_with(target, lambda tmp: shutil.copyfile(built, tmp))
 
 
 def build(force: bool = False, quiet: bool = False) -> int:
@@ -132,7 +116,8 @@ def build(force: bool = False, quiet: bool = False) -> int:
 
 def _build_locked(directory: Path, cython: str, force: bool, quiet: bool) -> int:
     have = {} if force else _load_manifest(directory, cython)
-    for mod in [m for m in have if m not in accel.COMPILED]:  # no longer compiled
+    retired = [m for m in have if m not in accel.COMPILED]  # no longer compiled
+    for mod in retired:
         accel.extension_path(directory, mod).unlink(missing_ok=True)
         del have[mod]
     todo: dict[str, str] = {}
@@ -141,7 +126,8 @@ def _build_locked(directory: Path, cython: str, force: bool, quiet: bool) -> int
         if have.get(mod) != h or not accel.extension_path(directory, mod).is_file():
             todo[mod] = h
     if not todo:
-        _write_manifest(directory, have, cython)
+        if retired:
+            _write_manifest(directory, have, cython)
         if not quiet:
             print(f"build_accel: {len(accel.COMPILED)} compiled modules up to date ({directory})")
         return 0
