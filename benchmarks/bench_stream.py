@@ -139,25 +139,19 @@ def make_time_log(path: Path, n: int) -> None:
     path.write_text("\n".join(out) + "\n", encoding="latin-1")
 
 
-def _time_child(path: Path, how: str, out: Path, mapping: str = "me7logger") -> dict[str, float]:
+def _run_child(code: str, *args: str) -> dict[str, float]:
+    """Run ``code`` in a fresh interpreter (its own VmHWM) with ``args``; the JSON object
+    on its last line of output."""
     res = subprocess.run(
-        [
-            sys.executable,
-            "-c",
-            _TIME_CHILD,
-            str(path),
-            how,
-            str(out),
-            str(ROOT / "configs" / "me7-audi-2.7t.toml"),
-            mapping,
-        ],
-        capture_output=True,
-        text=True,
-        check=True,
-        cwd=ROOT,
+        [sys.executable, "-c", code, *args], capture_output=True, text=True, check=True, cwd=ROOT
     )
     data: dict[str, float] = json.loads(res.stdout.strip().splitlines()[-1])
     return data
+
+
+def _time_child(path: Path, how: str, out: Path, mapping: str = "me7logger") -> dict[str, float]:
+    config = ROOT / "configs" / "me7-audi-2.7t.toml"
+    return _run_child(_TIME_CHILD, str(path), how, str(out), str(config), mapping)
 
 
 def run_time_based(sizes: tuple[int, ...] = (10_000, 100_000, 1_000_000)) -> dict[str, float]:
@@ -289,15 +283,7 @@ def make_log(path: Path, n: int, seed: int = 1) -> None:
 
 
 def _child(path: Path, how: str) -> dict[str, float]:
-    out = subprocess.run(
-        [sys.executable, "-c", _CHILD, str(path), how],
-        capture_output=True,
-        text=True,
-        check=True,
-        cwd=ROOT,
-    )
-    data: dict[str, float] = json.loads(out.stdout.strip().splitlines()[-1])
-    return data
+    return _run_child(_CHILD, str(path), how)
 
 
 def replay_speed(n: int = 1_000_000) -> dict[str, float]:
