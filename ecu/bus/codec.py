@@ -60,6 +60,7 @@ from ecu.bus.frames import (
     FrameLayout,
     layout,
 )
+from ecu.bus.message import BusMessage
 from ecu.bus.secoc import (
     DATA_ID_ATTRIBUTE as SECOC_DATA_ID_ATTRIBUTE,
 )
@@ -520,7 +521,7 @@ def _make_packer(
         "_NEXT": counters,
         "_protect": _p01_protect,
         "_MODE": _DATA_ID_MODE,
-        "_Message": can.Message,
+        "_Message": BusMessage,
         "_secure": secure,
     }
     attr_of = {sig: (attr, wrap) for attr, sig, wrap in lay.fields}
@@ -642,7 +643,7 @@ def _secured_sender(spec: _MessageSpec, secoc: SecOC) -> Callable[[bytearray], c
     name, fid, ext, length = spec.name, spec.frame_id, spec.is_extended, spec.secured_length
 
     def send(data: bytearray) -> can.Message:
-        return can.Message(
+        return BusMessage(
             arbitration_id=fid, is_extended_id=ext, is_fd=True, dlc=length, data=sign(name, data)
         )
 
@@ -986,7 +987,7 @@ class FrameCodec:
                 self._next_counter[name] = 0 if ctr >= P01_COUNTER_MAX else ctr + 1
         if spec.secured_length:  # SecOC: Authentic I-PDU ‖ FV ‖ MAC, a CAN FD frame
             return self._senders[name](data)
-        return can.Message(
+        return BusMessage(
             arbitration_id=spec.frame_id,
             is_extended_id=spec.is_extended,
             dlc=spec.length,
