@@ -13,13 +13,19 @@ moment ``ThrottleAirCommand(k+1)`` is handed to ``send`` (``perf_counter_ns``). 
   machine) and the peer/ECU ratios of those. The peer must compute the ECU's commands
   (``peer_max_command_diff_mg``, checked against ``PEER_TOLERANCE_MG``).
 * ``lockstep_*`` — ``hil bench`` on python-can's ``virtual`` bus, lockstep: the ECU's
-  latency (p50/p99/p99.9/max from the runner's histogram) and ``strokes_per_s``; once as
-  ``hil bench`` runs (``lockstep_``), once with the collector frozen and off during the run
-  (``lockstep_gcoff_``, what the node hygiene of ``ecu run`` gives the in-process bench).
+  latency (p50/p99/p99.9/max from the runner's histogram) and ``strokes_per_s``; as
+  ``hil bench`` runs (``lockstep_target_``) and with the collector frozen and off during
+  the run (``lockstep_gcoff_``, what the node hygiene of ``ecu run`` gives the in-process
+  bench), each repeated and taken as the in-process figures are (the least per
+  percentile, the most strokes per second); ``lockstep_`` alone is the recording run.
 * ``inproc_pure_*`` — the ECU on the same frames as Python (``ECU_DOB_PURE=1``, in a child
   process): the fallback where the hot path is not compiled (``ecu.accel``); the other
   figures are of what ``make`` built (``accel_compiled_modules`` of ``COMPILED``).
 * ``realtime_*`` — the same bench paced in real time at ``REALTIME_RPM``: deadline misses.
+* ``floor_*`` — the machine's own jitter: a fixed piece of arithmetic as long as the ECU's
+  in-process p50, timed as often as the lockstep run and in the same way (heap frozen,
+  collector off). Its p99/max are what any code of that length shows on this machine; the
+  ECU's tail above them is its own.
 * ``simulate_strokes_per_s`` — ``hil simulate`` (no bus).
 * ``startup_*`` — ``ecu run`` as a process on ``udp_multicast`` inside a private network
   namespace (``unshare -n``, loopback only): until ``ready`` and until its first command.
@@ -271,6 +277,56 @@ def lockstep(
     return out
 
 
+def _fixed_work(n: int) -> int:
+    s = 0
+    for i in range(n):
+        s += i * i
+    return s
+
+
+def machine_floor(samples: int, length_us: float) -> dict[str, float]:
+    """The latency figures of a fixed workload of ``length_us`` (the loop's length found
+    first), ``samples`` times: the machine's jitter, not the ECU's."""
+    perf_ns = time.perf_counter_ns
+    n = 1000
+    t0 = perf_ns()
+    for _ in range(20):
+        _fixed_work(n)
+    per_iter_us = (perf_ns() - t0) / 20 / n / 1e3
+    n = max(1, round(length_us / per_iter_us))
+    hist = LatencyHistogram()
+    _quiet_heap()
+    try:
+        for _ in range(samples):
+            t = perf_ns()
+            _fixed_work(n)
+            hist.add(perf_ns() - t)
+    finally:
+        gc.enable()
+        gc.unfreeze()
+    out = _figures("floor", hist)
+    p50 = out["floor_p50_us"]
+    out["floor_p99_over_p50"] = out["floor_p99_us"] / p50
+    out["floor_max_over_p50"] = out["floor_max_us"] / p50
+    return out
+
+
+def lockstep_repeated(
+    cfg: Any, strokes: int, prefix: str, repeats: int, *, gc_off: bool = False
+) -> dict[str, float]:
+    """:func:`lockstep` ``repeats`` times: per latency figure the least of the repeats and
+    the most strokes per second (the least noisy, as for the in-process figures); of the
+    counts (deadline misses, late commands, strokes in observer mode) the worst."""
+    best: dict[str, float] = {}
+    for _ in range(repeats):
+        got = lockstep(cfg, strokes, prefix, gc_off=gc_off)
+        for k, v in got.items():
+            least = k.endswith(("_us", "_observer_active"))  # (observer strokes: the worst)
+            best[k] = min(best.get(k, v), v) if least else max(best.get(k, v), v)
+    best[f"{prefix}_repeats"] = float(repeats)
+    return best
+
+
 def simulate_speed(cfg: Any, strokes: int) -> dict[str, float]:
     """``hil simulate``: strokes per second of the closed loop without a bus."""
     from hil.simulate import simulate
@@ -384,8 +440,9 @@ def run() -> dict[str, float]:
         res.update(record(cfg, n, log))
         res.update(inprocess(cfg, log, repeats))
         res.update(inprocess_pure(log, repeats))
-    res.update(lockstep(cfg, n_target, "lockstep_gcoff", gc_off=True))
-    res.update(lockstep(cfg, n_target, "lockstep_target"))
+    res.update(lockstep_repeated(cfg, n_target, "lockstep_gcoff", repeats, gc_off=True))
+    res.update(lockstep_repeated(cfg, n_target, "lockstep_target", repeats))
+    res.update(machine_floor(n_target, res["inproc_p50_us"]))
     res.update(simulate_speed(cfg, n))
     if n_rt > 0:
         rt = ["plant.pacing=realtime", f"plant.rpm={REALTIME_RPM}"]
@@ -426,6 +483,7 @@ def table(res: dict[str, float], met: dict[str, bool]) -> str:
         ("ECU on the virtual bus, lockstep (hil bench as is)", "lockstep_target"),
         ("ECU on the virtual bus, lockstep, gc frozen/off", "lockstep_gcoff"),
         ("ECU on the virtual bus, real time 8000 rpm", "realtime"),
+        ("machine floor: fixed work as long as the ECU's in-process p50", "floor"),
     ):
         rows.append(
             f"| {label} | {f(p + '_p50_us')} | {f(p + '_p99_us')} | {f(p + '_p999_us')} "
