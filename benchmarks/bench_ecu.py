@@ -17,15 +17,17 @@ moment ``ThrottleAirCommand(k+1)`` is handed to ``send`` (``perf_counter_ns``). 
   ``hil bench`` runs (``lockstep_target_``) and with the collector frozen and off during
   the run (``lockstep_gcoff_``, what the node hygiene of ``ecu run`` gives the in-process
   bench), each repeated and taken as the in-process figures are (the least per
-  percentile, the most strokes per second); ``lockstep_`` alone is the recording run.
+  percentile, the most strokes per second; ``*_max_us_worst`` the max of the worst
+  repeat); ``lockstep_`` alone is the recording run.
 * ``inproc_pure_*`` — the ECU on the same frames as Python (``ECU_DOB_PURE=1``, in a child
   process): the fallback where the hot path is not compiled (``ecu.accel``); the other
   figures are of what ``make`` built (``accel_compiled_modules`` of ``COMPILED``).
 * ``realtime_*`` — the same bench paced in real time at ``REALTIME_RPM``: deadline misses.
-* ``floor_*`` — the machine's own jitter: a fixed piece of arithmetic as long as the ECU's
-  in-process p50, timed as often as the lockstep run and in the same way (heap frozen,
-  collector off). Its p99/max are what any code of that length shows on this machine; the
-  ECU's tail above them is its own.
+* ``floor_*`` — a reference for the machine's own jitter: a fixed loop of integer
+  arithmetic as long as the ECU's in-process p50, timed as often as the lockstep run and in
+  the same way (heap frozen, collector off). Its p99/max are what code of that length shows
+  on this machine when it stays in the core's caches, as the loop does and the ECU does not:
+  a best case, not a bound on the ECU's tail.
 * ``simulate_strokes_per_s`` — ``hil simulate`` (no bus).
 * ``startup_*`` — ``ecu run`` as a process on ``udp_multicast`` inside a private network
   namespace (``unshare -n``, loopback only): until ``ready`` and until its first command.
@@ -285,18 +287,21 @@ def _fixed_work(n: int) -> int:
 
 
 def machine_floor(samples: int, length_us: float) -> dict[str, float]:
-    """The latency figures of a fixed workload of ``length_us`` (the loop's length found
-    first), ``samples`` times: the machine's jitter, not the ECU's."""
+    """The latency figures of a fixed workload of ``length_us``, ``samples`` times, under
+    the lockstep run's harness (heap frozen, collector off): the loop's length is found
+    first, scaled twice from the median of 201 timed calls."""
     perf_ns = time.perf_counter_ns
-    n = 1000
-    t0 = perf_ns()
-    for _ in range(20):
-        _fixed_work(n)
-    per_iter_us = (perf_ns() - t0) / 20 / n / 1e3
-    n = max(1, round(length_us / per_iter_us))
     hist = LatencyHistogram()
+    n = 100
     _quiet_heap()
     try:
+        for _ in range(2):
+            times = []
+            for _ in range(201):
+                t = perf_ns()
+                _fixed_work(n)
+                times.append(perf_ns() - t)
+            n = max(1, round(n * length_us * 1e3 / max(1, sorted(times)[100])))
         for _ in range(samples):
             t = perf_ns()
             _fixed_work(n)
@@ -314,15 +319,22 @@ def machine_floor(samples: int, length_us: float) -> dict[str, float]:
 def lockstep_repeated(
     cfg: Any, strokes: int, prefix: str, repeats: int, *, gc_off: bool = False
 ) -> dict[str, float]:
-    """:func:`lockstep` ``repeats`` times: per latency figure the least of the repeats and
-    the most strokes per second (the least noisy, as for the in-process figures); of the
-    counts (deadline misses, late commands, strokes in observer mode) the worst."""
+    """:func:`lockstep` ``repeats`` times, taken as the in-process figures are: per latency
+    figure the least of the repeats (:func:`_keep_least`), of everything else the most
+    (strokes per second: the least disturbed run; deadline misses and late commands: the
+    worst), of the strokes in observer mode the fewest; and the max of the worst repeat
+    (``{prefix}_max_us_worst``)."""
     best: dict[str, float] = {}
+    worst_max = 0.0
     for _ in range(repeats):
         got = lockstep(cfg, strokes, prefix, gc_off=gc_off)
+        worst_max = max(worst_max, got[f"{prefix}_max_us"])
+        least = {k: v for k, v in got.items() if k.endswith(("_us", "_observer_active"))}
+        _keep_least(best, least)
         for k, v in got.items():
-            least = k.endswith(("_us", "_observer_active"))  # (observer strokes: the worst)
-            best[k] = min(best.get(k, v), v) if least else max(best.get(k, v), v)
+            if k not in least:
+                best[k] = max(best.get(k, v), v)
+    best[f"{prefix}_max_us_worst"] = worst_max
     best[f"{prefix}_repeats"] = float(repeats)
     return best
 
@@ -498,7 +510,10 @@ def table(res: dict[str, float], met: dict[str, bool]) -> str:
         f"hot path compiled: {f('accel_compiled_modules', '{:.0f}')} of "
         f"{f('accel_modules', '{:.0f}')} modules; "
         f"lockstep strokes/s {f('lockstep_target_strokes_per_s', '{:.0f}')} "
-        f"(gc off {f('lockstep_gcoff_strokes_per_s', '{:.0f}')}); "
+        f"(gc off {f('lockstep_gcoff_strokes_per_s', '{:.0f}')}); lockstep max of the worst "
+        f"of {f('lockstep_target_repeats', '{:.0f}')} repeats "
+        f"{f('lockstep_target_max_us_worst', '{:.0f}')} µs "
+        f"(gc off {f('lockstep_gcoff_max_us_worst', '{:.0f}')} µs); "
         f"hil simulate strokes/s {f('simulate_strokes_per_s', '{:.0f}')}; "
         f"real-time deadline misses {f('realtime_deadline_misses', '{:.0f}')} "
         f"of {f('realtime_strokes', '{:.0f}')}; "

@@ -29,6 +29,7 @@ from ecu.bus.frames import (
     ThrottleAirCommand,
     TorqueRequest,
 )
+from ecu.bus.message import BusMessage
 from ecu.control import DisturbanceObserver
 from ecu.errors import ConfigError, EcuDobError
 from ecu.lti import LinearFilter
@@ -788,7 +789,7 @@ def replay_to_bus(
         delay = due - (time.perf_counter() - t_start)
         if delay > 0:
             time.sleep(delay)
-        out = can.Message(
+        out = BusMessage(
             arbitration_id=msg.arbitration_id,
             data=msg.data,
             dlc=msg.dlc,

@@ -36,17 +36,22 @@ import e2e
 
 from ecu.bus.codec import FrameCodec
 from ecu.bus.frames import EngineAir, EngineTorque, TorqueRequest
+from ecu.bus.message import BusMessage
 from hil.faults.spec import FaultSpec
 
 _P01 = e2e.p01.E2E_P01_DATAID_BOTH
 
 
 def _copy(msg: can.Message, data: bytes | bytearray | None = None) -> can.Message:
-    return can.Message(
+    """A new frame of ``msg`` (its flags kept: a secured frame stays a CAN FD frame), with
+    ``data`` as its payload if given."""
+    return BusMessage(
         arbitration_id=msg.arbitration_id,
         is_extended_id=msg.is_extended_id,
         dlc=msg.dlc,
         data=bytearray(msg.data if data is None else data),
+        is_fd=msg.is_fd,
+        bitrate_switch=msg.bitrate_switch,
     )
 
 
@@ -190,12 +195,12 @@ class FaultInjector:
             if s.kind == "babble":
                 for _ in range(3):
                     data = bytes(self.rng.randrange(256) for _ in range(8))
-                    out.append(can.Message(arbitration_id=fid, is_extended_id=False, data=data))
+                    out.append(BusMessage(arbitration_id=fid, is_extended_id=False, data=data))
             elif s.kind == "flood":
                 for i in range(20):
                     data = bytes(self.rng.randrange(256) for _ in range(8))
                     out.append(
-                        can.Message(arbitration_id=0x700 + i, is_extended_id=False, data=data)
+                        BusMessage(arbitration_id=0x700 + i, is_extended_id=False, data=data)
                     )
             else:
                 out.append(self._spoofed(s.frame, k))
