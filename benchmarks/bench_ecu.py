@@ -51,7 +51,8 @@ import subprocess
 import sys
 import tempfile
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -129,10 +130,21 @@ def _frames(path: Path, codec: FrameCodec) -> list[can.Message]:
     return [m for m in can.LogReader(str(path)) if m.arbitration_id not in own]
 
 
-def _quiet_heap() -> None:
+@contextmanager
+def _quiet_heap(quiet: bool = True) -> Iterator[None]:
+    """The heap hygiene of ``ecu run`` around a measurement (nothing when not ``quiet``):
+    one collection, the survivors frozen, the collector off; undone on the way out."""
+    if not quiet:
+        yield
+        return
     gc.collect()
     gc.freeze()
     gc.disable()
+    try:
+        yield
+    finally:
+        gc.enable()
+        gc.unfreeze()
 
 
 def run_ecu(cfg: Any, frames: Sequence[can.Message]) -> tuple[LatencyHistogram, list[float]]:
@@ -144,17 +156,13 @@ def run_ecu(cfg: Any, frames: Sequence[can.Message]) -> tuple[LatencyHistogram, 
     commands: list[float] = []
     on_message = app.on_message
     perf_ns = time.perf_counter_ns
-    _quiet_heap()
-    try:
+    with _quiet_heap():
         for msg in frames:
             step = on_message(msg, perf_ns())
             if step.frames:
                 send_all(bus, step.frames, stats, measured_id=command_id)
                 commands.extend(o.air_command for o in step.outputs)
                 collect_in_slack(stats)
-    finally:
-        gc.enable()
-        gc.unfreeze()
     return stats.latency, commands
 
 
@@ -167,8 +175,7 @@ def run_peer(cfg: Any, frames: Sequence[can.Message]) -> tuple[LatencyHistogram,
     stats = NodeStats()
     handle = peer.on_message_received
     perf_ns = time.perf_counter_ns
-    _quiet_heap()
-    try:
+    with _quiet_heap():
         for msg in frames:
             sent = bus.sent
             t0 = perf_ns()
@@ -176,9 +183,6 @@ def run_peer(cfg: Any, frames: Sequence[can.Message]) -> tuple[LatencyHistogram,
             if bus.sent != sent:
                 hist.add(bus.t_ns - t0)
                 collect_in_slack(stats)
-    finally:
-        gc.enable()
-        gc.unfreeze()
     return hist, peer.commands
 
 
@@ -262,15 +266,11 @@ def lockstep(
         return s
 
     hb.NodeStats = capture  # type: ignore[assignment,misc]
-    if gc_off:
-        _quiet_heap()
     try:
-        rep = hb.run_in_process(cfg, strokes, log, series=False).report
+        with _quiet_heap(gc_off):
+            rep = hb.run_in_process(cfg, strokes, log, series=False).report
     finally:
         hb.NodeStats = original  # type: ignore[misc]
-        if gc_off:
-            gc.enable()
-            gc.unfreeze()
     out = _figures(prefix, made[0].latency)
     out[f"{prefix}_strokes_per_s"] = float(rep.strokes_per_s or 0.0)
     out[f"{prefix}_deadline_misses"] = float(rep.deadline_misses)
@@ -293,8 +293,7 @@ def machine_floor(samples: int, length_us: float) -> dict[str, float]:
     perf_ns = time.perf_counter_ns
     hist = LatencyHistogram()
     n = 100
-    _quiet_heap()
-    try:
+    with _quiet_heap():
         for _ in range(2):
             times = []
             for _ in range(201):
@@ -306,9 +305,6 @@ def machine_floor(samples: int, length_us: float) -> dict[str, float]:
             t = perf_ns()
             _fixed_work(n)
             hist.add(perf_ns() - t)
-    finally:
-        gc.enable()
-        gc.unfreeze()
     out = _figures("floor", hist)
     p50 = out["floor_p50_us"]
     out["floor_p99_over_p50"] = out["floor_p99_us"] / p50
@@ -495,7 +491,7 @@ def table(res: dict[str, float], met: dict[str, bool]) -> str:
         ("ECU on the virtual bus, lockstep (hil bench as is)", "lockstep_target"),
         ("ECU on the virtual bus, lockstep, gc frozen/off", "lockstep_gcoff"),
         ("ECU on the virtual bus, real time 8000 rpm", "realtime"),
-        ("machine floor: fixed work as long as the ECU's in-process p50", "floor"),
+        ("reference: fixed arithmetic as long as the ECU's in-process p50", "floor"),
     ):
         rows.append(
             f"| {label} | {f(p + '_p50_us')} | {f(p + '_p99_us')} | {f(p + '_p999_us')} "

@@ -149,6 +149,21 @@ def _run_child(code: str, *args: str) -> dict[str, float]:
     return data
 
 
+def _size_tag(n: int) -> str:
+    """A size as figures name it: 10 000 → ``1e4``."""
+    return f"{n:.0e}".replace("+0", "")
+
+
+def _import_figures(prefix: str, new: dict[str, float]) -> dict[str, float]:
+    """The figures of one streamed import in a child (:func:`_time_child`), ``prefix_…``."""
+    return {
+        f"{prefix}_strokes": new["strokes"],
+        f"{prefix}_import_stream_peak_mb": new["peak_mb"],
+        f"{prefix}_import_baseline_mb": new["base_mb"],
+        f"{prefix}_import_stream_strokes_per_s": new["strokes"] / new["s"],
+    }
+
+
 def _time_child(path: Path, how: str, out: Path, mapping: str = "me7logger") -> dict[str, float]:
     config = ROOT / "configs" / "me7-audi-2.7t.toml"
     return _run_child(_TIME_CHILD, str(path), how, str(out), str(config), mapping)
@@ -163,12 +178,9 @@ def run_time_based(sizes: tuple[int, ...] = (10_000, 100_000, 1_000_000)) -> dic
             path = Path(tmp) / f"me7-{n}.csv"
             make_time_log(path, n)
             pq = Path(tmp) / "s.parquet"
-            tag = f"{n:.0e}".replace("+0", "")
+            tag = _size_tag(n)
             new = _time_child(path, "stream", pq)
-            out[f"time_{tag}_strokes"] = new["strokes"]
-            out[f"time_{tag}_import_stream_peak_mb"] = new["peak_mb"]
-            out[f"time_{tag}_import_baseline_mb"] = new["base_mb"]
-            out[f"time_{tag}_import_stream_strokes_per_s"] = new["strokes"] / new["s"]
+            out.update(_import_figures(f"time_{tag}", new))
             out[f"time_{tag}_import_stream_pandas_loaded"] = float(new["pandas"])
             if n <= 100_000:
                 old = _time_child(path, "whole", pq)
@@ -190,12 +202,8 @@ def run_can_dbc(sizes: tuple[int, ...] = (10_000, 100_000, 1_000_000)) -> dict[s
         for n in sizes:
             path = Path(tmp) / f"log{n}.blf"
             make_log(path, n)
-            tag = f"{n:.0e}".replace("+0", "")
             new = _time_child(path, "stream", Path(tmp) / "s.parquet", mapping="ecu-dob")
-            out[f"can_dbc_{tag}_strokes"] = new["strokes"]
-            out[f"can_dbc_{tag}_import_stream_peak_mb"] = new["peak_mb"]
-            out[f"can_dbc_{tag}_import_baseline_mb"] = new["base_mb"]
-            out[f"can_dbc_{tag}_import_stream_strokes_per_s"] = new["strokes"] / new["s"]
+            out.update(_import_figures(f"can_dbc_{_size_tag(n)}", new))
             path.unlink()
     return out
 
@@ -247,12 +255,8 @@ def run_mdf(sizes: tuple[int, ...] = (10_000, 100_000, 1_000_000)) -> dict[str, 
         for n in sizes:
             path = Path(tmp) / f"log{n}.mf4"
             make_mdf_log(path, n)
-            tag = f"{n:.0e}".replace("+0", "")
             new = _time_child(path, "stream", Path(tmp) / "s.parquet", mapping=str(mapping))
-            out[f"mdf_{tag}_strokes"] = new["strokes"]
-            out[f"mdf_{tag}_import_stream_peak_mb"] = new["peak_mb"]
-            out[f"mdf_{tag}_import_baseline_mb"] = new["base_mb"]
-            out[f"mdf_{tag}_import_stream_strokes_per_s"] = new["strokes"] / new["s"]
+            out.update(_import_figures(f"mdf_{_size_tag(n)}", new))
             path.unlink()
     return out
 
@@ -340,7 +344,7 @@ def run() -> dict[str, float]:
         for n in (10_000, 100_000, 1_000_000):
             path = Path(tmp) / f"log{n}.blf"
             make_log(path, n)
-            tag = f"{n:.0e}".replace("+0", "")
+            tag = _size_tag(n)
             new = _child(path, "stream")
             out[f"stream_{tag}_peak_mb"] = new["peak_mb"]
             out[f"stream_{tag}_import_baseline_mb"] = new["base_mb"]
