@@ -1,22 +1,25 @@
-"""The compiled hot path: the same sources, compiled by Cython, loaded only while they match.
+"""The compiled hot path: the same sources compiled by Cython, and a small native core.
 
 The ECU's work per stroke is interpreter overhead spread over some thirty small functions
 (decode, supervise, assemble, the ladder, pack), not arithmetic: compiling those modules as
 they are — no Cython types, no second source — takes about a quarter of it off
-(``benchmarks/bench_ecu.py``). The controller and the filters are not compiled: their code
-is attribute reads and float arithmetic on objects, which CPython 3.11's specialising
-interpreter runs faster than the generic attribute access of compiled code
-(``TorqueController.step`` 1.87 µs as Python, 2.1 µs compiled, in one run).
-``scripts/build_accel.py`` (run by ``make``) compiles the modules of :data:`COMPILED` into
-``build/accel/<interpreter>/``, never beside the sources, with a manifest of each source's
-SHA-256.
+(``benchmarks/bench_ecu.py``). Where the work is arithmetic on numbers — the controller's
+step, the codec's generated decoders and packers — compiling the Python gains nothing
+(CPython 3.11's specialising interpreter runs float arithmetic on objects faster than the
+generic attribute access of compiled code), so those have a **native core** written for C
+(:data:`NATIVE`: ``ecu/control/native.pyx``, ``ecu/bus/native.pyx``; typed Cython, C
+doubles and 64-bit words), with their Python as the reference it is tested against value
+for value and the fallback where it is not built. ``scripts/build_accel.py`` (run by
+``make``) compiles the modules of :data:`COMPILED` into ``build/accel/<interpreter>/``,
+never beside the sources, with a manifest of each source's SHA-256.
 
 :func:`install` (called when :mod:`ecu` is imported) puts a finder in front of the import
 system that loads a compiled module only if the manifest's hash is the one of the source
-on disk now: an edited source is imported as Python until the next build, so an edit can
-never be shadowed by an old binary. ``ECU_DOB_PURE=1`` (or no build, another interpreter,
-no C compiler at build time) imports everything as Python: the fallback, which the tests
-run too (``tests/test_accel.py``).
+on disk now: an edited source is imported as Python until the next build (an edited
+``.pyx`` is not imported at all: its Python reference runs), so an edit can never be
+shadowed by an old binary. ``ECU_DOB_PURE=1`` (or no build, another interpreter, no C
+compiler at build time) imports everything as Python: the fallback, which the tests run too
+(``tests/test_accel.py``, ``tests/test_native.py``).
 """
 
 from __future__ import annotations
@@ -43,8 +46,25 @@ COMPILED: Final[tuple[str, ...]] = (
     "ecu.node.step",
     "ecu.node.runner",
     "ecu.node.latency",
+    "ecu.control.native",
+    "ecu.bus.native",
 )
 """The modules on the way from a received frame to the command handed to ``send``."""
+
+NATIVE: Final[dict[str, tuple[str, ...]]] = {
+    "ecu.control.native": (
+        "ecu.control.controller",
+        "ecu.control.observer",
+        "ecu.control.limits",
+        "ecu.lti.filter",
+    ),
+    "ecu.bus.native": ("ecu.bus.codec", "ecu.bus.message", "ecu.frozen"),
+}
+"""The modules of :data:`COMPILED` written in Cython (``.pyx``, C types) rather than as
+Python, with the Python modules each computes as (its reference): where one is not built
+or not current — its ``.pyx`` *or a reference* edited since the build — it is not there at
+all, and its Python reference runs instead (:func:`ecu.control.stroke_controller`, the
+codec's generated decoders and packers)."""
 
 PURE_ENV: Final[str] = "ECU_DOB_PURE"
 """Set (to anything but "" or "0"): import every module as Python."""
@@ -61,12 +81,24 @@ _ROOT = Path(__file__).resolve().parent.parent  # the directory holding the ecu 
 
 def source_path(module: str) -> Path:
     """The source file of ``module`` (a name of :data:`COMPILED`)."""
-    return _ROOT.joinpath(*module.split(".")).with_suffix(".py")
+    return _ROOT.joinpath(*module.split(".")).with_suffix(".pyx" if module in NATIVE else ".py")
 
 
 def source_hash(path: Path) -> str:
     """SHA-256 of a source file, hex."""
     return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def module_hash(module: str) -> str:
+    """What a build of ``module`` is current with: its source's SHA-256 — and for a native
+    module, that of its source and of each reference's (:data:`NATIVE`) together."""
+    if module not in NATIVE:
+        return source_hash(source_path(module))
+    h = hashlib.sha256()
+    for m in (module, *NATIVE[module]):
+        path = source_path(m) if m == module else _ROOT.joinpath(*m.split(".")).with_suffix(".py")
+        h.update(path.read_bytes())
+    return h.hexdigest()
 
 
 def build_dir(base: Path | None = None) -> Path:
@@ -100,8 +132,8 @@ class _CompiledLoader(importlib.abc.Loader):
         except (ImportError, OSError) as exc:
             self.finder.failed[self.fullname] = f"{type(exc).__name__}: {exc}"
             source = importlib.machinery.PathFinder.find_spec(self.fullname, self.path)
-            if source is None or source.loader is None:
-                raise
+            if source is None or source.loader is None:  # a native module: no Python source
+                raise ImportError(f"{self.fullname} does not load: {exc}") from exc
             self._source = source
             return importlib.util.module_from_spec(source)
         self.finder.loaded.append(self.fullname)
@@ -136,7 +168,7 @@ class _CompiledFinder(importlib.abc.MetaPathFinder):
             return None
         so = extension_path(self.directory, fullname)
         try:
-            fresh = source_hash(source_path(fullname)) == want and so.is_file()
+            fresh = module_hash(fullname) == want and so.is_file()
         except OSError:
             fresh = False
         if not fresh:

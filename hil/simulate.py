@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numpy.typing import NDArray
 
-from ecu.control import Mode, TorqueController
+from ecu.control import Mode, stroke_controller
 from ecu.errors import ConfigError
 from ecu.progress import progress_only
 from ecu.report import Report, optional
@@ -108,9 +108,7 @@ def run_loop(
     """
     n = len(reference)
     plant = plant if plant is not None else make_plant(cfg)
-    ctrl = TorqueController.from_config(
-        cfg, observer_enabled=observer_enabled, spark_enabled=spark_enabled
-    )
+    ctrl = stroke_controller(cfg, observer_enabled=observer_enabled, spark_enabled=spark_enabled)
     with_spark = ctrl.spark is not None
     ignition: dict[int, float] = {}  # η_sp by segment, as the plant node keeps them
     eta = np.ones(n)

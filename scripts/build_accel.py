@@ -36,12 +36,18 @@ DIRECTIVES = {"annotation_typing": False}
 _OPTIONS = {"language_level": 3, "compiler_directives": DIRECTIVES}
 """What ``cythonize`` is given besides the files (part of the build's settings)."""
 
+CFLAGS = ["-ffp-contract=off"]
+"""The C compiler's flags besides Python's own: no fused multiply-add contracted from
+``a·b + c`` (GCC's default where the CPU has one, e.g. ARM64), which rounds once where
+Python rounds twice — the native core computes Python's floats to the last bit."""
+
 
 def _settings(cython: str) -> dict[str, object]:
     """What a build depends on besides the sources (a change rebuilds every module)."""
     return {
         "cython": cython,
         "options": _OPTIONS,
+        "cflags": CFLAGS,
         "cc": os.environ.get("CC") or sysconfig.get_config_var("CC"),
     }
 
@@ -122,7 +128,7 @@ def _build_locked(directory: Path, cython: str, force: bool, quiet: bool) -> int
         del have[mod]
     todo: dict[str, str] = {}
     for mod in accel.COMPILED:
-        h = accel.source_hash(accel.source_path(mod))
+        h = accel.module_hash(mod)
         if have.get(mod) != h or not accel.extension_path(directory, mod).is_file():
             todo[mod] = h
     if not todo:
@@ -140,7 +146,9 @@ def _build_locked(directory: Path, cython: str, force: bool, quiet: bool) -> int
     log = directory / "build.log"  # the compiler's output (warnings): named when it fails
     with tempfile.TemporaryDirectory(prefix="ecu-accel-") as tmp:
         t = Path(tmp)
-        exts = [Extension(mod, [str(accel.source_path(mod))]) for mod in todo]
+        exts = [
+            Extension(mod, [str(accel.source_path(mod))], extra_compile_args=CFLAGS) for mod in todo
+        ]
         try:
             with _output_to(log):
                 compiled = cythonize(
@@ -165,7 +173,7 @@ def _build_locked(directory: Path, cython: str, force: bool, quiet: bool) -> int
         try:
             for mod, h in todo.items():
                 _install(accel.extension_path(t / "lib", mod), accel.extension_path(directory, mod))
-                if accel.source_hash(accel.source_path(mod)) == h:  # not edited meanwhile
+                if accel.module_hash(mod) == h:  # not edited meanwhile
                     sources[mod] = h
             _write_manifest(directory, sources, cython)
         except OSError as exc:

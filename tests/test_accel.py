@@ -33,7 +33,8 @@ def _env(**extra: str) -> dict[str, str]:
 
 
 _STATUS = (
-    "import json, ecu.node.app, hil.bench, ecu.accel as a; "
+    "import json, ecu.node.app, hil.bench, hil.config, ecu.accel as a; "
+    "ecu.node.app.EcuApplication(hil.config.HilConfig()); "  # (imports the native core)
     "print(json.dumps([a.compiled(), a.stale()]))"
 )
 
@@ -113,7 +114,7 @@ def test_hot_path_unit_tests_pass_as_python() -> None:
     """The hot path's own tests on the fallback (the suite runs them compiled)."""
     files = ["tests/test_hotpath.py", "tests/test_codec.py", "tests/test_supervision.py",
              "tests/test_controller.py", "tests/test_observer.py", "tests/test_realtime.py",
-             "tests/test_fuzz.py"]  # fmt: skip
+             "tests/test_fuzz.py", "tests/test_native.py"]  # fmt: skip
     r = subprocess.run(
         [sys.executable, "-m", "pytest", "-q", "-x", "-p", "no:cacheprovider", *files],
         env=_env(**{accel.PURE_ENV: "1"}), cwd=ROOT, capture_output=True, text=True,

@@ -263,6 +263,7 @@ class _MessageSpec:
     decode_plan: tuple[_DecodeField, ...] | None = None  # None: cantools unpacks
     decoder: _Decoder | None = None  # generated from decode_plan when the codec is built
     packer: _Packer | None = None  # generated from fields and the layout (typed frames)
+    # (both in C where ecu/bus/native.pyx is built: _native_decoder, _native_packer)
     secured_length: int = 0  # SecOC: the Secured I-PDU's length on the wire; 0: not secured
 
 
@@ -498,7 +499,29 @@ def _make_decoder(spec: _MessageSpec) -> _Decoder | None:
     lines.append("    return o")
     exec("\n".join(lines), env)  # our own source, built from the DBC
     fn: _Decoder = env["decode"]
-    return fn
+    return _native_decoder(spec, plan, fn)
+
+
+def _native_decoder(spec: _MessageSpec, plan: tuple[_DecodeField, ...], fn: _Decoder) -> _Decoder:
+    """``fn``, the generated decoder, in C (``ecu/bus/native.pyx``: the same frames), where
+    that module is built and takes the plan; else ``fn``."""
+    if spec.length > 8:
+        return fn
+    try:
+        from ecu.bus.native import NativeDecoder
+    except ImportError:  # not built here: the generated decoder as Python
+        return fn
+    lay = spec.layout
+    index = {sig: i for i, (sig, *_) in enumerate(plan)}
+    layout = [(attr, index[sig]) for attr, sig, _ in lay.fields] if lay is not None else None
+    try:
+        decoder: _Decoder = NativeDecoder(
+            spec.name, plan, layout, lay.cls if lay is not None else None, DecodedFrame,
+            DecodeStatus.OK, DecodeStatus.OUT_OF_RANGE, spec.e2e, fn,
+        )  # fmt: skip
+    except Exception:  # a plan it does not take (a signal wider than 52 bits, …)
+        return fn
+    return decoder
 
 
 def _make_packer(
@@ -580,7 +603,33 @@ def _make_packer(
         )
     exec("\n".join(lines), env)  # our own source, built from the DBC
     fn: _Packer = env["pack"]
-    return fn
+    if secure is not None or (spec.e2e and spec.e2e_offset != 0):
+        return fn
+    return _native_packer(spec, counters, fn)
+
+
+def _native_packer(spec: _MessageSpec, counters: dict[str, int], fn: _Packer) -> _Packer:
+    """``fn``, the generated packer, in C (``ecu/bus/native.pyx``: the same frames, the
+    arithmetic on C doubles, ``fn`` for the values it does not take), where that module is
+    built and takes the plan; else ``fn``."""
+    lay, fields = spec.layout, spec.fields
+    assert lay is not None and fields is not None
+    try:
+        from ecu.bus.native import NativePacker
+    except ImportError:  # not built here: the generated packer as Python
+        return fn
+    index = {sig: j for j, (_a, sig, _w) in enumerate(lay.fields)}
+    try:
+        packer: _Packer = NativePacker(
+            spec.name,
+            [(attr, wrap) for attr, _sig, wrap in lay.fields],
+            [(index[f[0]], *f[1:]) for f in fields],
+            spec.frame_id, spec.is_extended, spec.length, spec.e2e, spec.counter_byte,
+            spec.data_id, P01_COUNTER_MAX, STROKE_WRAP, counters, _p01_protect, BusMessage, fn,
+        )  # fmt: skip
+    except Exception:  # a plan it does not take (a signal wider than 52 bits, …)
+        return fn
+    return packer
 
 
 def _secoc_layout(msg: Any, definitions: Mapping[str, Any]) -> SecuredLayout | None:

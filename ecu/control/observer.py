@@ -62,6 +62,7 @@ class DisturbanceObserver:
         self._q_step = self.q.step
         self._applied = self.applied.buffer
         self._d = nominal.d
+        self._q_dc_gain = self.q.tf.dc_gain()  # Q(1), for the resets (no numpy call then)
         self.predicted_torque = 0.0
         self.equivalent_input = 0.0
         self.estimate = 0.0
@@ -128,7 +129,7 @@ class DisturbanceObserver:
         # Q's steady state for a constant input v − u (DC gain Q(1)).
         self.q.reset_steady(v - air)
         self.equivalent_input = v
-        self.estimate = self.q.tf.dc_gain() * (v - air)
+        self.estimate = self._q_dc_gain * (v - air)
         self.model.reset_steady(air + self.estimate)
         self.predicted_torque = self.nominal.steady_state_torque(air + self.estimate)
 

@@ -48,7 +48,7 @@ class LinearFilter:
     the loop, so the same floats (and ``lfilter``'s), at a third of the loop's cost.
     """
 
-    __slots__ = ("_a", "_b", "_get", "_n", "_put", "peek", "step", "tf")
+    __slots__ = ("_a", "_b", "_gain", "_get", "_n", "_put", "peek", "step", "tf")
 
     step: Callable[[float], float]
     peek: Callable[[float], float]
@@ -66,6 +66,7 @@ class LinearFilter:
         self.step, self.peek, self._get, self._put = _unrolled(n)(
             *self._b, *self._a[1:], *([0.0] * n)
         )
+        self._gain = self._steady_gain()
         if zi is not None:
             self.reset(zi)
 
@@ -91,22 +92,43 @@ class LinearFilter:
             raise ValueError(f"filter state must have {self._n} elements, got {z.size}")
         self._put(z.tolist())
 
-    def steady_state(self, x: float) -> FloatArray:
-        """The state in which a constant input ``x`` gives a constant output H(1)·x."""
-        if self._n == 0:
-            return np.zeros(0)
-        # Fixed point of the state update s = A s + B x (as scipy.signal.lfilter_zi):
-        # A has −a[1:] in its first column and ones on the superdiagonal, B = b[1:] − a[1:]·b0.
+    def _steady_system(self) -> tuple[FloatArray, FloatArray]:
+        """(I − A, B) of the fixed point of the state update s = A s + B x (as
+        ``scipy.signal.lfilter_zi``): A has −a[1:] in its first column and ones on the
+        superdiagonal, B = b[1:] − a[1:]·b0."""
         n = self._n
         a = np.asarray(self._a[1:])
         A = np.eye(n, k=1)
         A[:, 0] = -a
-        B = np.asarray(self._b[1:]) - a * self._b[0]
-        return np.asarray(np.linalg.solve(np.eye(n) - A, B) * x, dtype=float)
+        return np.eye(n) - A, np.asarray(self._b[1:]) - a * self._b[0]
+
+    def _steady_gain(self) -> list[float] | None:
+        """g with the steady state for a constant input x equal to g·x, element by element;
+        solved once here, so that a reset — the ECU's first stroke, a restart of the
+        observer — is a few multiplications, not a linear solve. ``None`` for a pole at
+        z = 1 (no steady state: a reset to one raises numpy's ``LinAlgError``, as it did)."""
+        if self._n == 0:
+            return []
+        try:
+            gain: list[float] = np.linalg.solve(*self._steady_system()).tolist()
+        except np.linalg.LinAlgError:
+            return None
+        return gain
+
+    def steady_state(self, x: float) -> FloatArray:
+        """The state in which a constant input ``x`` gives a constant output H(1)·x."""
+        return np.asarray(self._steady_list(x), dtype=float)
+
+    def _steady_list(self, x: float) -> list[float]:
+        gain = self._gain
+        if gain is None:
+            raise np.linalg.LinAlgError("Singular matrix: a pole at z = 1 has no steady state")
+        x = float(x)
+        return [g * x for g in gain]  # (the float products numpy's ``g * x`` makes)
 
     def reset_steady(self, x: float) -> None:
         """Reset to the steady state for constant input ``x``."""
-        self.reset(self.steady_state(x))
+        self._put(self._steady_list(x))
 
     # -- batch path ------------------------------------------------------------------
     def filter(self, x: ArrayLike, *, advance: bool = True) -> tuple[FloatArray, FloatArray]:

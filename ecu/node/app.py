@@ -34,7 +34,7 @@ from ecu.bus.frames import (
 )
 from ecu.bus.matrix import MappedCodec
 from ecu.config import Config
-from ecu.control import ControllerOutput, Mode, TorqueController
+from ecu.control import ControllerOutput, Mode, stroke_controller
 from ecu.errors import ConfigError
 from ecu.frozen import frozen_builder
 from ecu.node.report import EcuReport
@@ -160,7 +160,7 @@ class EcuApplication:
         self.supervisor = self.inputs.supervisor
         self.assembler = self.inputs.assembler
         self.ladder = ModeLadder(cfg.ecu.ladder)
-        self.controller = TorqueController.from_config(cfg)
+        self.controller = stroke_controller(cfg)
         self.ignition = cfg.spark.enabled and self._has_ignition_frame(self.codec)
         e = cfg.ecu
         self.schedule = ReferenceSchedule(
