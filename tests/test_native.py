@@ -20,6 +20,7 @@ import weakref
 from pathlib import Path
 from typing import Any
 
+import can
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -244,37 +245,46 @@ def test_the_ecu_gets_the_native_core_where_it_is_built_else_python() -> None:
 
 
 _WHICH = (
-    "import json, ecu.accel as a, ecu.control as c, hil.config as h; "
-    "print(json.dumps(type(c.stroke_controller(h.HilConfig())).__name__))"
+    "import json, ecu.accel as a, ecu.control as c, hil.config as h, ecu.bus.codec as b; "
+    "p = b.FrameCodec()._by_name['ThrottleAirCommand'].packer; "
+    "print(json.dumps([type(c.stroke_controller(h.HilConfig())).__name__, type(p).__name__]))"
 )
 
 
-def _which(env: dict[str, str]) -> str:
+def _which(env: dict[str, str]) -> list[str]:
+    """The controller's class and the codec's packer's, in a fresh interpreter."""
     out = subprocess.run(
         [sys.executable, "-c", _WHICH], env=env, capture_output=True, text=True, check=True,
         cwd=ROOT,
     ).stdout  # fmt: skip
-    name: str = json.loads(out)
-    return name
+    names: list[str] = json.loads(out)
+    return names
 
 
-def test_pure_stale_or_broken_native_core_means_the_python_controller(tmp_path: Path) -> None:
+_PYTHON = ["TorqueController", "function"]  # the reference controller, the generated packer
+
+
+def test_pure_stale_or_broken_native_core_means_the_python(tmp_path: Path) -> None:
+    """``ECU_DOB_PURE=1``, a native module whose sources changed since its build, or whose
+    binary does not load: the Python controller and the generated packer, nothing else."""
     env = {k: v for k, v in os.environ.items() if k not in (accel.PURE_ENV, accel.DIR_ENV)}
-    assert _which({**env, accel.PURE_ENV: "1"}) == "TorqueController"
+    assert _which({**env, accel.PURE_ENV: "1"}) == _PYTHON
     built = accel.build_dir()
     if NativeController is None or not (built / accel.MANIFEST).is_file():
         pytest.skip("native core not built")
-    assert _which(env) == "NativeController"
+    assert _which(env) == ["NativeController", "NativePacker"]
     copy = tmp_path / "accel" / built.name
     shutil.copytree(built, copy)
     manifest = json.loads((copy / accel.MANIFEST).read_text())
-    manifest["sources"]["ecu.control.native"] = "0" * 64  # as if native.pyx had been edited
+    for module in accel.NATIVE:
+        manifest["sources"][module] = "0" * 64  # as if the .pyx or a reference were edited
     (copy / accel.MANIFEST).write_text(json.dumps(manifest))
-    assert _which({**env, accel.DIR_ENV: str(tmp_path / "accel")}) == "TorqueController"
-    manifest["sources"]["ecu.control.native"] = accel.module_hash("ecu.control.native")
+    assert _which({**env, accel.DIR_ENV: str(tmp_path / "accel")}) == _PYTHON
+    for module in accel.NATIVE:
+        manifest["sources"][module] = accel.module_hash(module)
+        accel.extension_path(copy, module).write_bytes(b"not a shared object\n" * 64)
     (copy / accel.MANIFEST).write_text(json.dumps(manifest))
-    accel.extension_path(copy, "ecu.control.native").write_bytes(b"not a shared object\n" * 64)
-    assert _which({**env, accel.DIR_ENV: str(tmp_path / "accel")}) == "TorqueController"
+    assert _which({**env, accel.DIR_ENV: str(tmp_path / "accel")}) == _PYTHON
 
 
 # -- the codec's native packer and decoder (ecu/bus/native.pyx) ---------------------------
@@ -286,10 +296,7 @@ except ImportError:  # not built here (or pure): the generated Python is what ru
 
 needs_native_codec = pytest.mark.skipif(NativePacker is None, reason="native codec not built")
 
-_MESSAGE_SLOTS = (
-    "timestamp", "arbitration_id", "is_extended_id", "is_remote_frame", "is_error_frame",
-    "channel", "dlc", "data", "is_fd", "is_rx", "bitrate_switch", "error_state_indicator",
-)  # fmt: skip
+_MESSAGE_SLOTS = tuple(s for s in can.Message.__slots__ if s != "__weakref__")
 
 
 def _message(m: Any) -> tuple[object, ...]:

@@ -66,7 +66,7 @@ class LinearFilter:
         self.step, self.peek, self._get, self._put = _unrolled(n)(
             *self._b, *self._a[1:], *([0.0] * n)
         )
-        self._gain = self._steady_gain()
+        self._gain: list[float] | None = None  # the steady-state gain, once a reset needs it
         if zi is not None:
             self.reset(zi)
 
@@ -102,17 +102,12 @@ class LinearFilter:
         A[:, 0] = -a
         return np.eye(n) - A, np.asarray(self._b[1:]) - a * self._b[0]
 
-    def _steady_gain(self) -> list[float] | None:
-        """g with the steady state for a constant input x equal to g·x, element by element;
-        solved once here, so that a reset — the ECU's first stroke, a restart of the
-        observer — is a few multiplications, not a linear solve. ``None`` for a pole at
-        z = 1 (no steady state: a reset to one raises numpy's ``LinAlgError``, as it did)."""
+    def _steady_gain(self) -> list[float]:
+        """g with the steady state for a constant input x equal to g·x, element by element
+        (numpy's ``LinAlgError`` for a pole at z = 1: no steady state)."""
         if self._n == 0:
             return []
-        try:
-            gain: list[float] = np.linalg.solve(*self._steady_system()).tolist()
-        except np.linalg.LinAlgError:
-            return None
+        gain: list[float] = np.linalg.solve(*self._steady_system()).tolist()
         return gain
 
     def steady_state(self, x: float) -> FloatArray:
@@ -120,9 +115,12 @@ class LinearFilter:
         return np.asarray(self._steady_list(x), dtype=float)
 
     def _steady_list(self, x: float) -> list[float]:
+        # Solved at the first reset and kept (a filter's coefficients never change), so
+        # that the next ones — the ECU's first stroke, a restart of the observer; the
+        # controller resets once when it is built — are a few multiplications.
         gain = self._gain
         if gain is None:
-            raise np.linalg.LinAlgError("Singular matrix: a pole at z = 1 has no steady state")
+            gain = self._gain = self._steady_gain()
         x = float(x)
         return [g * x for g in gain]  # (the float products numpy's ``g * x`` makes)
 
