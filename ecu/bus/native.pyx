@@ -1,5 +1,5 @@
 # cython: language_level=3, boundscheck=False, wraparound=False
-"""The codec's generated packer in C: a typed frame to its E2E-protected ``BusMessage``.
+"""The codec's generated packers and decoders in C.
 
 :class:`NativePacker` packs as the packer :func:`ecu.bus.codec._make_packer` generates for
 the same message — the same plan (each payload signal's shift, mask, scale, offset, physical
@@ -9,19 +9,23 @@ arithmetic on C doubles and a 64-bit word instead of Python floats and integers.
 the usual case only: every value a ``float`` or an ``int`` inside its signal's range. A
 value to clamp (or refuse: NaN, strict), of another type, or a stroke index that is not an
 ``int`` goes to the generated packer, which it holds: its clamping and its errors are the
-ones raised. Where this module is not built, the generated packer is used directly.
+ones raised. :class:`NativeDecoder` decodes as :func:`ecu.bus.codec._make_decoder`'s
+decoder. Where this module is not built, the generated Python is used directly.
 
 ``round`` is Python's: half to even, which is C's ``rint`` in the default rounding mode.
 Integers convert to doubles exactly below 2⁵³, and every raw value of a signal of at most
-52 bits is a double exactly: the plan of a message with a wider signal, a frame longer than
-8 bytes, a SecOC-secured message or an E2E header not at byte 0 is not taken (``None``).
+52 bits is a double exactly: a plan with a wider signal is refused (``ValueError``), and
+the codec does not offer a frame longer than 8 bytes, a SecOC-secured message or an E2E
+header not at byte 0: those stay generated Python.
+
+The objects are built as the generated code builds them — a new instance, its slots stored
+(``_slot``, ``_put``: what ``STORE_ATTR_SLOT`` does), no ``__init__`` — and a class with a
+slot they would not write is refused (``_covers``).
 """
 
 from libc.math cimport rint
 from libc.stdint cimport int64_t, uint64_t
 from cpython.bytearray cimport PyByteArray_AS_STRING, PyByteArray_FromStringAndSize
-
-
 from cpython.object cimport PyObject
 from cpython.ref cimport Py_INCREF, Py_XDECREF
 
