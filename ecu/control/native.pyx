@@ -12,8 +12,8 @@ attribute between the torque in and the command out. Only the :class:`Controller
 is a Python object.
 
 The Python controller stays the reference and does what is rare: every reset (the steady
-state is a linear solve) and the observer's restart after a long gap are computed by it and
-the state copied in. It is also the fallback: ``ecu.control.stroke_controller`` returns it
+states of the filters, from the gains each solves once) and the observer's restart after a
+long gap are computed by it and the state copied in. It is also the fallback: ``ecu.control.stroke_controller`` returns it
 where this module is not built (no Cython or C compiler, ``ECU_DOB_PURE=1``) and with the
 ignition path of the torque split, which runs as Python.
 
