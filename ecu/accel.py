@@ -80,7 +80,8 @@ _ROOT = Path(__file__).resolve().parent.parent  # the directory holding the ecu 
 
 
 def source_path(module: str) -> Path:
-    """The source file of ``module`` (a name of :data:`COMPILED`)."""
+    """The source file of ``module`` (a name of :data:`COMPILED` or a reference of
+    :data:`NATIVE`)."""
     return _ROOT.joinpath(*module.split(".")).with_suffix(".pyx" if module in NATIVE else ".py")
 
 
@@ -96,8 +97,7 @@ def module_hash(module: str) -> str:
         return source_hash(source_path(module))
     h = hashlib.sha256()
     for m in (module, *NATIVE[module]):
-        path = source_path(m) if m == module else _ROOT.joinpath(*m.split(".")).with_suffix(".py")
-        h.update(path.read_bytes())
+        h.update(source_path(m).read_bytes())
     return h.hexdigest()
 
 

@@ -452,11 +452,7 @@ def test_an_edited_reference_makes_the_native_module_stale(
     build rather than an old binary."""
     for module, refs in accel.NATIVE.items():
         for m in (module, *refs):
-            src = (
-                accel.source_path(m)
-                if m == module
-                else ROOT.joinpath(*m.split(".")).with_suffix(".py")
-            )
+            src = accel.source_path(m)
             dst = tmp_path / src.relative_to(ROOT)
             dst.parent.mkdir(parents=True, exist_ok=True)
             shutil.copyfile(src, dst)

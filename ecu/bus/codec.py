@@ -603,17 +603,18 @@ def _make_packer(
         )
     exec("\n".join(lines), env)  # our own source, built from the DBC
     fn: _Packer = env["pack"]
-    if secure is not None or (spec.e2e and spec.e2e_offset != 0):
-        return fn
     return _native_packer(spec, counters, fn)
 
 
 def _native_packer(spec: _MessageSpec, counters: dict[str, int], fn: _Packer) -> _Packer:
     """``fn``, the generated packer, in C (``ecu/bus/native.pyx``: the same frames, the
     arithmetic on C doubles, ``fn`` for the values it does not take), where that module is
-    built and takes the plan; else ``fn``."""
+    built and takes the plan (not a SecOC-secured message, nor an E2E header but at byte
+    0); else ``fn``."""
     lay, fields = spec.layout, spec.fields
     assert lay is not None and fields is not None
+    if spec.secured_length or (spec.e2e and spec.e2e_offset != 0):
+        return fn
     try:
         from ecu.bus.native import NativePacker
     except ImportError:  # not built here: the generated packer as Python

@@ -67,7 +67,7 @@ cdef inline double _step(Filter* f, double x) noexcept nogil:
 
 
 cdef int _load_filter(Filter* f, object lf) except -1:
-    """Coefficients and state of an ``ecu.lti.LinearFilter``."""
+    """The coefficients of an ``ecu.lti.LinearFilter`` (its state: :func:`_load_state`)."""
     cdef int i
     cdef int n = lf._n
     if n > MAX_ORDER:
@@ -76,7 +76,6 @@ cdef int _load_filter(Filter* f, object lf) except -1:
     for i in range(n + 1):
         f.b[i] = lf._b[i]
         f.a[i] = lf._a[i]
-    _load_state(f, lf)
     return 0
 
 
@@ -157,7 +156,7 @@ cdef class NativeController:
         _load_filter(&self.inv, obs.inverse)
         _load_filter(&self.q, obs.q)
         _load_filter(&self.model, obs.model)
-        self._pull()
+        self._pull()  # the state
 
     # -- the state, from the reference controller --------------------------------------
     cdef void _pull_observer(self) except *:

@@ -92,22 +92,19 @@ class LinearFilter:
             raise ValueError(f"filter state must have {self._n} elements, got {z.size}")
         self._put(z.tolist())
 
-    def _steady_system(self) -> tuple[FloatArray, FloatArray]:
-        """(I − A, B) of the fixed point of the state update s = A s + B x (as
-        ``scipy.signal.lfilter_zi``): A has −a[1:] in its first column and ones on the
-        superdiagonal, B = b[1:] − a[1:]·b0."""
-        n = self._n
-        a = np.asarray(self._a[1:])
-        A = np.eye(n, k=1)
-        A[:, 0] = -a
-        return np.eye(n) - A, np.asarray(self._b[1:]) - a * self._b[0]
-
     def _steady_gain(self) -> list[float]:
         """g with the steady state for a constant input x equal to g·x, element by element
         (numpy's ``LinAlgError`` for a pole at z = 1: no steady state)."""
-        if self._n == 0:
+        n = self._n
+        if n == 0:
             return []
-        gain: list[float] = np.linalg.solve(*self._steady_system()).tolist()
+        # Fixed point of the state update s = A s + B x (as scipy.signal.lfilter_zi):
+        # A has −a[1:] in its first column and ones on the superdiagonal, B = b[1:] − a[1:]·b0.
+        a = np.asarray(self._a[1:])
+        A = np.eye(n, k=1)
+        A[:, 0] = -a
+        B = np.asarray(self._b[1:]) - a * self._b[0]
+        gain: list[float] = np.linalg.solve(np.eye(n) - A, B).tolist()
         return gain
 
     def steady_state(self, x: float) -> FloatArray:
