@@ -18,7 +18,6 @@ from typing import Any, Literal, TypeVar
 
 from pydantic import (
     BaseModel,
-    ConfigDict,
     Field,
     ValidationError,
     ValidationInfo,
@@ -28,13 +27,8 @@ from pydantic import (
 
 from ecu.errors import ConfigError, EcuDobError
 from ecu.lti import TransferFunction
-from ecu.model import DEFAULT_CYLINDERS, DemParameters
-
-
-class _Section(BaseModel):
-    # Every number is finite: an inf timeout or a NaN gain is refused at load time.
-    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
-
+from ecu.model import DEFAULT_CYLINDERS, ETA_MIN, DemParameters
+from ecu.section import Interval, Section
 
 MAX_STROKES = 10_000_000
 """Largest stroke count of a run or a stroke setting (10⁷ strokes: 55 h at 1500 rpm; the
@@ -73,7 +67,7 @@ class PlantModel(DemParameters):
     """
 
     K: float = Field(0.8, ge=0.0, le=1.0)
-    eta: float = Field(0.35, gt=0.0, le=1.0)
+    eta: float = Field(0.35, ge=ETA_MIN, le=1.0)
 
     @model_validator(mode="before")
     @classmethod
@@ -89,7 +83,7 @@ class PlantModel(DemParameters):
         )
 
 
-class ObserverConfig(_Section):
+class ObserverConfig(Section):
     """The disturbance observer (Fig. 3).
 
     Attributes
@@ -147,7 +141,7 @@ class ObserverConfig(_Section):
         return TransferFunction(self.q_num, self.q_den)
 
 
-class FeedforwardConfig(_Section):
+class FeedforwardConfig(Section):
     """Feed-forward G̃_nom⁻¹ (Fig. 7).
 
     Attributes
@@ -161,7 +155,7 @@ class FeedforwardConfig(_Section):
     preview: bool = True
 
 
-class ActuatorConfig(_Section):
+class ActuatorConfig(Section):
     """Limits of the throttle-air command, mg of air per stroke.
 
     Attributes
@@ -189,7 +183,7 @@ class ActuatorConfig(_Section):
         return self
 
 
-class LadderConfig(_Section):
+class LadderConfig(Section):
     """Thresholds of the ladder, strokes.
 
     Attributes
@@ -219,7 +213,7 @@ class LadderConfig(_Section):
         return self
 
 
-class EcuConfig(_Section):
+class EcuConfig(Section):
     """The ECU node: frame supervision, stroke assembly, the mode ladder.
 
     Attributes
@@ -258,8 +252,17 @@ class EcuConfig(_Section):
     receive_buffer_bytes: int = Field(1 << 20, ge=4096, le=1 << 28)
     ladder: LadderConfig = Field(default_factory=LadderConfig)
 
+    @model_validator(mode="after")
+    def _request_range(self) -> EcuConfig:
+        if self.request_min_nm >= self.request_max_nm:
+            raise ValueError(
+                f"ecu.request_min_nm = {self.request_min_nm:g} must be below "
+                f"ecu.request_max_nm = {self.request_max_nm:g}"
+            )
+        return self
 
-class SecOCConfig(_Section):
+
+class SecOCConfig(Section):
     """Authenticated frames, AUTOSAR SecOC profile 1 style (:mod:`ecu.bus.secoc`).
 
     Attributes
@@ -290,7 +293,7 @@ class SecOCConfig(_Section):
         return self
 
 
-class BusConfig(_Section):
+class BusConfig(Section):
     """python-can bus, passed to ``can.Bus(**...)``.
 
     When neither the configuration nor ``-i``/``-c`` name the interface and channel,
@@ -329,13 +332,13 @@ MAX_BOX_EVALUATIONS = 2e7
 """Box points⁴ × frequencies the analysis may take (the default is 1.3·10⁶, a second)."""
 
 
-class RangeBox(_Section):
+class RangeBox(Section):
     """A box of plant parameters for the robust-stability search."""
 
-    K: tuple[float, float] = (0.0, 1.0)
-    F: tuple[float, float] = (0.6, 0.8)
-    X: tuple[float, float] = (0.05, 0.09)
-    eta: tuple[float, float] = (0.3, 0.5)
+    K: Interval = (0.0, 1.0)
+    F: Interval = (0.6, 0.8)
+    X: Interval = (0.05, 0.09)
+    eta: Interval = (0.3, 0.5)
     points: int = Field(5, ge=2, le=41)
 
     @field_validator("K", "F", "X", "eta")
@@ -351,7 +354,7 @@ class RangeBox(_Section):
         return v
 
 
-class AnalysisConfig(_Section):
+class AnalysisConfig(Section):
     """``ecu analyze``: the frequency grid, the K_act sweep and the robust box."""
 
     @model_validator(mode="after")
@@ -380,7 +383,7 @@ class AnalysisConfig(_Section):
         return v
 
 
-class BoxSpread(_Section):
+class BoxSpread(Section):
     """Operating spread of each parameter about the identified model, fraction of its value.
 
     Attributes
@@ -395,7 +398,7 @@ class BoxSpread(_Section):
     eta: float = Field(0.0, ge=0.0, le=10.0)
 
 
-class TuneConfig(_Section):
+class TuneConfig(Section):
     """``ecu tune-q``: the synthesis of Q and the box it is certified over.
 
     Attributes
@@ -466,7 +469,7 @@ class TuneConfig(_Section):
         return self
 
 
-class SparkConfig(_Section):
+class SparkConfig(Section):
     """The fast ignition path of the torque structure, beside the observer's air path.
 
     The air path tracks the torque the air can reach; spark retard takes the rest away at
@@ -496,7 +499,7 @@ WORLD_SECTIONS: tuple[str, ...] = ("scenario", "tcu", "faults", "mapping")
 an ``ecu`` command accepts them in a file and leaves them to their owner."""
 
 
-class Config(_Section):
+class Config(Section):
     """What the ECU needs: the nominal model, observer, feed-forward, actuator, the node's
     supervision and ladder, the bus, and the analysis (with the plant model it compares
     against). :class:`hil.config.HilConfig` extends it with the world's sections; every

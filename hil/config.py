@@ -14,20 +14,17 @@ from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import Field, field_validator, model_validator
 
 from ecu.config import MAX_STROKES, Config, PlantModel
 from ecu.config import load_config as _load
 from ecu.errors import EcuDobError
 from ecu.model import require_same_cylinders
+from ecu.section import Section, StrokeWindow
 from hil.plants.mvem.params import CYLINDERS as CYLINDERS_MVEM
 
 if TYPE_CHECKING:
     from hil.plants.mvem import MvemParameters
-
-
-class _Section(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
 
 class PlantConfig(PlantModel):
@@ -95,7 +92,7 @@ class PlantConfig(PlantModel):
             raise ValueError(f"plant.params / plant.mvem: {exc}".splitlines()[0]) from None
 
 
-class GearshiftConfig(_Section):
+class GearshiftConfig(Section):
     """A 1st → 2nd up-shift torque profile after the paper's Fig. 2 (strokes, N·m).
 
     Hold ``torque`` until the shift starts; torque phase: fall to ``torque·torque_phase_ratio``
@@ -112,7 +109,7 @@ class GearshiftConfig(_Section):
     recovery_ratio: float = Field(0.9, gt=0.0, le=2.0)
 
 
-class ScenarioConfig(_Section):
+class ScenarioConfig(Section):
     """What the TCU asks for.
 
     Attributes
@@ -149,7 +146,7 @@ class ScenarioConfig(_Section):
     gearshift: GearshiftConfig = Field(default_factory=GearshiftConfig)
 
 
-class TcuConfig(_Section):
+class TcuConfig(Section):
     """The TCU node.
 
     Attributes
@@ -161,7 +158,7 @@ class TcuConfig(_Section):
     lead_strokes: int = Field(4, ge=1, le=64)
 
 
-class FaultConfig(_Section):
+class FaultConfig(Section):
     """Faults the plant injects into its own frames, as ``[first, last)`` stroke ranges.
 
     Attributes
@@ -172,10 +169,10 @@ class FaultConfig(_Section):
         Strokes whose frame is sent with a flipped payload bit (the CRC no longer matches).
     """
 
-    torque_drop: list[tuple[int, int]] = Field(default_factory=list)
-    air_drop: list[tuple[int, int]] = Field(default_factory=list)
-    torque_corrupt: list[tuple[int, int]] = Field(default_factory=list)
-    air_corrupt: list[tuple[int, int]] = Field(default_factory=list)
+    torque_drop: list[StrokeWindow] = Field(default_factory=list)
+    air_drop: list[StrokeWindow] = Field(default_factory=list)
+    torque_corrupt: list[StrokeWindow] = Field(default_factory=list)
+    air_corrupt: list[StrokeWindow] = Field(default_factory=list)
 
     @field_validator("torque_drop", "air_drop", "torque_corrupt", "air_corrupt")
     @classmethod

@@ -3,7 +3,11 @@
 from ecu.model.dem import (
     AFR_STOICH,
     DEFAULT_CYLINDERS,
+    ETA_MIN,
+    HU_MAX,
+    HU_MIN,
     MAX_CYLINDERS,
+    X_MIN,
     DemParameters,
     PhysicalOperatingPoint,
     k_max_minimum_phase,
@@ -16,7 +20,11 @@ from ecu.model.dem import (
 __all__ = [
     "AFR_STOICH",
     "DEFAULT_CYLINDERS",
+    "ETA_MIN",
+    "HU_MAX",
+    "HU_MIN",
     "MAX_CYLINDERS",
+    "X_MIN",
     "DemParameters",
     "PhysicalOperatingPoint",
     "k_max_minimum_phase",

@@ -40,16 +40,26 @@ from __future__ import annotations
 
 import math
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import Field, model_validator
 
 from ecu.errors import ConfigError, ModelError
 from ecu.lti import TransferFunction
+from ecu.section import Section
 
 AFR_STOICH = 14.7
 """Stoichiometric air/fuel mass ratio of gasoline."""
 
 HU_GASOLINE_MJ_PER_KG = 44.0
 """Lower heating value of gasoline, MJ/kg (= J/mg)."""
+
+X_MIN = 1e-4
+"""Smallest filling ratio X (a manifold ten thousand times the cylinder's volume)."""
+
+ETA_MIN = 1e-4
+"""Smallest indicated efficiency η."""
+
+HU_MIN, HU_MAX = 0.5, 150.0
+"""Range of the heating value H_u, MJ/kg (1 is the paper's normalisation)."""
 
 DEFAULT_CYLINDERS = 4
 """The paper's engine: four cylinders, one 180° segment per stroke."""
@@ -105,7 +115,7 @@ def require_same_cylinders(nominal: DemParameters, actual: DemParameters) -> Non
         )
 
 
-class DemParameters(BaseModel):
+class DemParameters(Section):
     """Parameters of the discrete event model at one operating point.
 
     Attributes
@@ -115,30 +125,29 @@ class DemParameters(BaseModel):
     F : float
         Puddle retention per engine cycle (n strokes), ``exp(−4π/(ω_e τ_f))``, [0, 1).
     X : float
-        Manifold filling ratio ``η_vol·V_d/(n·V_man)``, > 0.
+        Manifold filling ratio ``η_vol·V_d/(n·V_man)``, [10⁻⁴, 100].
     eta : float
-        Indicated (thermal) efficiency η_i, (0, 1].
+        Indicated (thermal) efficiency η_i, [10⁻⁴, 1].
     Hu : float
-        Fuel heating value: MJ/kg (= J/mg) in physical units, 1 in the paper's normalisation.
+        Fuel heating value: MJ/kg (= J/mg) in physical units, 1 in the paper's
+        normalisation; [0.5, 150] (hydrogen is 120): a value near 0 makes G̃_nom⁻¹ infinite.
     d : int
         Combustion delay in strokes, from the segment that draws the charge to the segment
         whose torque it makes (2: intake → power stroke).
     afr : float
-        Air/fuel mass ratio held by the AFR regulator.
+        Air/fuel mass ratio held by the AFR regulator, [1, 100].
     cylinders : int
         Number of cylinders n of the four-stroke engine, 1…12: a stroke (segment) spans
         4π/n rad of crank and each cylinder's wall film recurs every n strokes.
     """
 
-    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
-
     K: float = Field(0.5, ge=0.0, le=1.0)
     F: float = Field(0.7, ge=0.0, lt=1.0)
-    X: float = Field(0.07, gt=0.0, le=100.0)
-    eta: float = Field(0.4, gt=0.0, le=1.0)
-    Hu: float = Field(HU_GASOLINE_MJ_PER_KG, gt=0.0, le=1000.0)
+    X: float = Field(0.07, ge=X_MIN, le=100.0)
+    eta: float = Field(0.4, ge=ETA_MIN, le=1.0)
+    Hu: float = Field(HU_GASOLINE_MJ_PER_KG, ge=HU_MIN, le=HU_MAX)
     d: int = Field(2, ge=1, le=16)
-    afr: float = Field(AFR_STOICH, gt=0.0, le=100.0)
+    afr: float = Field(AFR_STOICH, ge=1.0, le=100.0)
     cylinders: int = Field(DEFAULT_CYLINDERS, ge=1, le=MAX_CYLINDERS)
 
     # -- derived quantities -----------------------------------------------------------
@@ -238,7 +247,7 @@ class DemParameters(BaseModel):
         return type(self).model_validate({**self.model_dump(), **changes})
 
 
-class PhysicalOperatingPoint(BaseModel):
+class PhysicalOperatingPoint(Section):
     """Physical quantities from which the DEM parameters follow (eq. 1–3).
 
     Attributes
@@ -257,18 +266,16 @@ class PhysicalOperatingPoint(BaseModel):
         As in :class:`DemParameters`.
     """
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
-
     rpm: float = Field(1500.0, gt=0.0, le=12000.0)
-    tau_f: float = Field(0.2, gt=0.0)
+    tau_f: float = Field(0.2, gt=0.0, le=100.0)
     eta_vol: float = Field(0.8, gt=0.0, le=1.5)
-    displacement_l: float = Field(2.362, gt=0.0)
-    manifold_volume_l: float = Field(6.75, gt=0.0)
+    displacement_l: float = Field(2.362, gt=0.0, le=100.0)
+    manifold_volume_l: float = Field(6.75, gt=0.0, le=1000.0)
     K: float = Field(0.8, ge=0.0, le=1.0)
-    eta: float = Field(0.4, gt=0.0, le=1.0)
-    Hu: float = Field(HU_GASOLINE_MJ_PER_KG, gt=0.0, le=1000.0)
+    eta: float = Field(0.4, ge=ETA_MIN, le=1.0)
+    Hu: float = Field(HU_GASOLINE_MJ_PER_KG, ge=HU_MIN, le=HU_MAX)
     d: int = Field(2, ge=1, le=16)
-    afr: float = Field(AFR_STOICH, gt=0.0, le=100.0)
+    afr: float = Field(AFR_STOICH, ge=1.0, le=100.0)
     cylinders: int = Field(DEFAULT_CYLINDERS, ge=1, le=MAX_CYLINDERS)
 
     @property

@@ -13,11 +13,14 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
-from ecu.config import RangeBox
-from ecu.identify.report import IdentificationReport
-from ecu.model import DemParameters
+from pydantic import ConfigDict, Field, ValidationError
 
-__all__ = ["BOX_AXES", "PHYSICAL", "UncertaintyBox"]
+from ecu.config import RangeBox, format_error
+from ecu.identify.report import IdentificationReport
+from ecu.model import ETA_MIN, X_MIN, DemParameters
+from ecu.section import Interval, Section
+
+__all__ = ["BOX_AXES", "PHYSICAL", "IdentifiedBox", "UncertaintyBox"]
 
 BOX_AXES: tuple[str, ...] = ("K", "F", "X", "eta")
 """The plant parameters a box spans, in this order."""
@@ -25,10 +28,59 @@ BOX_AXES: tuple[str, ...] = ("K", "F", "X", "eta")
 PHYSICAL: dict[str, tuple[float, float]] = {
     "K": (0.0, 1.0),
     "F": (0.0, 0.999),
-    "X": (1e-4, 100.0),
-    "eta": (1e-4, 1.0),
+    "X": (X_MIN, 100.0),
+    "eta": (ETA_MIN, 1.0),
 }
 """Where each parameter can lie at all (a box is clipped to these)."""
+
+
+class _Read(Section):
+    # Only what the box is built from; the identification's other keys are left alone.
+    model_config = ConfigDict(extra="ignore")
+
+
+class _HalfWidth(_Read):
+    half_width: float | None = Field(ge=0.0)  # null: not identifiable (an unbounded range)
+
+
+class _Fitted(_Read):
+    K: float
+    F: float
+    X: float
+    eta: float
+
+
+class _Schedule(_Read):
+    F_range: Interval
+
+
+class IdentifiedBox(_Read):
+    """What ``tune.identified`` (an ``ecu identify --json`` file) must hold for a box: the
+    fitted model and a half-width ≥ 0 of every axis, strictly typed. The model's ranges are
+    :class:`~ecu.model.DemParameters`' (checked when the box is built)."""
+
+    parameters: _Fitted
+    confidence_95: dict[str, _HalfWidth]
+    d: int
+    cylinders: int
+    given: dict[str, float] = Field(default_factory=dict)
+    speed_schedule: _Schedule | None = None
+
+    @classmethod
+    def check(cls, data: Any, source: str) -> None:
+        """Raise ValueError naming the first key of ``data`` that cannot make a box."""
+        try:
+            box = cls.model_validate(data)
+        except ValidationError as exc:
+            raise ValueError(format_error(exc, what=f"identification {source!r}")) from None
+        missing = [n for n in BOX_AXES if n not in box.confidence_95]
+        if missing:
+            raise ValueError(f"identification {source!r}: no confidence_95.{missing[0]}")
+        model = {**box.given, **box.parameters.model_dump(), "d": box.d, "cylinders": box.cylinders}
+        try:
+            DemParameters.model_validate(model)
+        except ValidationError as exc:
+            raise ValueError(format_error(exc, what=f"identified model {source!r}")) from None
 
 
 def _clip(name: str, lo: float, hi: float) -> tuple[float, float]:
@@ -94,6 +146,9 @@ class UncertaintyBox:
         """
         if not (math.isfinite(widen) and widen > 0.0):
             raise ValueError(f"widening factor must be positive, got {widen!r}")
+        negative = [n for n in BOX_AXES if not report.half_width(n) >= 0.0]
+        if negative:
+            raise ValueError(f"the 95 % half-width of {negative[0]} is negative or NaN")
         spread = dict(spread or {})
         bad = [n for n, v in spread.items() if n not in BOX_AXES or not 0.0 <= v < math.inf]
         if bad:
@@ -115,6 +170,26 @@ class UncertaintyBox:
         extra = [f"{n} ±{100.0 * v:g} %" for n, v in spread.items() if v > 0.0]
         label += f", spread {', '.join(extra)})" if extra else ")"
         return cls(ranges, base, center, label)
+
+    @classmethod
+    def from_identify_json(
+        cls,
+        data: Any,
+        widen: float = 1.0,
+        source: str = "identified",
+        spread: Mapping[str, float] | None = None,
+    ) -> UncertaintyBox:
+        """:meth:`from_identification` of an ``ecu identify --json`` file's content, checked
+        first as untrusted input (:class:`IdentifiedBox`).
+
+        Raises
+        ------
+        ValueError
+            One line naming the key that cannot make a box.
+        """
+        IdentifiedBox.check(data, source)
+        report = IdentificationReport.from_json(data)
+        return cls.from_identification(report, widen, source=source, spread=spread)
 
     def widened(self, factor: float) -> UncertaintyBox:
         """The box scaled by ``factor`` about its centre (clipped to :data:`PHYSICAL`)."""

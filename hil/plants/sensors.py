@@ -25,10 +25,12 @@ import math
 from typing import Protocol
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import Field
+
+from ecu.section import Section
 
 
-class SensorParams(BaseModel):
+class SensorParams(Section):
     """Sensor noise and lag.
 
     Attributes
@@ -48,8 +50,6 @@ class SensorParams(BaseModel):
     cyl_air_noise_rel : float
         rms noise of the cylinder-air measurement, fraction of the value, –.
     """
-
-    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
     seed: int = Field(0, ge=0, description="seed of numpy.random.default_rng")
     torque_noise_rel: float = Field(0.01, ge=0.0, le=1.0, description="torque noise, rel. rms")

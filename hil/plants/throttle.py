@@ -49,9 +49,10 @@ from __future__ import annotations
 
 import math
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import Field, model_validator
 
 from ecu.model import stroke_period_s
+from ecu.section import Section
 
 R_AIR = 287.05
 """Specific gas constant of dry air, J/(kg·K)."""
@@ -125,7 +126,7 @@ segment_duration_s = stroke_period_s
 """Duration of one 180° crank segment, s (the project's one definition, ecu.model)."""
 
 
-class ThrottleParams(BaseModel):
+class ThrottleParams(Section):
     """Throttle body and electronic actuator.
 
     Attributes
@@ -153,8 +154,6 @@ class ThrottleParams(BaseModel):
     rate_max_deg_per_s : float
         Largest angular speed of the plate, deg/s.
     """
-
-    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
     bore_mm: float = Field(60.0, gt=0.0, le=200.0, description="throttle bore D, mm")
     shaft_mm: float = Field(10.0, ge=0.0, le=50.0, description="shaft diameter d, mm")

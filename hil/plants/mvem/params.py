@@ -17,10 +17,11 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import Field, ValidationError, model_validator
 
 from ecu.errors import ConfigError
 from ecu.model import AFR_STOICH
+from ecu.section import Section
 from hil.plants.base import FIRING_ORDERS
 from hil.plants.sensors import SensorParams
 from hil.plants.throttle import ThrottleParams
@@ -33,11 +34,7 @@ DEFAULT_PARAMETER_FILE = Path(__file__).parent.with_name("params") / "2az_fe.tom
 ``hil/plants/params/`` (package data)."""
 
 
-class _Section(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
-
-
-class GeometryParams(_Section):
+class GeometryParams(Section):
     """Crank train geometry.
 
     Attributes
@@ -63,7 +60,7 @@ class GeometryParams(_Section):
         return 2.0 * self.stroke_mm * 1e-3 * rpm / 60.0
 
 
-class AmbientParams(_Section):
+class AmbientParams(Section):
     """Ambient air upstream of the throttle.
 
     Attributes
@@ -78,7 +75,7 @@ class AmbientParams(_Section):
     temperature_k: float = Field(298.15, gt=200.0, le=350.0, description="T_amb, K")
 
 
-class ManifoldParams(_Section):
+class ManifoldParams(Section):
     """Intake manifold (throttle to intake valves), isothermal receiver.
 
     Attributes
@@ -93,7 +90,7 @@ class ManifoldParams(_Section):
     temperature_k: float | None = Field(None, gt=200.0, le=400.0, description="T_m, K")
 
 
-class BreathingParams(_Section):
+class BreathingParams(Section):
     """Volumetric efficiency and exhaust back-pressure.
 
     Attributes
@@ -123,7 +120,7 @@ class BreathingParams(_Section):
     rpm_rated: float = Field(6000.0, gt=0.0, le=10000.0, description="rated speed, rpm")
 
 
-class FuelParams(_Section):
+class FuelParams(Section):
     """Port fuel film and AFR regulator.
 
     Attributes
@@ -147,7 +144,7 @@ class FuelParams(_Section):
     afr: float = Field(AFR_STOICH, gt=5.0, le=30.0, description="AFR regulator target, –")
 
 
-class CombustionParams(_Section):
+class CombustionParams(Section):
     """Indicated efficiency and combustion delay.
 
     Attributes
@@ -194,7 +191,7 @@ class CombustionParams(_Section):
     delay_strokes: int = Field(2, ge=1, le=16, description="combustion delay d, strokes")
 
 
-class FrictionParams(_Section):
+class FrictionParams(Section):
     """ETH friction correlation (Inhelder; Guzzella & Onder ch. 2).
 
     Attributes
@@ -221,7 +218,7 @@ class FrictionParams(_Section):
     reference_bore_mm: float = Field(75.0, gt=0.0, le=200.0, description="B_ref, mm")
 
 
-class CrankParams(_Section):
+class CrankParams(Section):
     """Crankshaft.
 
     Attributes
@@ -238,7 +235,7 @@ class CrankParams(_Section):
     rpm_max: float = Field(7000.0, gt=0.0, le=12000.0, description="speed guard, rpm")
 
 
-class DynoParams(_Section):
+class DynoParams(Section):
     """Dynamometer speed controller (PI on the load torque).
 
     Gains from pole placement on ``J·s² + Kp·s + Ki``: ``Ki = J·ω_n²``, ``Kp = 2ζω_n·J``.
@@ -258,7 +255,7 @@ class DynoParams(_Section):
     damping: float = Field(1.0, gt=0.0, le=5.0, description="ζ, –")
 
 
-class VehicleParams(_Section):
+class VehicleParams(Section):
     """Vehicle road load through one fixed gear.
 
     Attributes
@@ -300,7 +297,7 @@ class VehicleParams(_Section):
     initial_rpm: float | None = Field(1500.0, gt=0.0, le=12000.0, description="start, rpm")
 
 
-class LoadParams(_Section):
+class LoadParams(Section):
     """What holds the crankshaft.
 
     Attributes
@@ -316,7 +313,7 @@ class LoadParams(_Section):
     vehicle: VehicleParams = Field(default_factory=VehicleParams)
 
 
-class SolverParams(_Section):
+class SolverParams(Section):
     """Crank-angle integration.
 
     Attributes
@@ -334,7 +331,7 @@ class SolverParams(_Section):
     pressure_max_ratio: float = Field(1.2, gt=1.0, le=3.0, description="p_m ceiling / p_amb")
 
 
-class MvemParameters(_Section):
+class MvemParameters(Section):
     """All parameters of the nonlinear plant; see ``params/2az_fe.toml`` for sources.
 
     The defaults are the 2AZ-FE class set of the parameter file (a test keeps them equal).
