@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Callable
-from typing import Any, TypeVar
+from typing import Any, TypeVar, cast
 
 _T = TypeVar("_T")
 
@@ -113,7 +113,7 @@ def frozen_builder(cls: type[_T]) -> Callable[..., _T]:
         body = "".join(f"    o.{n} = {n}\n" for n in names)
         src = f"def build({params}):\n    o = _new(_W)\n{body}    o.__class__ = _C\n    return o\n"
         exec(src, env)  # our own source, from the field names
-        build = env["build"]
+        build = cast("Callable[..., _T]", env["build"])
     else:
         # The slot descriptors' setters, bound as defaults.
         env = {"_new": object.__new__, "_C": cls}
@@ -124,6 +124,6 @@ def frozen_builder(cls: type[_T]) -> Callable[..., _T]:
         body = "".join(f"    _S_{n}(o, {n})\n" for n in names)
         src = f"def build({', '.join(names)}, *, {', '.join(binds)}):\n    o = _new(_C)\n"
         exec(src + body + "    return o\n", env)  # our own source, from the field names
-        build = env["build"]
+        build = cast("Callable[..., _T]", env["build"])
     build.__qualname__ = f"{cls.__qualname__}.build"
     return build

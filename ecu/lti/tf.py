@@ -148,7 +148,8 @@ class TransferFunction:
         w = np.asarray(w, dtype=float)
         zinv = np.exp(-1j * w)
         # Horner in z⁻¹; numpy's polyval wants the highest power first.
-        return np.polyval(self.num[::-1], zinv) / np.polyval(self.den[::-1], zinv)
+        h = np.polyval(self.num[::-1], zinv) / np.polyval(self.den[::-1], zinv)
+        return np.asarray(h, dtype=np.complex128)
 
     def impulse(self, n: int) -> FloatArray:
         """The first ``n`` samples of the impulse response."""
