@@ -31,6 +31,7 @@ This module is pure: no bus, no clock, no file access except :func:`load_keys`. 
 
 from __future__ import annotations
 
+import difflib
 import hmac
 import os
 import stat
@@ -83,6 +84,8 @@ CAN_FD_LENGTHS: Final[frozenset[int]] = frozenset((*range(9), 12, 16, 20, 24, 32
 """The payload lengths a CAN FD frame can have, bytes."""
 
 _FV_MAX: Final[int] = (1 << FULL_FRESHNESS_BITS) - 1
+
+_warned: set[str] = set()  # key files warned about in this process (once each)
 
 
 def _keyed_cmac(key: bytes) -> CMAC:
@@ -238,7 +241,7 @@ def load_keys(path: str | Path) -> SecOCKeys:
     ----------
     path : path
         The key file. It should be readable by its owner only (``chmod 600``); otherwise a
-        :class:`SecOCKeyWarning` is issued.
+        :class:`SecOCKeyWarning` is issued, once per file in a process.
 
     Returns
     -------
@@ -249,6 +252,8 @@ def load_keys(path: str | Path) -> SecOCKeys:
     ConfigError
         One line: a file that cannot be read, is not TOML, has an unknown key, a value that
         is not 32 hex digits, or no key at all. The message never contains key material.
+        (The ``[messages]`` names are matched against the DBC's secured messages where the
+        codec is built: :class:`SecOC` refuses one that names none.)
     """
     p = Path(path)
     try:
@@ -280,7 +285,7 @@ def load_keys(path: str | Path) -> SecOCKeys:
     }
     if default is None and not per:
         raise ConfigError(f"SecOC key file {str(p)!r} holds no key (key = … or [messages])")
-    if os.name == "posix" and stat.S_IMODE(st.st_mode) & 0o077:
+    if os.name == "posix" and stat.S_IMODE(st.st_mode) & 0o077 and _first_warning(p):
         warnings.warn(
             f"SecOC key file {str(p)!r} is readable by group or others (mode "
             f"{stat.S_IMODE(st.st_mode):04o}): chmod 600 it",
@@ -288,6 +293,33 @@ def load_keys(path: str | Path) -> SecOCKeys:
             stacklevel=2,
         )
     return SecOCKeys(default=default, messages=per, source=str(p))
+
+
+def _first_warning(path: Path) -> bool:
+    """True the first time this process warns about ``path`` (every node of a bench loads
+    the same file: one warning, not one per node)."""
+    where = os.path.realpath(path)
+    if where in _warned:
+        return False
+    _warned.add(where)
+    return True
+
+
+def _unknown_message(keys: SecOCKeys, secured: Iterable[str]) -> str | None:
+    """Why a ``[messages]`` entry names no secured message (None: every one does). Its key
+    would never be used: the message meant to have its own would go with the shared key,
+    or unsecured."""
+    names = sorted(secured)
+    for name in keys.messages:
+        if name in names:
+            continue
+        close = difflib.get_close_matches(name, names, n=1)
+        hint = f"did you mean {close[0]}?" if close else f"secured: {', '.join(names)}"
+        return (
+            f"SecOC key file {keys.source!r}: [messages] {name[:64]!r} is not a secured "
+            f"message ({hint})"
+        )
+    return None
 
 
 @dataclass
@@ -391,7 +423,8 @@ class SecOC:
     Raises
     ------
     ConfigError
-        A secured message without a key.
+        A secured message without a key, or a key for a message that is not secured (a
+        misspelt name: its key would never be used).
     """
 
     def __init__(
@@ -403,6 +436,9 @@ class SecOC:
         state: FreshnessState | None = None,
     ) -> None:
         self.layouts = dict(layouts)
+        unknown = _unknown_message(keys, self.layouts)
+        if unknown is not None:
+            raise ConfigError(unknown)
         self.freshness = FreshnessManager(window, state)
         # A keyed CMAC per message: copy() of it costs a third of keying a new one.
         self._cmac: dict[str, CMAC] = {}

@@ -228,13 +228,15 @@ class TorqueController:
     ) -> None:
         """Steady state: constant torque ``torque`` produced by constant ``air``.
 
-        Without ``air`` the plant is assumed nominal.
+        Without ``air`` the plant is assumed nominal. The observer starts from the air the
+        engine had; the first command is rate-limited from that air clamped into the
+        actuator range (an air outside it, measured or restored, moves the command no faster).
         """
         u = self.nominal.steady_state_air(torque) if air is None else air
         self._started = True
         self.feedforward.reset(torque)
         self.observer.reset(u, torque)
-        self._last_command = u
+        self._last_command = self.limits.clamp(u)
         self._last_reference = torque
         self._mode = self._effective(mode)
         self._applied_estimate = self._subtracted(self._mode, self.observer.estimate)

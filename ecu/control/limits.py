@@ -24,6 +24,13 @@ class ActuatorLimits:
     air_max: float
     rate_max: float
 
+    def clamp(self, air: float) -> float:
+        """The air within ``[air_min, air_max]`` nearest to ``air`` (NaN: ``air_min``): where
+        the rate limit starts from, whatever air the engine had."""
+        if not air > self.air_min:
+            return self.air_min
+        return self.air_max if air > self.air_max else air
+
     def apply(self, desired: float, previous: float) -> tuple[float, bool]:
         """The command closest to ``desired`` that the actuator can follow.
 

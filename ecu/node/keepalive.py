@@ -21,26 +21,41 @@ must never go back: restored at once (before the first announcement), whatever t
 the point, with each sent counter advanced by :data:`FRESHNESS_MARGIN` — more values than
 the ECU can send between two saves, fewer than a receiver's acceptance window — so a
 restarted ECU never reuses a value its receivers have accepted (AUTOSAR keeps them in NVM).
+
+The CRC-32 finds a torn or accidentally damaged file; it is not authentication (anyone who
+can write the file can compute it). Every restored value is therefore untrusted input,
+checked against the configuration in force (:func:`check_point`): the held air within the
+actuator range, the disturbance within the span of that range, the requests within the
+request range and ahead of the stored stroke, the freshness counters within their width and
+window. Anything else, or a file that cannot be read, means a cold start, with one logged
+line saying why; nothing in the file can make the ECU raise.
 """
 
 from __future__ import annotations
 
 import json
-import math
+import logging
 import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any, Literal
 
 import can
+from pydantic import Field, StringConstraints, ValidationError
 
 from ecu.bus.frames import EngineAir, EngineTorque
+from ecu.bus.secoc import FULL_FRESHNESS_BITS, FreshnessState
+from ecu.config import format_error
 from ecu.control import Mode
 from ecu.io import discard, publish, stage
 from ecu.node.app import EcuApplication
 from ecu.node.step import EcuStep
 from ecu.report import Report, optional
+from ecu.section import Section
 from ecu.supervision import unwrap
+from ecu.supervision.assembler import HALF
+
+_log = logging.getLogger(__name__)
 
 FORMAT = "ecu-dob keep-alive 1"
 """The file's format tag (a file of another format is not restored)."""
@@ -57,6 +72,12 @@ MAX_AGE_STROKES = 500
 """A stored point is restored only if the first crank event after the restart is at most
 this many strokes after it (10 s at 1500 rpm, 4 cylinders): beyond, the engine has moved on
 and the ECU starts cold."""
+
+MAX_FILE_BYTES = 1 << 20
+"""A larger file is not a keep-alive memory the ECU wrote (it holds a few hundred bytes)."""
+
+_FV_MAX = (1 << FULL_FRESHNESS_BITS) - 1
+_STROKE_MAX = 1 << 62  # an unwrapped stroke count no engine reaches
 
 
 @dataclass
@@ -87,7 +108,8 @@ class OperatingPoint(Report):
     freshness: dict[str, dict[str, int]] | None = optional()
 
     def checksum(self) -> int:
-        """CRC-32 of the canonical JSON of the point (a torn or edited file fails it)."""
+        """CRC-32 of the canonical JSON of the point: a torn or damaged file fails it; it
+        authenticates nothing (whoever writes the file can compute it)."""
         text = json.dumps(self.to_json(), sort_keys=True, separators=(",", ":"))
         return zlib.crc32(text.encode("utf-8"))
 
@@ -124,37 +146,104 @@ class KeepAliveReport(Report):
     save_errors: int = 0
 
 
+class _Freshness(Section):
+    sent: dict[str, int] = Field(default_factory=dict)
+    accepted: dict[str, int] = Field(default_factory=dict)
+
+
+class _StoredPoint(Section):
+    """The point as the file must hold it (strict types; the ranges: :func:`check_point`)."""
+
+    stroke: int
+    air_mg: float
+    disturbance_mg: float
+    mode: str
+    requests: dict[Annotated[str, StringConstraints(pattern=r"^-?[0-9]{1,19}$")], float] = Field(
+        default_factory=dict
+    )
+    freshness: _Freshness | None = None
+
+
+class _StoredFile(Section):
+    format: Literal["ecu-dob keep-alive 1"]
+    point: _StoredPoint
+    crc32: int
+
+
+def _int_text(n: int) -> str:
+    """An integer in a message: in full if short, else its size (never thousands of digits)."""
+    return str(n) if abs(n) < 10**20 else f"{'-' if n < 0 else ''}~2^{abs(n).bit_length() - 1}"
+
+
 def load_point(path: Path) -> tuple[OperatingPoint | None, str]:
     """The stored point and why it is usable or not (never raises: a bad keep-alive memory
-    means a cold start, as in an ECU whose no-init RAM fails its checksum)."""
-    if not path.exists():
-        return None, "no file"
+    means a cold start, as in an ECU whose no-init RAM fails its checksum). Only the format
+    and the checksum are checked here; the ranges: :func:`check_point`."""
     try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-        if not isinstance(data, dict) or data.get("format") != FORMAT:
-            return None, "not a keep-alive file"
-        p = OperatingPoint.from_json(data["point"])
-        p = OperatingPoint(
-            stroke=int(p.stroke),
-            air_mg=float(p.air_mg),
-            disturbance_mg=float(p.disturbance_mg),
-            mode=str(p.mode),
-            requests={str(int(t)): float(v) for t, v in dict(p.requests).items()},
-            freshness=None
-            if p.freshness is None
-            else {
-                side: {str(n): int(v) for n, v in dict(p.freshness[side]).items()}
-                for side in ("sent", "accepted")
-            },
-        )
-        if int(data["crc32"]) != p.checksum():
-            return None, "checksum mismatch"
-    except (OSError, ValueError, KeyError, TypeError, AttributeError) as exc:
+        with path.open("rb") as f:
+            raw = f.read(MAX_FILE_BYTES + 1)
+    except FileNotFoundError:
+        return None, "no file"
+    except OSError as exc:
+        return None, f"unreadable ({exc.strerror or type(exc).__name__})"
+    if len(raw) > MAX_FILE_BYTES:
+        return None, f"unreadable (larger than {MAX_FILE_BYTES} bytes)"
+    try:
+        data = json.loads(raw.decode("utf-8"))
+    except (ValueError, RecursionError) as exc:  # not UTF-8, not JSON, nested too deep
         return None, f"unreadable ({type(exc).__name__})"
-    finite = (p.air_mg, p.disturbance_mg, *p.requests.values())
-    if p.mode not in Mode.__members__ or not all(math.isfinite(v) for v in finite):
-        return None, "implausible values"
-    return p, "stored"
+    if not isinstance(data, dict) or data.get("format") != FORMAT:
+        return None, "not a keep-alive file"
+    try:
+        stored = _StoredFile.model_validate(data)
+    except ValidationError as exc:
+        return None, f"unreadable ({format_error(exc, what='keep-alive')[:160]})"
+    point = OperatingPoint(**stored.point.model_dump(exclude={"freshness"}))
+    if stored.point.freshness is not None:
+        point.freshness = stored.point.freshness.model_dump()
+    if stored.crc32 != point.checksum():
+        return None, "checksum mismatch"
+    return point, "stored"
+
+
+def check_point(point: OperatingPoint, app: EcuApplication) -> str | None:
+    """Why ``point`` is not one the ECU configured as ``app`` could have stored (None: it
+    could). The CRC proves nothing about a value: each is checked against the configuration
+    in force."""
+    lim = app.controller.limits
+    span = lim.air_max - lim.air_min
+    if point.mode not in Mode.__members__:
+        return f"mode {point.mode[:40]!r} is not a mode"
+    if not abs(point.stroke) < _STROKE_MAX:
+        return f"stroke {_int_text(point.stroke)} is not a stroke count"
+    if not lim.air_min <= point.air_mg <= lim.air_max:
+        return (
+            f"air_mg = {point.air_mg:.6g} outside the actuator range "
+            f"[{lim.air_min:g}, {lim.air_max:g}] mg"
+        )
+    if not abs(point.disturbance_mg) <= span:
+        # An input disturbance the whole air range cannot compensate is no estimate to keep.
+        return (
+            f"disturbance_mg = {point.disturbance_mg:.6g} beyond ±{span:g} mg "
+            "(the span of the actuator range)"
+        )
+    lo, hi = app.schedule.lo, app.schedule.hi
+    for t, v in point.requests.items():
+        if not 0 < int(t) - point.stroke < HALF:
+            return f"a request for stroke {t} is not ahead of the stored stroke {point.stroke}"
+        if not lo <= v <= hi:
+            return f"a request of {v:.6g} N·m outside ecu.request_min_nm … request_max_nm"
+    secoc = app.codec.secoc
+    if secoc is None or point.freshness is None:
+        return None
+    top = {"sent": _FV_MAX - FRESHNESS_MARGIN, "accepted": _FV_MAX - secoc.freshness.window}
+    for side, counters in point.freshness.items():
+        for name, v in counters.items():
+            if name not in secoc.layouts:
+                return f"freshness of {name[:40]!r}, not a secured message"
+            if not 0 <= v <= top[side]:
+                return f"freshness {side} {name} = {_int_text(v)} outside 0 … {top[side]}"
+    return None
 
 
 def save_point(path: Path, point: OperatingPoint) -> None:
@@ -200,6 +289,11 @@ class KeepAlive:
         self.app = app
         self.path = Path(path)
         self.point, reason = load_point(self.path)
+        wrong = None if self.point is None else check_point(self.point, app)
+        if wrong is not None:
+            self.point, reason = None, f"implausible: {wrong}"
+        if reason != "no file" and self.point is None:
+            _log.warning("keep-alive %s: cold start, %s", self.path, reason)
         self.report = KeepAliveReport(reason=reason)
         if self.point is not None:
             self.report.stored_stroke = self.point.stroke
@@ -237,6 +331,7 @@ class KeepAlive:
         k = unwrap(event.stroke, p.stroke)
         if not 0 < k - p.stroke <= MAX_AGE_STROKES:
             self.report.reason = f"too old ({k - p.stroke} strokes)"
+            _log.info("keep-alive %s: cold start, %s", self.path, self.report.reason)
             return
         self._restore(p, event.stroke - k)
         self.report.restored = True
@@ -246,8 +341,6 @@ class KeepAlive:
         secoc = self.app.codec.secoc
         if secoc is None or p.freshness is None:
             return
-        from ecu.bus.secoc import FreshnessState
-
         sent = {n: v + FRESHNESS_MARGIN for n, v in p.freshness.get("sent", {}).items()}
         secoc.freshness.restore(FreshnessState(sent=sent, accepted=p.freshness.get("accepted", {})))
         self.report.freshness_restored = True

@@ -12,8 +12,11 @@ from __future__ import annotations
 
 import functools
 import time
+from collections import Counter
 from collections.abc import Callable
 from typing import Literal
+
+from ecu.bus.codec import DecodeStatus
 
 Pacing = Literal["lockstep", "realtime"]
 
@@ -78,6 +81,14 @@ class Partners:
         self.request_up_to: int | None = None
         self.requests_heard = 0
         self._after_ecu: set[int] | None = set()  # targets heard since the ECU was; None: started
+        # Partner frames refused by their checks, by message and reason: a handshake that
+        # times out says what it heard (the ECU's frames signed with another key, say).
+        self.refused: dict[str, Counter[str]] = {"EcuStatus": Counter(), "TorqueRequest": Counter()}
+
+    def refuse(self, name: str, reason: str) -> None:
+        """A frame of partner message ``name`` failed its checks (``reason``: the decode
+        status)."""
+        self.refused[name][reason] += 1
 
     def status(self) -> None:
         """An ``EcuStatus`` came in."""
@@ -108,12 +119,23 @@ class Partners:
         """Who the plant is still waiting for, in words."""
         out = []
         if not self.ecu_statuses:
-            out.append("the ECU (no EcuStatus heard: start `ecu run`)")
+            out.append(f"the ECU ({self._heard('EcuStatus', 'start `ecu run`')})")
         if not self.requests_heard:
-            out.append("the TCU (no TorqueRequest heard: start `hil tcu`)")
+            out.append(f"the TCU ({self._heard('TorqueRequest', 'start `hil tcu`')})")
         elif self.ecu_statuses and not self.ready(first, count):
             out.append(
                 f"the TCU's requests for strokes {first}…{first + count - 1} after the ECU's "
                 "status (is the TCU on the same bus and configuration?)"
             )
         return out
+
+    def _heard(self, name: str, hint: str) -> str:
+        """What was heard of partner message ``name`` when none of it was valid."""
+        refused = self.refused[name]
+        n = sum(refused.values())
+        if not n:
+            return f"no {name} heard: {hint}"
+        if set(refused) == {DecodeStatus.AUTH_FAILED.value}:
+            return f"heard {n} {name} frames, none authentic: the key files differ?"
+        why = ", ".join(f"{c} {r}" for r, c in refused.most_common())
+        return f"heard {n} {name} frames, none valid ({why}): the same DBC and bus.secoc?"

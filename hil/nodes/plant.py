@@ -157,6 +157,8 @@ class PlantApplication:
                 self.partners.status()
             elif frame.ok and isinstance(frame.value, TorqueRequest):
                 self.partners.request(unwrap(frame.value.target_stroke, self.k))
+            elif frame.name in self.partners.refused:
+                self.partners.refuse(frame.name, frame.status.value)
             return _IDLE
         self.received[frame.name] += 1
         cmd = frame.value
