@@ -40,6 +40,7 @@ from __future__ import annotations
 
 import itertools
 import math
+import warnings
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field, fields
 from pathlib import Path
@@ -54,7 +55,7 @@ from ecu.lti import LinearFilter
 from ecu.report import Report
 from ecu.segments import SegmentCounter
 from hil.config import HilConfig
-from hil.logfiles import ReplayError, check_log_path
+from hil.logfiles import ReplayError, check_log_path, library_notes, notes_said
 
 __all__ = [
     "CHUNK_STROKES",
@@ -276,7 +277,7 @@ def probe_can_cylinders(path: str | Path, frames: int = 4000) -> int | None:
     codec = FrameCodec()
     top = 0
     try:
-        with can.LogReader(str(path)) as reader:
+        with library_notes("can"), can.LogReader(str(path)) as reader:
             for i, msg in enumerate(reader):
                 if i >= frames:
                     break
@@ -363,39 +364,45 @@ class CanLogSource:
             )
 
         strokes = 0
-        try:
-            reader = can.LogReader(str(p))
-        except ImportError as exc:  # e.g. .mf4 without asammdf
-            raise ReplayError(f"log {str(p)!r}: {exc}") from None
-        except Exception as exc:
-            raise ReplayError(
-                f"log {str(p)!r} is not a readable {p.suffix} file: {_one_line(exc)}"
-            ) from None
-        with reader:
-            frames = iter(reader)
-            while True:
-                try:
-                    msg = next(frames)
-                except StopIteration:
-                    break
-                except Exception as exc:  # a damaged file: the readers raise many kinds
-                    raise ReplayError(
-                        f"log {str(p)!r} is not a readable {p.suffix} file: {_one_line(exc)}"
-                    ) from None
-                if msg.is_error_frame:
-                    continue
-                self.frames += 1
-                t = msg.timestamp
-                got = pipeline.push(msg, round(t * 1e9) if math.isfinite(t) else 0).records
-                if got:
-                    records += got
-                    if len(records) >= self.chunk_strokes:
-                        head = records[: self.chunk_strokes]
-                        records = records[self.chunk_strokes :]
-                        strokes += len(head)
-                        yield emit(head)
+        with library_notes("can") as said:  # python-can's complaints: said once, below
+            try:
+                reader = can.LogReader(str(p))
+            except ImportError as exc:  # e.g. .mf4 without asammdf
+                raise ReplayError(f"log {str(p)!r}: {exc}") from None
+            except Exception as exc:
+                raise ReplayError(
+                    f"log {str(p)!r} is not a readable {p.suffix} file: {_one_line(exc)}"
+                ) from None
+            with reader:
+                frames = iter(reader)
+                while True:
+                    try:
+                        msg = next(frames)
+                    except StopIteration:
+                        break
+                    except Exception as exc:  # a damaged file: the readers raise many kinds
+                        raise ReplayError(
+                            f"log {str(p)!r} is not a readable {p.suffix} file: {_one_line(exc)}"
+                        ) from None
+                    if msg.is_error_frame:
+                        continue
+                    self.frames += 1
+                    t = msg.timestamp
+                    got = pipeline.push(msg, round(t * 1e9) if math.isfinite(t) else 0).records
+                    if got:
+                        records += got
+                        if len(records) >= self.chunk_strokes:
+                            head = records[: self.chunk_strokes]
+                            records = records[self.chunk_strokes :]
+                            strokes += len(head)
+                            yield emit(head)
         if self.frames == 0:
-            raise ReplayError(f"log {str(p)!r} holds no frames")
+            raise ReplayError(f"log {str(p)!r} holds no frames{notes_said(said, 'python-can')}")
+        if said:
+            warnings.warn(
+                f"python-can skipped what it could not read of {p.name}{notes_said(said, 'first')}",
+                stacklevel=2,
+            )
         records += pipeline.drain()
         self.frames_rejected = pipeline.rejected
         self.supervision = pipeline.supervisor.stats()

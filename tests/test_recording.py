@@ -47,6 +47,7 @@ SUMMARY_KEYS = [
     "strokes",
     "segments",
     "strokes_invalid",
+    "strokes_implausible",
     "duration_s",
     "sample_rate_hz",
     "stroke_rate_hz",
@@ -769,9 +770,22 @@ def test_lockstep_can_log_is_flagged(tmp_path):
                     data=air.encode({**base, "ThrottleAirMass": 300.0, "EngineSpeed": 1500.0}),
                 )
             )
-    log, summary = import_recording(path, load_mapping("ecu-dob"))
-    assert len(log) < 5
+    # no stroke by the time stamps: refused, saying why (no valid stroke is no result)
+    with pytest.raises(RecordingError, match="make no stroke: the time stamps are not engine"):
+        import_recording(path, load_mapping("ecu-dob"))
+    slow = stretched(path, tmp_path / "slow.asc", 10.0)  # 10 strokes: still too few
+    log, summary = import_recording(slow, load_mapping("ecu-dob"))
+    assert 0 < len(log) < 400 / 8
     assert any("not engine time" in w for w in summary.warnings)
+
+
+def stretched(path: Path, out: Path, factor: float) -> Path:
+    """A CAN log with its time stamps spread ``factor`` times wider."""
+    with can.LogReader(str(path)) as reader, can.Logger(str(out)) as logger:
+        for m in reader:
+            m.timestamp = 5.0 + (m.timestamp - 5.0) * factor
+            logger.on_message_received(m)
+    return out
 
 
 # --------------------------------------------------------------------------- bad input

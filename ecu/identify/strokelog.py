@@ -18,7 +18,7 @@ import sys
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Final
+from typing import Any, Final, NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
@@ -31,7 +31,9 @@ __all__ = [
     "COLUMNS",
     "MAX_STROKES",
     "METADATA_KEY",
+    "PLAUSIBLE",
     "IdentifyError",
+    "PhysicalRanges",
     "StrokeData",
     "StrokeLogFile",
     "arrow_array",
@@ -48,6 +50,21 @@ COLUMNS: Final[tuple[str, ...]] = ("k", "t_s", "segment", "valid", "rpm", "air_m
 """The core columns of a stroke log."""
 
 FloatArray = NDArray[np.float64]
+
+
+class PhysicalRanges(NamedTuple):
+    """What a stroke's quantities can physically be (low, high): outside, a value is a
+    corrupt sample, not a measurement. The import mapping's default ranges, and the strokes
+    ``ecu identify`` takes as valid."""
+
+    rpm: tuple[float, float] = (0.0, 20_000.0)
+    air_mg: tuple[float, float] = (0.0, 5_000.0)
+    torque_nm: tuple[float, float] = (-1_000.0, 5_000.0)
+    air_flow_g_per_s: tuple[float, float] = (0.0, 2_000.0)
+
+
+PLAUSIBLE: Final[PhysicalRanges] = PhysicalRanges()
+"""The default ranges."""
 
 
 class IdentifyError(EcuDobError):
@@ -494,10 +511,14 @@ def read_stroke_log(
     extra : bool
         Read the extra channels too (the fit does not use them).
 
+    A stroke with a speed, air or torque outside :data:`PLAUSIBLE` (a corrupt sample, a
+    torque scale of 1e300) is taken as invalid, and said in ``note``.
+
     Raises
     ------
     IdentifyError
-        Not a Parquet stroke log, a column missing, or the cylinder count unknown (one line).
+        Not a Parquet stroke log, a column missing, the cylinder count unknown, or no valid
+        stroke with physical values (one line).
     """
     p = Path(path)
     if not p.is_file():
@@ -529,14 +550,24 @@ def read_stroke_log(
         n: [] for n in ("segment", "valid", "rpm", "air_mg", "torque", "t_s", *extra_names)
     }
 
+    outside = [0, 0]  # valid strokes with finite values, and those outside PLAUSIBLE
+
     def batches(columns: Sequence[str]) -> Iterator[tuple[Columns, FloatArray, Any, Any]]:
         renumber = _Renumber()
+        outside[:] = [0, 0]
         for b in f.batches(columns, batch_strokes):
             torque = b["torque_nm"]
             if torque_channel is not None:
                 torque = b[torque_channel] * torque_scale
             valid = b["valid"] & np.isfinite(b["air_mg"]) & np.isfinite(torque)
             valid &= np.isfinite(b["rpm"])
+            # a value no engine has (a corrupt sample, a scale of 1e300) is no measurement
+            ok = np.ones(valid.size, dtype=np.bool_)
+            for x, (lo, hi) in zip((b["rpm"], b["air_mg"], torque), PLAUSIBLE[:3], strict=True):
+                ok &= (x >= lo) & (x <= hi)
+            outside[0] += int(np.count_nonzero(valid))
+            outside[1] += int(np.count_nonzero(valid & ~ok))
+            valid &= ok
             # A torque channel of our choosing may be missing where the log's own torque is
             # not: split the log's segments there too, so that no state is carried across a
             # gap.
@@ -586,6 +617,18 @@ def read_stroke_log(
         v = parts[name]
         return np.concatenate(v) if v else np.zeros(0, dtype=dtype)
 
+    if outside[1]:
+        r = PLAUSIBLE
+        what = (
+            f"a speed, air or torque outside {r.rpm[0]:g}…{r.rpm[1]:g} rpm, {r.air_mg[0]:g}…"
+            f"{r.air_mg[1]:g} mg, {r.torque_nm[0]:g}…{r.torque_nm[1]:g} N·m"
+        )
+        if outside[1] == outside[0]:
+            raise IdentifyError(
+                f"{str(p)!r}: each of its {outside[0]} valid strokes has {what}: a corrupt log, "
+                "or a wrong --torque-scale"
+            )
+        note = "; ".join([note] * bool(note) + [f"{outside[1]} strokes with {what}: invalid"])
     fmt = str(header.get("source_format", ""))
     if torque_resolution is None:
         torque_resolution = 0.0

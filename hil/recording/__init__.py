@@ -5,7 +5,10 @@
 - :mod:`~hil.recording.readers`: ME7Logger CSV, any CSV, ASAM MDF, CAN logs with a DBC →
   :class:`TimeSeriesTable`.
 - :mod:`~hil.recording.resample`: crank-angle resampling → :class:`StrokeLog`, also over
-  chunks of samples (:class:`StreamResampler`: the same strokes bit for bit).
+  chunks of samples (:class:`StreamResampler`: the same strokes bit for bit);
+  :mod:`~hil.recording.sampling`: a signal's values on the crank segments.
+- :mod:`~hil.recording.plausibility`: the physical ranges of speed, air and torque (a
+  sample outside is corrupt: its strokes are invalid, and counted).
 - :mod:`~hil.recording.importer`: :func:`import_recording` (in memory) and
   :func:`import_to_parquet` (streamed, bounded memory, the same file byte for byte).
 - :mod:`~hil.recording.strokelog`: the stroke log (Parquet) and :class:`ImportSummary`.

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
@@ -11,16 +12,16 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ecu.io import Outputs, write_json
-from hil.recording.mapping import ImportMapping, normalise_unit
+from hil.recording.mapping import ImportMapping, normalise_unit, short
 from hil.recording.readers import (
     CHUNK_SAMPLES,
     RecordingError,
     TimeSeriesTable,
-    ValueCounts,
     detect_format,
     open_recording,
 )
 from hil.recording.resample import ResampleStats, StreamResampler, concat_logs
+from hil.recording.sampling import ValueCounts
 from hil.recording.strokelog import (
     ROW_GROUP_STROKES,
     ImportSummary,
@@ -54,11 +55,11 @@ def _check_one(
         return
     if canon in family:
         raise RecordingError(
-            f"mapping.{key}.unit is {unit!r} but the log gives {source!r} in {stated!r} "
-            f"(set mapping.{key}.unit={canon})"
+            f"mapping.{key}.unit is {unit!r} but the log gives {short(source)} in "
+            f"{short(stated)} (set mapping.{key}.unit={canon})"
         )
     raise RecordingError(
-        f"{source!r} (mapping.{key}.source) is in {stated!r} in the log, "
+        f"{short(source)} (mapping.{key}.source) is in {short(stated)} in the log, "
         f"which does not convert to {unit!r} (mapping.{key}.unit)"
     )
 
@@ -79,6 +80,12 @@ def check_units(table: TimeSeriesTable, mapping: ImportMapping) -> None:
     air_family = _AIR_FLOW if mapping.air.unit in _AIR_FLOW else (mapping.air.unit,)
     _check_one(table, "air", mapping.air.source, mapping.air.unit, air_family)
     _check_one(table, "torque", mapping.torque.source, mapping.torque.unit, (mapping.torque.unit,))
+
+
+_LOCKSTEP = (
+    ": the time stamps are not engine time (a lockstep bench run?); hil replay reads such "
+    "logs stroke by stroke"
+)
 
 
 def _fmt(x: float) -> str:
@@ -144,7 +151,7 @@ def exact_median(source: Callable[[], Iterable[NDArray[np.float64]]], cap: int =
     The values are read again (``source()``) a few times: the range is cut into 1024 bins,
     the bin that holds the middle rank is kept, until at most ``cap`` values are left,
     which are then sorted, or the bin cannot be cut any finer in floating point, when its
-    few distinct values are counted (:class:`~hil.recording.readers.ValueCounts`). NaN
+    few distinct values are counted (:class:`~hil.recording.sampling.ValueCounts`). NaN
     without values.
     """
     n = 0
@@ -232,6 +239,11 @@ def _summary(
             f"{stats.samples_nonfinite} samples without a finite speed, air or torque: "
             f"{stats.strokes_nonfinite} strokes are invalid"
         )
+    if stats.strokes_implausible:
+        notes.append(
+            f"{stats.strokes_implausible} strokes are invalid, their values not physical: "
+            f"{stats.implausible}"
+        )
     if rec.source_format == "me7logger" and mapping.torque.source.startswith("mi"):
         notes.append(
             f"torque {mapping.torque.source!r} is the ECU's torque model, "
@@ -239,18 +251,16 @@ def _summary(
         )
     if rec.source_format == "can" and rec.samples > 8 * max(figs.strokes, 1):
         notes.append(
-            f"{rec.samples} frames of {mapping.speed.source} but only {figs.strokes} strokes by "
-            "their time stamps: the time stamps are not engine time (a lockstep bench run?); "
-            "hil replay reads such logs stroke by stroke"
+            f"{rec.samples} frames of {short(mapping.speed.source)} but only {figs.strokes} "
+            f"strokes by their time stamps{_LOCKSTEP}"
         )
-    if not figs.valid:
-        notes.append("no valid strokes")
     units = {"k": "", "t_s": "s", "segment": "", "valid": "", **log_units}
     return ImportSummary(
         source_format=rec.source_format,
         strokes=figs.strokes,
         segments=figs.segments,
         strokes_invalid=figs.strokes_invalid,
+        strokes_implausible=stats.strokes_implausible,
         duration_s=rec.duration_s,
         sample_rate_hz=float(fs),
         stroke_rate_hz=rate,
@@ -332,27 +342,56 @@ class ImportStream:
         self.done = False
 
     def logs(self) -> Iterator[StrokeLog]:
-        """The strokes, piece by piece (read once)."""
+        """The strokes, piece by piece (read once).
+
+        Raises
+        ------
+        RecordingError
+            At the end, when no stroke is valid (the reason in the message).
+        """
         rs = self.resampler
         for t, chans in self.recording.chunks():
-            got = rs.push(t, chans)
-            if got is not None and len(got):
+            yield from self._counted(functools.partial(rs.push, t, chans))
+        yield from self._counted(rs.finish)
+        if not self.figures.valid:
+            raise RecordingError(f"{str(self.path)!r}: {self._none_valid()}")
+        self.done = True
+
+    def _counted(self, make: Callable[[], list[StrokeLog]]) -> Iterator[StrokeLog]:
+        """The pieces ``make`` gives, counted (an error of the resampler names the file)."""
+        try:
+            pieces = make()
+        except RecordingError as exc:
+            raise RecordingError(f"{str(self.path)!r}: {exc}") from None
+        for got in pieces:
+            if len(got):
                 self.figures.add(got, self.mapping)
                 yield got
-        got = rs.finish()
-        if got is not None and len(got):
-            self.figures.add(got, self.mapping)
-            yield got
-        if not self.figures.valid:
-            top = rs.speed_top if math.isfinite(rs.speed_top) else float("nan")
-            m = self.mapping
-            if not top >= m.resample.stop_rpm:
-                raise RecordingError(
-                    f"{str(self.path)!r}: the speed {m.speed.source!r} never rises above "
-                    f"mapping.resample.stop_rpm = {m.resample.stop_rpm:g} (its maximum is "
-                    f"{top:.0f}): the engine never ran, or the speed unit is wrong"
-                )
-        self.done = True
+
+    def _none_valid(self) -> str:
+        """Why no stroke is valid."""
+        rs, m = self.resampler, self.mapping
+        top = rs.speed_top if math.isfinite(rs.speed_top) else float("nan")
+        if not top >= m.resample.stop_rpm:
+            return (
+                f"the speed {short(m.speed.source)} never rises above mapping.resample.stop_rpm "
+                f"= {m.resample.stop_rpm:g} (its maximum is {top:.0f} rpm): the engine never "
+                "ran, or the speed unit is wrong"
+            )
+        st = rs.stats
+        why = [
+            (st.strokes_implausible, f"with values that are not physical ({st.implausible})"),
+            (st.strokes_in_dropouts, "in logger dropouts"),
+            (st.strokes_nonfinite, "touching non-finite samples"),
+            (st.strokes_stopped, "with the engine stopped"),
+        ]
+        shown = [f"{n} {w}" for n, w in why if n]
+        if shown:
+            return f"no valid stroke of {self.figures.strokes}: " + ", ".join(shown)
+        rec = self.recording
+        return f"{rec.samples} samples over {rec.t_last - rec.t_first:.3g} s make no stroke" + (
+            _LOCKSTEP if rec.table.source_format == "can" else ""
+        )
 
     def empty(self) -> StrokeLog:
         """A log without strokes with this import's columns and header."""

@@ -9,7 +9,10 @@ Beyond the design's example the schema has, per quantity, ``sample`` (``"interpo
 value at the crank event; ``"mean"``: the mean over the stroke's segment), the optional
 quantities ``throttle``, ``pedal``, ``gear`` and ``spark`` (carried with their unit, not
 converted), the resampling settings ``[resample] stop_rpm`` and ``max_gap_samples``, and
-``[can] dbc`` (the DBC of a CAN log; ``--dbc`` overrides it).
+``[can] dbc`` (the DBC of a CAN log; ``--dbc`` overrides it), and the plausibility ranges:
+``speed.range_rpm``, ``air.range_mg``, ``air.flow_range_g_per_s``, ``torque.range_nm`` (a
+sample outside its range is a corrupt sample: the strokes it touches are invalid, and
+counted) and ``resample.max_strokes`` (a log that would make more strokes is refused).
 """
 
 from __future__ import annotations
@@ -17,12 +20,13 @@ from __future__ import annotations
 import codecs
 import copy
 import dataclasses
+import math
 import tomllib
 from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any, Final, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import Field, ValidationError, field_validator, model_validator
 
 from ecu.bus.frames import (
     DEFAULT_DBC_PATH,
@@ -35,11 +39,15 @@ from ecu.bus.frames import (
 from ecu.bus.frames import TorqueRequest as TorqueRequestFrame
 from ecu.config import format_error, parse_override, set_dotted
 from ecu.errors import ConfigError
+from ecu.identify.strokelog import PLAUSIBLE
+from ecu.section import Interval, Section
 
 __all__ = [
     "CORE_COLUMNS",
+    "MG_PER_S",
     "OPTIONAL_QUANTITIES",
     "PRESETS",
+    "RPM_PER",
     "AirQuantity",
     "CanSection",
     "CarrySample",
@@ -55,6 +63,7 @@ __all__ = [
     "build_mapping",
     "load_mapping",
     "normalise_unit",
+    "short",
 ]
 
 Sample = Literal["interpolate", "mean"]
@@ -131,6 +140,22 @@ _UNIT_ALIASES: Final[dict[str, str]] = {
 }
 
 
+MG_PER_S: Final[dict[str, float]] = {"g/s": 1000.0, "kg/h": 1.0e6 / 3600.0}
+"""mg/s per unit of mass flow."""
+
+RPM_PER: Final[dict[str, float]] = {"rpm": 1.0, "rad/s": 60.0 / (2.0 * math.pi), "1/s": 60.0}
+"""rev/min per unit of speed."""
+
+
+def short(text: str, limit: int = 60, *, quoted: bool = True) -> str:
+    """``repr(text)`` (``text`` unless ``quoted``), cut to about ``limit`` characters with
+    "…": a name from an untrusted file or command line, echoed in a message."""
+    r = repr(text) if quoted else text
+    if len(r) <= limit:
+        return r
+    return f"{r[: limit - 2]}…{r[-1]}" if quoted else f"{r[: limit - 1]}…"
+
+
 def normalise_unit(unit: str) -> str | None:
     """The canonical spelling of a unit, or None when the unit is not recognised.
 
@@ -146,17 +171,13 @@ def normalise_unit(unit: str) -> str | None:
     return _UNIT_ALIASES.get(u.replace(" ", ""))
 
 
-class _Section(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
-
-
 def _canonical(v: Any) -> Any:
     if isinstance(v, str):
         return normalise_unit(v) or v
     return v
 
 
-class EngineSection(_Section):
+class EngineSection(Section):
     """The engine the recording comes from.
 
     Attributes
@@ -170,6 +191,13 @@ class EngineSection(_Section):
     cylinders: int = Field(4, ge=1, le=12)
     strokes_per_cycle: Literal[2, 4] = 4
 
+    @field_validator("strokes_per_cycle", mode="before")
+    @classmethod
+    def _whole(cls, v: Any) -> Any:
+        if not isinstance(v, int) or isinstance(v, bool):
+            raise ValueError("Input should be 2 or 4 (an integer)")
+        return v
+
     @property
     def event_angle_deg(self) -> float:
         """Crank angle between two crank events (one stroke), degrees."""
@@ -180,7 +208,7 @@ class EngineSection(_Section):
         return rpm / 60.0 * self.cylinders / (self.strokes_per_cycle / 2)
 
 
-class TimeSection(_Section):
+class TimeSection(Section):
     """The time axis.
 
     Attributes
@@ -193,7 +221,7 @@ class TimeSection(_Section):
     source: str | None = None
 
 
-class CsvSection(_Section):
+class CsvSection(Section):
     """How a CSV is laid out (only for ``format = "csv"``; every key optional).
 
     Attributes
@@ -215,9 +243,11 @@ class CsvSection(_Section):
     def _known_encoding(cls, v: str) -> str:
         if v != "auto":
             try:
-                codecs.lookup(v)
+                text = getattr(codecs.lookup(v), "_is_text_encoding", True)
             except LookupError:
-                raise ValueError(f"unknown text encoding {v!r}") from None
+                text = None
+            if not text:  # rot13, base64 …: codecs, but not from bytes to text
+                raise ValueError(f"{short(v)} is not a text encoding")
         return v
 
     @field_validator("delimiter")
@@ -230,7 +260,7 @@ class CsvSection(_Section):
         return v
 
 
-class CanSection(_Section):
+class CanSection(Section):
     """A CAN log's matrix.
 
     Attributes
@@ -243,7 +273,7 @@ class CanSection(_Section):
     dbc: str | None = None
 
 
-class _Quantity(_Section):
+class _Quantity(Section):
     source: str = Field(min_length=1)
     sample: Sample = "interpolate"
 
@@ -252,12 +282,25 @@ class _Quantity(_Section):
     def _canonical_unit(cls, v: Any) -> Any:
         return _canonical(v)
 
+    @field_validator("range_rpm", "range_mg", "flow_range_g_per_s", "range_nm", check_fields=False)
+    @classmethod
+    def _ordered(cls, v: tuple[float, float]) -> tuple[float, float]:
+        if not v[0] < v[1]:
+            raise ValueError("a range is [low, high] with low < high")
+        return v
+
 
 class SpeedQuantity(_Quantity):
-    """Engine speed: ``unit`` rpm | rad/s | 1/s; sampled at the event by default."""
+    """Engine speed: ``unit`` rpm | rad/s | 1/s; sampled at the event by default.
+
+    ``range_rpm`` (default 0 … 20 000 rev/min) is what an engine's speed can be: a sample
+    outside it is corrupt, left out of the crank angle (bridged as a missing one), and the
+    strokes it touches are invalid.
+    """
 
     unit: Literal["rpm", "rad/s", "1/s"] = "rpm"
     sample: Sample = "interpolate"
+    range_rpm: Interval = PLAUSIBLE.rpm
 
 
 class AirQuantity(_Quantity):
@@ -266,11 +309,17 @@ class AirQuantity(_Quantity):
     ``%`` needs ``full_charge_mg`` (the air of a full charge, mg per cylinder and cycle).
     Sampled as the mean over the segment by default (for a mass flow: the air that flowed
     during the stroke).
+
+    Plausible: a mass flow sample within ``flow_range_g_per_s`` (default 0 … 2 000 g/s), a
+    per-stroke sample (mg/stroke, or % of the full charge) and every stroke's air within
+    ``range_mg`` (default 0 … 5 000 mg); outside, the strokes are invalid.
     """
 
     unit: Literal["g/s", "kg/h", "mg/stroke", "%"] = "g/s"
     sample: Sample = "mean"
     full_charge_mg: float | None = Field(None, gt=0.0)
+    range_mg: Interval = PLAUSIBLE.air_mg
+    flow_range_g_per_s: Interval = PLAUSIBLE.air_flow_g_per_s
 
     @model_validator(mode="after")
     def _charge_reference(self) -> AirQuantity:
@@ -280,11 +329,16 @@ class AirQuantity(_Quantity):
 
 
 class TorqueQuantity(_Quantity):
-    """Torque: N·m, or % of ``reference_nm``; the mean over the segment by default."""
+    """Torque: N·m, or % of ``reference_nm``; the mean over the segment by default.
+
+    ``range_nm`` (default −1 000 … 5 000 N·m, after the % conversion) is what a torque can
+    be; a sample outside it makes the strokes it touches invalid.
+    """
 
     unit: Literal["N·m", "%"] = "N·m"
     sample: Sample = "mean"
     reference_nm: float | None = Field(None, gt=0.0)
+    range_nm: Interval = PLAUSIBLE.torque_nm
 
     @model_validator(mode="after")
     def _torque_reference(self) -> TorqueQuantity:
@@ -293,7 +347,7 @@ class TorqueQuantity(_Quantity):
         return self
 
 
-class LabelledQuantity(_Section):
+class LabelledQuantity(Section):
     """An optional quantity (throttle, pedal, gear, spark), carried in its own unit.
 
     ``sample`` may also be ``"hold"`` (the last logged value at or before the event);
@@ -305,7 +359,7 @@ class LabelledQuantity(_Section):
     sample: CarrySample = "interpolate"
 
 
-class ExtraSection(_Section):
+class ExtraSection(Section):
     """Channels carried through unchanged (own unit), one column each, named as in the log.
 
     By default each stroke takes the last logged value at or before its event (``sample =
@@ -333,7 +387,7 @@ class ExtraSection(_Section):
         return v
 
 
-class ResampleSection(_Section):
+class ResampleSection(Section):
     """Resampling onto crank events.
 
     Attributes
@@ -344,13 +398,18 @@ class ResampleSection(_Section):
     max_gap_samples : float
         A logger dropout is a time step longer than this many nominal sample periods
         (median step); nothing is interpolated across it.
+    max_strokes : int
+        Most strokes an import makes (default 10⁷: some 18 h of a six-cylinder at 3 000
+        rpm); a log that would make more (a corrupt time channel, a time in µs read as s)
+        is refused before they are made.
     """
 
     stop_rpm: float = Field(400.0, ge=0.0)
     max_gap_samples: float = Field(2.0, ge=1.0)
+    max_strokes: int = Field(10_000_000, ge=1)
 
 
-class ImportMapping(_Section):
+class ImportMapping(Section):
     """The whole mapping (DESIGN §5)."""
 
     format: Format | None = None
@@ -367,6 +426,20 @@ class ImportMapping(_Section):
     spark: LabelledQuantity | None = None
     extra: ExtraSection = ExtraSection()
     resample: ResampleSection = ResampleSection()
+
+    @model_validator(mode="after")
+    def _time_is_no_channel(self) -> ImportMapping:
+        src = self.time.source
+        for key, name in [
+            *self.sources().items(),
+            *(("extra.channels", c) for c in self.extra.channels),
+        ]:
+            if src is not None and name.casefold() == src.casefold():
+                raise ValueError(
+                    f"mapping.time.source {short(src)} is also mapping.{key}: the time column "
+                    "cannot be a channel too"
+                )
+        return self
 
     def optional(self) -> dict[str, LabelledQuantity]:
         """The optional quantities this mapping names, by column name."""
@@ -439,7 +512,9 @@ def build_mapping(tree: Mapping[str, Any]) -> ImportMapping:
     try:
         return ImportMapping.model_validate(dict(tree))
     except ValidationError as exc:
-        raise ConfigError(format_error(exc, what="mapping", prefix="mapping.")) from None
+        prefix = "mapping." if exc.errors()[0]["loc"] else ""  # a check across sections
+        msg = format_error(exc, what="mapping", prefix=prefix)
+        raise ConfigError(msg if len(msg) <= 300 else f"{msg[:299]}…") from None
 
 
 def _read_file(path: Path) -> dict[str, Any]:

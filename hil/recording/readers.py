@@ -42,7 +42,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ecu.errors import EcuDobError
-from hil.recording.mapping import CsvSection, Format, ImportMapping
+from hil.logfiles import library_notes, notes_said
+from hil.recording.mapping import CsvSection, Format, ImportMapping, short
+from hil.recording.plausibility import DbcRanges
+from hil.recording.sampling import StepMedian, ValueCounts, resample_onto
 
 __all__ = [
     "CHUNK_SAMPLES",
@@ -99,6 +102,9 @@ class TimeSeriesTable:
         What the reader met and handled (a dropped truncated last line …).
     path : str
         The file read.
+    ambiguous : dict of str to int
+        Names that more than one column has, and how many (``name``, ``name.1`` …): naming
+        one of them is refused, as which column is meant is not known.
     """
 
     time: FloatArray
@@ -109,22 +115,31 @@ class TimeSeriesTable:
     descriptions: dict[str, str] = field(default_factory=dict)
     warnings: list[str] = field(default_factory=list)
     path: str = ""
+    ambiguous: dict[str, int] = field(default_factory=dict)
 
     def __len__(self) -> int:
         return int(self.time.size)
 
     def find(self, name: str) -> str | None:
         """The channel name that ``name`` refers to: exact, else ``name [unit]`` / ``name
-        (unit)`` columns, else a unique case-insensitive match; None when there is none."""
+        (unit)`` columns, else a unique case-insensitive match; None when there is none.
+        A name that several columns have raises (:attr:`ambiguous`)."""
+        found = self._find(name)
+        if found in self.ambiguous:
+            raise RecordingError(
+                f"{self.path or 'the log'!r} has {self.ambiguous[found]} columns named "
+                f"{short(found)}: which one {short(name)} means is not known (rename them)"
+            )
+        return found
+
+    def _find(self, name: str) -> str | None:
         if name in self.channels:
             return name
         bare = [c for c in self.channels if _strip_unit(c)[0] == name]
         if len(bare) == 1:
             return bare[0]
         folded = [c for c in self.channels if c.casefold() == name.casefold()]
-        if len(folded) == 1:
-            return folded[0]
-        return None
+        return folded[0] if len(folded) == 1 else None
 
     def channel(self, name: str, key: str = "") -> FloatArray:
         """The values of channel ``name``; a missing one raises, listing what the log has.
@@ -157,10 +172,11 @@ class TimeSeriesTable:
 
 
 def _missing_message(path: str, name: str, key: str, have: Sequence[str]) -> str:
-    shown = ", ".join(have[:40]) + (f", … ({len(have) - 40} more)" if len(have) > 40 else "")
+    shown = ", ".join(short(n, 40, quoted=False) for n in have[:40])
+    shown += f", … ({len(have) - 40} more)" if len(have) > 40 else ""
     by = f" ({key})" if key else ""
     where = f"{path!r}" if path else "the log"
-    return f"{where} has no channel {name!r}{by}; it has: {shown or 'no channels'}"
+    return f"{where} has no channel {short(name)}{by}; it has: {shown or 'no channels'}"
 
 
 _UNIT_IN_NAME = re.compile(r"^(.*?)\s*[\[(]([^\[\]()]*)[\])]\s*$")
@@ -223,9 +239,10 @@ def _is_python_can_csv(head: bytes) -> bool:
 
 
 @contextlib.contextmanager
-def _open_mdf(path: Path) -> Iterator[Any]:
+def _open_mdf(path: Path, notes: list[str] | None = None) -> Iterator[Any]:
     """``asammdf.MDF`` of the file, closed on leaving; a file it cannot read raises a
-    one-line RecordingError.
+    one-line RecordingError. What asammdf logs meanwhile (a damaged block) goes to
+    ``notes`` instead of the terminal (:func:`hil.logfiles.library_notes`).
 
     A finalised file is given to asammdf as an open file object: asammdf then reads its
     blocks with ``read``. Given a path, it maps the whole file (``mmap``), and every page
@@ -255,25 +272,29 @@ def _open_mdf(path: Path) -> Iterator[Any]:
         except OSError as exc:
             raise RecordingError(f"cannot read {str(path)!r}: {exc.strerror}") from None
     try:
-        mdf: Any = None
-        error = ""
-        hook = sys.unraisablehook
-        sys.unraisablehook = lambda _: None
-        try:
+        with library_notes("asammdf") as said:
+            mdf: Any = None
+            error = ""
+            hook = sys.unraisablehook
+            sys.unraisablehook = lambda _: None
             try:
-                mdf = MDF(file if file is not None else str(path))
-            except Exception as exc:
-                error = _one_line(exc)
+                try:
+                    mdf = MDF(file if file is not None else str(path))
+                except Exception as exc:
+                    error = _one_line(exc)
+                if mdf is None:
+                    gc.collect()
+            finally:
+                sys.unraisablehook = hook
             if mdf is None:
-                gc.collect()
-        finally:
-            sys.unraisablehook = hook
-        if mdf is None:
-            raise RecordingError(f"cannot read MDF file {str(path)!r}: {error}")
-        try:
-            yield mdf
-        finally:
-            mdf.close()
+                why = error + notes_said(said, "asammdf")
+                raise RecordingError(f"cannot read MDF file {str(path)!r}: {why}")
+            try:
+                yield mdf
+            finally:
+                mdf.close()
+                if notes is not None:
+                    notes += said
     finally:
         if file is not None:
             file.close()
@@ -446,7 +467,19 @@ def _guess_delimiter(lines: Sequence[str]) -> str:
 
 
 def _split(line: str, delim: str) -> list[str]:
-    return [f.strip() for f in next(_csv.reader([line], delimiter=delim, skipinitialspace=True))]
+    with _csv_errors():
+        fields = next(_csv.reader([line], delimiter=delim, skipinitialspace=True))
+    return [f.strip() for f in fields]
+
+
+@contextlib.contextmanager
+def _csv_errors() -> Iterator[None]:
+    """The csv module's errors (a field over its limit of 131 072 characters, a NUL) as
+    one line."""
+    try:
+        yield
+    except _csv.Error as exc:
+        raise RecordingError(f"a line that is not CSV text: {_one_line(exc)}") from None
 
 
 def _is_number(s: str) -> bool:
@@ -640,9 +673,10 @@ def _to_float_columns(
             # after a delimiter, which no number is read with), up to the last one needed
             split = (ln.split(delim, last + 1) for ln in block)
         rows = map(pick, split)
-        cells: list[Sequence[str]] = (
-            [list(rows)] if len(cols) == 1 else list(zip(*rows, strict=True))
-        )
+        with _csv_errors():
+            cells: list[Sequence[str]] = (
+                [list(rows)] if len(cols) == 1 else list(zip(*rows, strict=True))
+            )
         for j, column in zip(cols, cells, strict=True):
             parts[j].append(_column_values(column, decimal, plain))
     return {
@@ -657,6 +691,7 @@ class _Header:
     units: dict[str, str]
     descriptions: dict[str, str]
     banner: dict[str, str]
+    ambiguous: dict[str, int]
 
 
 def _header_of(lines: Sequence[str], lay: _Layout) -> _Header:
@@ -689,7 +724,8 @@ def _header_of(lines: Sequence[str], lay: _Layout) -> _Header:
     descriptions = {}
     if desc_row is not None:
         descriptions = {nm: d for nm, d in zip(cols, desc_row, strict=False) if d}
-    return _Header(cols, units, descriptions, _banner(lines[: lay.names_at]))
+    ambiguous = {nm: n + 1 for nm, n in seen.items() if n}
+    return _Header(cols, units, descriptions, _banner(lines[: lay.names_at]), ambiguous)
 
 
 def _field_count(line: str, delim: str) -> int:
@@ -730,6 +766,7 @@ def _parse_delimited(
         descriptions=head.descriptions,
         warnings=warnings,
         path=str(path),
+        ambiguous=head.ambiguous,
     )
     tname = _time_name(table, cols, time_source, path)
     t = channels.pop(tname)
@@ -761,21 +798,31 @@ def _time_name(
     return tname
 
 
+def _dropped(n: int, tname: str) -> str:
+    return f"{n} samples whose time ({short(tname)}) is missing or does not increase: dropped"
+
+
+def _too_few(tname: str) -> RecordingError:
+    return RecordingError(f"fewer than two samples with increasing time in {short(tname)}")
+
+
+def _no_numbers(tname: str) -> RecordingError:
+    return RecordingError(f"time column {short(tname)} holds no numbers (mapping.time.source)")
+
+
 def _set_time(table: TimeSeriesTable, t: FloatArray, tname: str) -> None:
     """Install the time axis: drop rows whose time is missing or does not increase."""
     finite = np.isfinite(t)
     if not finite.any():
-        raise RecordingError(f"time column {tname!r} holds no numbers (mapping.time.source)")
+        raise _no_numbers(tname)
     prev = np.maximum.accumulate(np.where(finite, t, -np.inf))
     keep = finite.copy()
     keep[1:] &= t[1:] > prev[:-1]
     dropped = int(finite.size - keep.sum())
     if dropped:
-        table.warnings.append(
-            f"{dropped} samples whose time ({tname!r}) is missing or does not increase: dropped"
-        )
+        table.warnings.append(_dropped(dropped, tname))
     if keep.sum() < 2:
-        raise RecordingError(f"fewer than two samples with increasing time in {tname!r}")
+        raise _too_few(tname)
     table.time = np.ascontiguousarray(t[keep], dtype=np.float64)
     for k, v in table.channels.items():
         table.channels[k] = np.ascontiguousarray(v[keep])
@@ -843,48 +890,6 @@ def read_me7logger(
     return table
 
 
-# --------------------------------------------------------------------------- resampling
-
-
-def resample_onto(
-    ts: FloatArray,
-    ys: FloatArray,
-    tb: FloatArray,
-    max_gap_samples: float,
-    *,
-    hold: bool = False,
-) -> FloatArray:
-    """A signal on its own time base, linearly interpolated onto the base ``tb``.
-
-    With ``hold`` the last value at or before each base time is taken instead (the values
-    stay the signal's own: a gear stays a whole gear). Outside the signal's span and inside
-    its gaps (a step longer than ``max_gap_samples`` of its median period) the result is
-    NaN: nothing is interpolated across a gap.
-    """
-    order = np.argsort(ts, kind="stable")
-    ts, ys = ts[order], ys[order]
-    keep = np.ones(ts.size, dtype=bool)
-    keep[1:] = np.diff(ts) > 0
-    ts, ys = ts[keep], ys[keep]
-    if ts.size == 0:
-        return np.full(tb.shape, np.nan)
-    if ts.size == 1:
-        return np.where(tb == ts[0], ys[0], np.nan)
-    if hold:
-        i = np.searchsorted(ts, tb, side="right") - 1
-        y = np.where((i >= 0) & (tb <= ts[-1]), ys[np.clip(i, 0, ts.size - 1)], np.nan)
-    else:
-        y = np.interp(tb, ts, ys, left=np.nan, right=np.nan)
-    steps = np.diff(ts)
-    limit = max_gap_samples * float(np.median(steps)) * (1.0 + 1e-9)
-    j = np.searchsorted(ts, tb, side="right")
-    inside = (j > 0) & (j < ts.size)
-    jj = np.clip(j, 1, ts.size - 1)
-    in_gap = inside & (steps[jj - 1] > limit) & (tb != ts[jj - 1])
-    y[in_gap] = np.nan
-    return y
-
-
 # --------------------------------------------------------------------------- MDF
 
 
@@ -919,7 +924,8 @@ def read_mdf(
     p = Path(path)
     if not p.is_file():
         raise RecordingError(f"recording {str(p)!r} does not exist")
-    with _open_mdf(p) as mdf:
+    notes: list[str] = []
+    with _open_mdf(p, notes) as mdf:
         names = list(mdf.channels_db)
         missing = [n for n in required if n not in mdf.channels_db]
         if missing:
@@ -928,26 +934,23 @@ def read_mdf(
         for n in [*required, *(o for o in optional if o in mdf.channels_db)]:
             if n in signals:
                 continue
-            group, index = mdf.channels_db[n][0]
+            group, index = _mdf_entry(mdf, n, p)
             try:
                 sig = mdf.get(n, group=group, index=index)
             except Exception as exc:
                 raise RecordingError(
-                    f"cannot read channel {n!r} of {str(p)!r}: {_one_line(exc)}"
+                    f"cannot read channel {short(n)} of {str(p)!r}: {_one_line(exc)}"
                 ) from None
             assert isinstance(sig, Signal)
             signals[n] = sig
-        header = {"mdf_version": str(mdf.version)}
-        start = getattr(mdf.header, "start_time", None)
-        if start is not None:
-            header["start_time"] = str(start)
+        header = _mdf_header(mdf)
     base_name = base or (required[0] if required else None)
     if base_name is None or base_name not in signals:
         raise RecordingError(f"no base channel to resample {str(p)!r} onto")
     series = {n: _signal_arrays(n, s, p) for n, s in signals.items()}
     tb = series[base_name][0]
     if tb.size < 2:
-        raise RecordingError(f"channel {base_name!r} of {str(p)!r} has fewer than two samples")
+        raise RecordingError(f"channel {short(base_name)} of {str(p)!r} has fewer than two samples")
     table = TimeSeriesTable(
         time=np.empty(0),
         channels={
@@ -959,9 +962,36 @@ def read_mdf(
         header=header,
         descriptions={n: str(s.comment) for n, s in signals.items() if s.comment},
         path=str(p),
+        warnings=_mdf_notes(notes),
     )
     _set_time(table, tb, base_name)
     return table
+
+
+def _mdf_header(mdf: Any) -> dict[str, str]:
+    """Version and start time of an MDF file (a start time that does not read is left out:
+    a damaged header block)."""
+    header = {"mdf_version": str(mdf.version)}
+    with contextlib.suppress(Exception):
+        start = mdf.header.start_time
+        if start is not None:
+            header["start_time"] = str(start)
+    return header
+
+
+def _mdf_notes(notes: list[str]) -> list[str]:
+    return [f"asammdf met trouble reading the file{notes_said(notes, 'first')}"] if notes else []
+
+
+def _mdf_entry(mdf: Any, name: str, path: Path) -> tuple[int, int]:
+    """Group and index of channel ``name``; a name in several places is refused."""
+    entries = mdf.channels_db[name]
+    if len(entries) > 1:
+        raise RecordingError(
+            f"{str(path)!r} has a channel {short(name)} in {len(entries)} places (groups "
+            f"{', '.join(str(g) for g, _ in entries[:8])}): which one is meant is not known"
+        )
+    return tuple(entries[0])
 
 
 def _signal_arrays(name: str, sig: Any, path: Path) -> tuple[FloatArray, FloatArray]:
@@ -1030,7 +1060,14 @@ class _CanPlan:
             key = (int(msg.frame_id), bool(msg.is_extended_frame))
             self.wanted.setdefault(key, (msg, []))[1].append(sig_name)
             self.taken.append(name)
+        self.signals = {
+            f"{m.name}.{n}": m.get_signal_by_name(n)
+            for m, sigs in self.wanted.values()
+            for n in sigs
+        }
+        self.ranges = DbcRanges(self.signals)  # a value outside is no measurement
         self.count = self.undecodable = 0
+        self.notes: list[str] = []
         self.seen_ids: set[tuple[int, bool]] = set()
 
     def frames(self) -> Generator[tuple[str, float, float], None, None]:
@@ -1040,8 +1077,9 @@ class _CanPlan:
         db, p = self.db, self.path
         self.count = self.undecodable = 0
         self.seen_ids = set()
+        self.ranges = DbcRanges(self.signals)
         try:
-            with can.LogReader(str(p)) as reader:
+            with library_notes("can") as self.notes, can.LogReader(str(p)) as reader:
                 for m in reader:
                     if m.is_error_frame or m.is_remote_frame:
                         continue
@@ -1052,6 +1090,12 @@ class _CanPlan:
                     if hit is None:
                         continue
                     msg, sigs = hit
+                    if len(m.data) != msg.length:
+                        raise RecordingError(
+                            f"CAN log {str(p)!r}: a frame 0x{key[0]:X} of {len(m.data)} bytes, "
+                            f"but the DBC's {short(msg.name)} has {msg.length}: a DBC of "
+                            "another matrix?"
+                        )
                     try:
                         decoded = db.decode_message(
                             key[0],
@@ -1065,24 +1109,39 @@ class _CanPlan:
                         continue
                     for sig in sigs:
                         if sig in decoded:
-                            yield f"{msg.name}.{sig}", float(m.timestamp), float(decoded[sig])
+                            n = f"{msg.name}.{sig}"
+                            yield n, float(m.timestamp), self.ranges(n, float(decoded[sig]))
         except RecordingError:
             raise
         except Exception as exc:
             raise RecordingError(f"cannot read CAN log {str(p)!r}: {_one_line(exc)}") from None
 
+    def warnings(self) -> list[str]:
+        """Frames that did not decode, values outside their DBC range, python-can's notes."""
+        out = [f"{self.undecodable} frames did not decode with the DBC: skipped"]
+        out = out[: bool(self.undecodable)] + self.ranges.warnings()
+        if self.notes:
+            out.append(
+                f"python-can skipped what it could not read{notes_said(self.notes, 'first')}"
+            )
+        return out
+
     def check(self, counts: dict[str, int]) -> None:
         """After :meth:`frames`: a log without frames, or without a required signal."""
         p = self.path
         if self.count == 0:
-            raise RecordingError(f"CAN log {str(p)!r} holds no frames (empty or not a CAN log)")
+            raise RecordingError(
+                f"CAN log {str(p)!r} holds no frames (empty or not a CAN log)"
+                + notes_said(self.notes, "python-can")
+            )
         for n in self.required:
             if not counts.get(n):
                 msg = self.db.get_message_by_name(n.partition(".")[0])
                 ids = ", ".join(f"0x{i:X}" for i, _ in sorted(self.seen_ids)[:30])
                 raise RecordingError(
-                    f"CAN log {str(p)!r} has no frame with {n} (message {msg.name}, id "
-                    f"0x{msg.frame_id:X}); the ids in the log: {ids}"
+                    f"CAN log {str(p)!r} has no frame with {short(n, quoted=False)} (message "
+                    f"{short(msg.name, quoted=False)}, id 0x{msg.frame_id:X}); the ids in the "
+                    f"log: {ids}"
                 )
 
     def units(self, names: Sequence[str]) -> dict[str, str]:
@@ -1127,7 +1186,7 @@ def read_can(
         times[n].append(t)
         values[n].append(v)
     plan.check({n: len(times[n]) for n in plan.taken})
-    frames, undecodable = plan.count, plan.undecodable
+    frames = plan.count
     taken = plan.taken
     base_name = base or required[0]
     tb_abs = np.frombuffer(times[base_name], dtype=np.float64).copy()
@@ -1149,9 +1208,8 @@ def read_can(
         source_format="can",
         header={"start_timestamp": repr(t0), "frames": str(frames), "dbc": str(dbc)},
         path=str(p),
+        warnings=plan.warnings(),
     )
-    if undecodable:
-        table.warnings.append(f"{undecodable} frames did not decode with the DBC: skipped")
     order = np.argsort(tb_abs, kind="stable")
     if not np.all(order == np.arange(order.size)):
         tb_abs = tb_abs[order]
@@ -1184,11 +1242,7 @@ def read_recording(
         The format, if already detected.
     """
     kind = fmt or detect_format(path, mapping.format)
-    required = list(dict.fromkeys(mapping.sources().values()))
-    optional = [c for c in mapping.extra.channels if c not in required]
-    held = {q.source for q in mapping.optional().values() if q.sample == "hold"}
-    if mapping.extra.sample == "hold":
-        held |= set(optional)
+    required, optional, held = _stream_channels(mapping)
     if kind == "me7logger":
         return read_me7logger(path, mapping.csv, mapping.time.source or "TimeStamp")
     if kind == "csv":
@@ -1236,63 +1290,6 @@ _LINE_BREAKS: Final[str] = "\n\r\x0b\x0c\x1c\x1d\x1e\x85\u2028\u2029"
 
 Chunk = tuple[FloatArray, dict[str, FloatArray]]
 """Sample times (s) and the channels by name, for consecutive samples."""
-
-
-class ValueCounts:
-    """Numbers that arrive in pieces, kept as their distinct values and how often each came
-    (16 bytes a distinct value): exact ranks and median in memory bounded by the distinct
-    values, not by the numbers."""
-
-    def __init__(self) -> None:
-        self.values: FloatArray = np.zeros(0)
-        self.counts: NDArray[np.int64] = np.zeros(0, dtype=np.int64)
-
-    def add(self, x: FloatArray) -> None:
-        """Count the numbers ``x`` too."""
-        if x.size == 0:
-            return
-        allv = np.concatenate([self.values, x])
-        allc = np.concatenate([self.counts, np.ones(x.size, dtype=np.int64)])
-        v, inv = np.unique(allv, return_inverse=True)
-        counts = np.zeros(v.size, dtype=np.int64)
-        np.add.at(counts, inv, allc)
-        self.values, self.counts = v, counts
-
-    def at(self, rank: int) -> float:
-        """The ``rank``-th smallest number counted (from 0)."""
-        cum = np.cumsum(self.counts)
-        return float(self.values[int(np.searchsorted(cum, rank + 1, side="left"))])
-
-    def median(self) -> float:
-        """``np.median`` of the numbers counted (NaN without any)."""
-        n = int(self.counts.sum())
-        if n == 0:
-            return math.nan
-        if n % 2:
-            return self.at(n // 2)
-        return float(np.mean(np.array([self.at(n // 2 - 1), self.at(n // 2)])))
-
-
-class StepMedian:
-    """The exact median of the time steps of a recording that arrives in pieces: the steps'
-    distinct values and their counts (:class:`ValueCounts`; a logger's steps take few
-    values)."""
-
-    def __init__(self) -> None:
-        self.steps = ValueCounts()
-        self.last: float | None = None
-
-    def add(self, t: FloatArray) -> None:
-        """The next (increasing) sample times."""
-        if t.size == 0:
-            return
-        tt = t if self.last is None else np.concatenate([[self.last], t])
-        self.last = float(t[-1])
-        self.steps.add(np.diff(tt))
-
-    def median(self) -> float:
-        """``np.median`` of all the steps (NaN without any)."""
-        return self.steps.median()
 
 
 @dataclass
@@ -1349,6 +1346,7 @@ class RecordingStream:
             descriptions=dict(table.descriptions),
             warnings=list(table.warnings),
             path=table.path,
+            ambiguous=dict(table.ambiguous),
         )
         return cls(
             table=skeleton,
@@ -1454,6 +1452,7 @@ class _DelimitedStream:
             header=head.banner,
             descriptions=head.descriptions,
             path=str(path),
+            ambiguous=head.ambiguous,
         )
         self.tname = _time_name(self.table, self.cols, time_source, path)
         self.tcol = self.cols.index(self.tname)
@@ -1463,8 +1462,7 @@ class _DelimitedStream:
         units.pop(self.tname, None)
         # the columns the chunks carry, by name and index: those asked for that the file
         # has (TimeSeriesTable.find), or every one; the others are split off, never parsed
-        names = self.table.channels if channels is None else channels
-        found = (self.table.find(c) for c in names)
+        found = self.table.channels if channels is None else map(self.table.find, channels)
         self.read = {c: self.cols.index(c) for c in dict.fromkeys(found) if c is not None}
 
     def _rows(self) -> Iterator[tuple[list[str], bool]]:
@@ -1535,16 +1533,11 @@ class _DelimitedStream:
         if self.rows < 2:
             raise RecordingError(f"{str(self.path)!r} has fewer than two data rows")
         if self.finite == 0:
-            raise RecordingError(
-                f"time column {self.tname!r} holds no numbers (mapping.time.source)"
-            )
+            raise _no_numbers(self.tname)
         if self.rows - n:
-            self.table.warnings.append(
-                f"{self.rows - n} samples whose time ({self.tname!r}) is missing or does not "
-                "increase: dropped"
-            )
+            self.table.warnings.append(_dropped(self.rows - n, self.tname))
         if n < 2:
-            raise RecordingError(f"fewer than two samples with increasing time in {self.tname!r}")
+            raise _too_few(self.tname)
         self.checked = True
 
         def source() -> Iterator[Chunk]:
@@ -1654,16 +1647,13 @@ class _CanStream:
             source_format="can",
             header={"start_timestamp": repr(t0), "frames": str(plan.count), "dbc": str(plan.dbc)},
             path=str(plan.path),
+            warnings=plan.warnings(),
         )
-        if plan.undecodable:
-            table.warnings.append(f"{plan.undecodable} frames did not decode with the DBC: skipped")
         dropped = info[base].raw - kept
         if dropped:
-            table.warnings.append(
-                f"{dropped} samples whose time ({base!r}) is missing or does not increase: dropped"
-            )
+            table.warnings.append(_dropped(dropped, base))
         if kept < 2:
-            raise RecordingError(f"fewer than two samples with increasing time in {base!r}")
+            raise _too_few(base)
         self.names = names
         return RecordingStream(
             table=table,
@@ -1674,26 +1664,6 @@ class _CanStream:
             chunked=True,
             _source=self._chunks,
         )
-
-    def _onto(self, n: str, ts: FloatArray, ys: FloatArray, tb: FloatArray) -> FloatArray:
-        """:func:`resample_onto` of signal ``n`` at ``tb`` from a window of its samples."""
-        si = self.info[n]
-        if si.size == 1:
-            return np.where(tb == si.first, si.value0, np.nan)
-        if n in self.held:
-            i = np.searchsorted(ts, tb, side="right") - 1
-            ok = (tb >= si.first) & (tb <= si.last)
-            y = np.where(ok, ys[np.clip(i, 0, ts.size - 1)], np.nan)
-        else:
-            y = np.interp(tb, ts, ys, left=np.nan, right=np.nan)
-        if ts.size >= 2:
-            limit = self.max_gap * si.med.median() * (1.0 + 1e-9)
-            j = np.searchsorted(ts, tb, side="right")
-            inside = (tb >= si.first) & (tb < si.last)
-            jj = np.clip(j, 1, ts.size - 1)
-            in_gap = inside & (np.diff(ts)[jj - 1] > limit) & (tb != ts[jj - 1])
-            y[in_gap] = np.nan
-        return np.asarray(y, dtype=np.float64)
 
     def _chunks(self) -> Iterator[Chunk]:
         base, info, t0 = self.base, self.info, self.t0
@@ -1726,7 +1696,7 @@ class _CanStream:
                     continue
                 ts = np.frombuffer(st[n], dtype=np.float64)
                 ys = np.frombuffer(sv[n], dtype=np.float64)
-                chans[n] = self._onto(n, ts, ys, tb)
+                chans[n] = _onto_window(info[n], n in self.held, self.max_gap, ts, ys, tb)
                 cut = max(int(np.searchsorted(ts, tb[-1], side="right")) - 1, 0)
                 if cut:
                     st[n], sv[n] = array.array("d", ts[cut:]), array.array("d", ys[cut:])
@@ -1773,7 +1743,8 @@ def _onto_window(
         j = np.searchsorted(ts, tb, side="right")
         inside = (tb >= si.first) & (tb < si.last)
         jj = np.clip(j, 1, ts.size - 1)
-        in_gap = inside & (np.diff(ts)[jj - 1] > limit) & (tb != ts[jj - 1])
+        with np.errstate(invalid="ignore"):
+            in_gap = inside & (np.diff(ts)[jj - 1] > limit) & (tb != ts[jj - 1])
         y[in_gap] = np.nan
     return np.asarray(y, dtype=np.float64)
 
@@ -1865,7 +1836,7 @@ class _MdfStream:
         self.chunk = max(1, int(chunk_samples))
 
     def _pieces(self, mdf: Any, n: str) -> Iterator[tuple[FloatArray, FloatArray, Any]]:
-        group, index = mdf.channels_db[n][0]
+        group, index = _mdf_entry(mdf, n, self.path)
         # asammdf keeps the invalidation bits of every fragment that iter_get reads (only a
         # whole-channel get empties that cache): a byte a sample of the whole log for each
         # channel with invalidation bits, unless emptied after each fragment, as here (a
@@ -1881,12 +1852,12 @@ class _MdfStream:
             raise
         except Exception as exc:
             raise RecordingError(
-                f"cannot read channel {n!r} of {str(self.path)!r}: {_one_line(exc)}"
+                f"cannot read channel {short(n)} of {str(self.path)!r}: {_one_line(exc)}"
             ) from None
 
     @contextlib.contextmanager
-    def _open(self) -> Iterator[Any]:
-        with _open_mdf(self.path) as mdf:
+    def _open(self, notes: list[str] | None = None) -> Iterator[Any]:
+        with _open_mdf(self.path, notes) as mdf:
             with contextlib.suppress(Exception):
                 mdf.configure(read_fragment_size=_MDF_FRAGMENT)
             _split_data_blocks(mdf, _MDF_FRAGMENT)
@@ -1896,7 +1867,8 @@ class _MdfStream:
         p = self.path
         if not p.is_file():
             raise RecordingError(f"recording {str(p)!r} does not exist")
-        with self._open() as mdf:
+        notes: list[str] = []
+        with self._open(notes) as mdf:
             names = list(mdf.channels_db)
             missing = [n for n in self.required if n not in mdf.channels_db]
             if missing:
@@ -1921,10 +1893,11 @@ class _MdfStream:
                             descriptions[n] = str(sig.comment)
                     if t.size == 0:
                         continue
-                    tt = np.concatenate([[si.prev], t])
-                    if np.any(np.diff(tt) < 0):
+                    with np.errstate(invalid="ignore"):  # a damaged file's inf times
+                        step = np.diff(np.concatenate([[si.prev], t]))
+                    if np.any(step < 0):
                         return None
-                    new = np.diff(tt) > 0
+                    new = step > 0
                     if si.size == 0 and new.any():
                         first = int(np.argmax(new))
                         si.first, si.value0 = float(t[first]), float(y[first])
@@ -1948,14 +1921,11 @@ class _MdfStream:
                         steps.add(t[keep])
             for n in taken:
                 units.setdefault(n, "")
-            header = {"mdf_version": str(mdf.version)}
-            start = getattr(mdf.header, "start_time", None)
-            if start is not None:
-                header["start_time"] = str(start)
+            header = _mdf_header(mdf)
         if base is None or base not in info:
             raise RecordingError(f"no base channel to resample {str(p)!r} onto")
         if info[base].raw < 2:
-            raise RecordingError(f"channel {base!r} of {str(p)!r} has fewer than two samples")
+            raise RecordingError(f"channel {short(base)} of {str(p)!r} has fewer than two samples")
         table = TimeSeriesTable(
             time=np.zeros(0),
             channels={n: np.zeros(0) for n in taken},
@@ -1964,16 +1934,14 @@ class _MdfStream:
             header=header,
             descriptions=descriptions,
             path=str(p),
+            warnings=_mdf_notes(notes),
         )
         if finite == 0:
-            raise RecordingError(f"time column {base!r} holds no numbers (mapping.time.source)")
+            raise _no_numbers(base)
         if rows - kept:
-            table.warnings.append(
-                f"{rows - kept} samples whose time ({base!r}) is missing or does not increase: "
-                "dropped"
-            )
+            table.warnings.append(_dropped(rows - kept, base))
         if kept < 2:
-            raise RecordingError(f"fewer than two samples with increasing time in {base!r}")
+            raise _too_few(base)
         self.info, self.taken = info, taken
         return RecordingStream(
             table=table,
@@ -2006,8 +1974,8 @@ class _MdfStream:
                         done[n] = True
                         break
                     t, y, _ = got
-                    tt = np.concatenate([[prev[n]], t])
-                    new = np.diff(tt) > 0
+                    with np.errstate(invalid="ignore"):
+                        new = np.diff(np.concatenate([[prev[n]], t])) > 0
                     if t.size:
                         prev[n] = float(t[-1])
                     st[n] = np.concatenate([st[n], t[new]])

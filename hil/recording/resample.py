@@ -16,15 +16,21 @@ with ``full_charge_mg``; torque % → N·m with ``reference_nm``.
 
 A stroke is invalid when its segment touches a sample interval that is a logger dropout
 (a step longer than ``max_gap_samples`` nominal periods), where the engine is stopped (a
-speed below ``stop_rpm`` at either end) or where speed, air or torque is not finite. The
-strokes of a dropout are counted from the speed at either side of it (the trapezoid), but
-they get no values: nothing is interpolated across a gap. Valid strokes form segments, runs
-of consecutive valid strokes. Everything is vectorised numpy.
+speed below ``stop_rpm`` at either end), where speed, air or torque is not finite or lies
+outside its plausible range (:mod:`~hil.recording.plausibility`: such a sample is blanked
+before anything is integrated, and left out of the crank angle), or when its air lies
+outside ``air.range_mg``. The strokes of a dropout are counted from the speed at either
+side of it (the trapezoid), but they get no values: nothing is interpolated across a gap.
+Valid strokes form segments, runs of consecutive valid strokes. Each stroke's integral is
+summed from the samples it spans (no running sum over the log, whose rounding would grow
+with it), and a log that would make more than ``resample.max_strokes`` strokes is refused
+before they are made. Everything is vectorised numpy.
 """
 
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass
 from fractions import Fraction
 from typing import Any, Final
@@ -33,16 +39,28 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ecu.segments import SegmentCounter
-from hil.recording.mapping import CarrySample, ImportMapping
+from hil.recording.mapping import MG_PER_S, RPM_PER, CarrySample, ImportMapping, short
+from hil.recording.plausibility import RangeCheck
 from hil.recording.readers import RecordingError, TimeSeriesTable
+from hil.recording.sampling import (
+    count_in_span,
+    sample_as,
+    segment_integral,
+    segment_mean,
+    span,
+    value_at,
+    value_held,
+)
 from hil.recording.strokelog import StrokeLog
 
 __all__ = [
+    "MG_PER_S",
+    "PIECE_STROKES",
+    "RPM_PER",
     "ResampleStats",
     "StreamResampler",
     "concat_logs",
     "crank_angle_deg",
-    "cumulative_integral",
     "event_times",
     "resample",
     "segment_mean",
@@ -53,11 +71,9 @@ __all__ = [
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.intp]
 
-MG_PER_S: Final[dict[str, float]] = {"g/s": 1000.0, "kg/h": 1.0e6 / 3600.0}
-"""mg/s per unit of mass flow."""
-
-RPM_PER: Final[dict[str, float]] = {"rpm": 1.0, "rad/s": 60.0 / (2.0 * np.pi), "1/s": 60.0}
-"""rev/min per unit of speed."""
+PIECE_STROKES: Final[int] = 65_536
+"""Most strokes the resampler makes at a time (a piece of its output): what one chunk of
+samples makes is cut into such pieces (a logger dropout of an hour holds some 10⁵)."""
 
 
 def crank_angle_deg(t: FloatArray, rpm: FloatArray) -> FloatArray:
@@ -118,98 +134,6 @@ def angle_roots(
     return out
 
 
-def _span(t: FloatArray, a: FloatArray, b: FloatArray) -> tuple[IntArray, IntArray]:
-    """First and last sample interval that the segments [a, b] touch."""
-    last = t.size - 2
-    ja = np.clip(np.searchsorted(t, a, side="right") - 1, 0, last)
-    jb = np.clip(np.searchsorted(t, b, side="left") - 1, 0, last)
-    return ja, jb
-
-
-def _count_in_span(flags: NDArray[np.bool_], ja: IntArray, jb: IntArray) -> NDArray[np.int64]:
-    """How many flagged sample intervals each segment touches."""
-    cum = np.zeros(flags.size + 1, dtype=np.int64)
-    np.cumsum(flags, out=cum[1:])
-    return cum[jb + 1] - cum[ja]
-
-
-def _bad_intervals(y: FloatArray) -> NDArray[np.bool_]:
-    fin = np.isfinite(y)
-    return ~(fin[:-1] & fin[1:])
-
-
-def value_at(t: FloatArray, y: FloatArray, b: FloatArray) -> FloatArray:
-    """``y`` linearly interpolated at the times ``b`` (NaN where a neighbour is NaN)."""
-    out = np.interp(b, t, y)
-    _, jb = _span(t, b, b)
-    out[_bad_intervals(y)[jb]] = np.nan
-    return out
-
-
-def _integral_at(t: FloatArray, y: FloatArray, cum: FloatArray, x: FloatArray) -> FloatArray:
-    j = np.clip(np.searchsorted(t, x, side="right") - 1, 0, t.size - 2)
-    h = t[j + 1] - t[j]
-    tau = x - t[j]
-    return cum[j] + y[j] * tau + 0.5 * (y[j + 1] - y[j]) / h * tau * tau
-
-
-def cumulative_integral(t: FloatArray, y: FloatArray, c0: float | None = None) -> FloatArray:
-    """``∫ y dt`` from the first sample to every sample of the piecewise-linear ``y`` (NaN
-    samples count as 0), trapezoids added one after the other from ``c0`` (None: from 0 at
-    the first sample, the whole-log form). Continued from the value at a sample with that
-    sample as ``c0``, it gives the same numbers bit for bit as over the whole log."""
-    y0 = np.where(np.isfinite(y), y, 0.0)
-    incr = 0.5 * (y0[1:] + y0[:-1]) * np.diff(t)
-    if c0 is None:
-        cum = np.empty(t.size, dtype=np.float64)
-        cum[0] = 0.0
-        np.cumsum(incr, out=cum[1:])
-        return cum
-    return np.cumsum(np.concatenate([[c0], incr]))
-
-
-def segment_integral(
-    t: FloatArray, y: FloatArray, a: FloatArray, b: FloatArray, cum: FloatArray | None = None
-) -> FloatArray:
-    """``∫ y dt`` over each [a, b] of the piecewise-linear ``y`` (NaN if it touches a NaN);
-    ``cum`` is :func:`cumulative_integral` of ``y`` when already known."""
-    y0 = np.where(np.isfinite(y), y, 0.0)
-    if cum is None:
-        cum = cumulative_integral(t, y)
-    out = _integral_at(t, y0, cum, b) - _integral_at(t, y0, cum, a)
-    ja, jb = _span(t, a, b)
-    out[_count_in_span(_bad_intervals(y), ja, jb) > 0] = np.nan
-    return out
-
-
-def segment_mean(
-    t: FloatArray, y: FloatArray, a: FloatArray, b: FloatArray, cum: FloatArray | None = None
-) -> FloatArray:
-    """Time mean of the piecewise-linear ``y`` over each [a, b] (NaN if it touches a NaN)."""
-    return segment_integral(t, y, a, b, cum) / (b - a)
-
-
-def value_held(t: FloatArray, y: FloatArray, b: FloatArray) -> FloatArray:
-    """The last sample of ``y`` at or before each time ``b`` (zero-order hold)."""
-    i = np.clip(np.searchsorted(t, b, side="right") - 1, 0, t.size - 1)
-    return np.asarray(y[i], dtype=np.float64)
-
-
-def _sample(
-    t: FloatArray,
-    y: FloatArray,
-    a: FloatArray,
-    b: FloatArray,
-    how: CarrySample,
-    cum: FloatArray | None = None,
-) -> FloatArray:
-    if how == "interpolate":
-        return value_at(t, y, b)
-    if how == "hold":
-        return value_held(t, y, b)
-    return segment_mean(t, y, a, b, cum)
-
-
 @dataclass(frozen=True)
 class ResampleStats:
     """What split the log, for the summary's warnings.
@@ -228,6 +152,11 @@ class ResampleStats:
         Strokes touching a non-finite speed, air or torque sample.
     samples_nonfinite : int
         Samples with a non-finite speed, air or torque.
+    strokes_implausible : int
+        Strokes touching a speed, air or torque sample outside its plausible range, or
+        whose air is outside ``air.range_mg``.
+    implausible : str
+        What lay outside which range (:meth:`RangeCheck.detail`; "" when nothing).
     """
 
     dropouts: int
@@ -236,6 +165,8 @@ class ResampleStats:
     strokes_stopped: int
     strokes_nonfinite: int
     samples_nonfinite: int
+    strokes_implausible: int = 0
+    implausible: str = ""
 
 
 class StreamResampler:
@@ -244,16 +175,17 @@ class StreamResampler:
     Every sample chunk goes to :meth:`push` in time order; out come the strokes whose crank
     events and samples are complete. What is carried from chunk to chunk: the last finite
     speed sample and its crank angle (the next event is the root of the angle in the
-    interval that starts there), the crank events not yet closed into a stroke, the samples
+    interval that starts there), the crank events not yet closed into a stroke (made
+    :data:`PIECE_STROKES` at a time from the angle of the chunk they lie in), the samples
     from the one before the open stroke's start on (interpolation and the means need the
-    samples around both ends of a stroke, which may lie in different chunks), the running
-    integrals ``∫ y dt`` at the first sample held (the means are differences of them),
-    the segment count and the counts of the summary. Every number is computed with the
-    whole-log formulas on the same samples in the same order, so the strokes are the
-    same bit for bit for any chunking (:func:`resample` is this with one chunk).
+    samples around both ends of a stroke, which may lie in different chunks), the segment
+    count and the counts of the summary. Every number is computed with the whole-log
+    formulas on the same samples in the same order, so the strokes are the same bit for
+    bit for any chunking (:func:`resample` is this with one chunk).
 
-    What is held: one chunk of samples and the samples of the open stroke (a stopped
-    engine makes no crank events: its samples are held until it turns again).
+    What is held: one chunk of samples, the samples of the open stroke (a stopped engine
+    makes no crank events: its samples are held until it turns again) and one piece of
+    strokes.
 
     Parameters
     ----------
@@ -268,8 +200,9 @@ class StreamResampler:
     Raises
     ------
     RecordingError
-        A channel the mapping names is missing (here), fewer than two finite speed samples
-        (:meth:`finish`).
+        A channel the mapping names is missing (here), fewer than two plausible speed
+        samples (:meth:`finish`), more strokes than ``resample.max_strokes`` or a time step
+        that is not a number (:meth:`push`).
     """
 
     def __init__(self, table: TimeSeriesTable, mapping: ImportMapping, period: float) -> None:
@@ -310,16 +243,17 @@ class StreamResampler:
         self.cylinders = eng.cylinders
         self.strokes_per_cycle = eng.strokes_per_cycle
         self.source_format = table.source_format
-        self.speed_top = -math.inf  # nanmax of the speed as logged (its own unit)
-        # the samples held
+        self.speed_top = -math.inf  # nanmax of the plausible speed samples, rpm
+        self.check = RangeCheck(mapping)
+        # the samples held ("implausible": 1.0 where speed, air or torque was out of range)
         self._t: FloatArray = np.zeros(0)
-        self._c: dict[str, FloatArray] = {n: np.zeros(0) for n in self.how}
-        self._cum0: dict[str, float | None] = {n: None for n, h in self.how.items() if h == "mean"}
+        self._c: dict[str, FloatArray] = {n: np.zeros(0) for n in [*self.how, "implausible"]}
         self._prev_t: float | None = None
-        # the crank events
+        # the crank events: those made, and the angles they are still to be made from
         self._f_last: tuple[float, float, float] | None = None  # t, rpm, angle
         self._m_done = 0
         self._events: list[float] = []
+        self._pending: deque[tuple[FloatArray, FloatArray, FloatArray, int, int]] = deque()
         self._finite_rpm = 0
         # what the summary counts
         self._k = 0
@@ -327,27 +261,31 @@ class StreamResampler:
         self._dropouts = 0
         self._dropout_s = Fraction(0)  # the steps over `limit`, added exactly: s, any chunking
         self._in_gap = self._stopped = self._nonfinite = self._samples_nonfinite = 0
+        self._implausible = 0
 
     # -- input ---------------------------------------------------------------------------
 
-    def push(self, t: FloatArray, channels: dict[str, FloatArray]) -> StrokeLog | None:
+    def push(self, t: FloatArray, channels: dict[str, FloatArray]) -> list[StrokeLog]:
         """Add the next samples (time, s, and the channels by their names in the log);
-        the strokes completed, or None."""
+        the strokes completed, in pieces of at most :data:`PIECE_STROKES`."""
         if t.size == 0:
-            return None
+            return []
         cols = {n: np.asarray(channels[src], dtype=np.float64) for n, src in self.source.items()}
-        cols["rpm"] = cols["rpm"] * RPM_PER[self.mapping.speed.unit]
-        raw_speed = channels[self.source["rpm"]]
-        if np.isfinite(raw_speed).any():
-            self.speed_top = max(self.speed_top, float(np.nanmax(raw_speed)))
         # the counts over sample intervals and samples, each once
         tt = t if self._prev_t is None else np.concatenate([[self._prev_t], t])
-        steps = np.diff(tt)
+        with np.errstate(over="ignore"):
+            steps = np.diff(tt)
+        if not np.isfinite(steps).all():
+            raise RecordingError("a time step is longer than a double holds: the time is corrupt")
         gaps = steps[steps > self.limit]
         self._dropouts += int(gaps.size)
         self._dropout_s += sum(map(Fraction, gaps.tolist()), Fraction(0))
         fin_core = np.isfinite(cols["rpm"]) & np.isfinite(cols["air"]) & np.isfinite(cols["torque"])
         self._samples_nonfinite += int(np.count_nonzero(~fin_core))
+        cols["implausible"] = self.check.blank(cols).astype(np.float64)
+        cols["rpm"] = cols["rpm"] * RPM_PER[self.mapping.speed.unit]
+        if np.isfinite(cols["rpm"]).any():
+            self.speed_top = max(self.speed_top, float(np.nanmax(cols["rpm"])))
         self._prev_t = float(t[-1])
         self._t = np.concatenate([self._t, t])
         for n in self._c:
@@ -355,17 +293,20 @@ class StreamResampler:
         self._add_events(t, cols["rpm"])
         return self._emit(final=False)
 
-    def finish(self) -> StrokeLog | None:
+    def finish(self) -> list[StrokeLog]:
         """The last strokes (every crank event is closed now).
 
         Raises
         ------
         RecordingError
-            Fewer than two finite speed samples in the whole recording.
+            Fewer than two finite, plausible speed samples in the whole recording.
         """
         if self._finite_rpm < 2:
+            n = self.check.samples["rpm"]
+            out = f" ({n} outside mapping.speed.range_rpm)" if n else ""
             raise RecordingError(
-                f"speed channel {self.mapping.speed.source!r} has fewer than two finite samples"
+                f"speed channel {short(self.mapping.speed.source)} has fewer than two finite "
+                f"samples{out}"
             )
         return self._emit(final=True)
 
@@ -379,6 +320,8 @@ class StreamResampler:
             strokes_stopped=self._stopped,
             strokes_nonfinite=self._nonfinite,
             samples_nonfinite=self._samples_nonfinite,
+            strokes_implausible=self._implausible,
+            implausible=self.check.detail(),
         )
 
     # -- the crank events ------------------------------------------------------------------
@@ -399,36 +342,56 @@ class StreamResampler:
         tw = np.concatenate([[t0], tf])
         rw = np.concatenate([[r0], rf])
         w = 6.0 * np.maximum(rw, 0.0)
-        theta = np.cumsum(np.concatenate([[theta0], 0.5 * (w[1:] + w[:-1]) * np.diff(tw)]))
+        with np.errstate(over="ignore"):  # an angle past a double: refused below
+            theta = np.cumsum(np.concatenate([[theta0], 0.5 * (w[1:] + w[:-1]) * np.diff(tw)]))
         self._f_last = (float(tw[-1]), float(rw[-1]), float(theta[-1]))
-        m = int(np.floor(theta[-1] / self.step_deg))
-        if m <= self._m_done:
-            return
-        target = self.step_deg * np.arange(self._m_done + 1, m + 1, dtype=np.float64)
-        self._m_done = m
-        self._events.extend(angle_roots(tw, rw, theta, target).tolist())
+        top = self.mapping.resample.max_strokes
+        events = math.floor(theta[-1] / self.step_deg) if math.isfinite(theta[-1]) else math.inf
+        if events > top:  # refused before the strokes are made: a corrupt time or speed
+            raise RecordingError(
+                f"the log would make more than {top} strokes (mapping.resample.max_strokes) by "
+                f"t = {tw[-1]:.6g} s at up to {float(np.max(rw)):.0f} rpm: the time or the speed "
+                "is corrupt, or the log is longer than the limit"
+            )
+        if events > self._m_done:
+            self._pending.append((tw, rw, theta, self._m_done + 1, int(events)))
+            self._m_done = int(events)
+
+    def _make_events(self) -> None:
+        """Make the next pending crank events, up to :data:`PIECE_STROKES` held."""
+        while self._pending and len(self._events) <= PIECE_STROKES:
+            tw, rw, theta, lo, hi = self._pending[0]
+            upto = min(hi, lo + PIECE_STROKES - len(self._events))
+            target = self.step_deg * np.arange(lo, upto + 1, dtype=np.float64)
+            self._events.extend(angle_roots(tw, rw, theta, target).tolist())
+            if upto == hi:
+                self._pending.popleft()
+            else:
+                self._pending[0] = (tw, rw, theta, upto + 1, hi)
 
     # -- the strokes -------------------------------------------------------------------------
 
-    def _emit(self, *, final: bool) -> StrokeLog | None:
+    def _emit(self, *, final: bool) -> list[StrokeLog]:
         ev = self._events
-        if len(ev) < 2:
-            self._trim(ev[0] if ev else None)
-            return None
-        if final:
-            ready = len(ev) - 1
-        else:
-            # a stroke is complete once a finite speed sample lies after its end
-            assert self._f_last is not None
-            ready = int(np.searchsorted(np.asarray(ev[1:]), self._f_last[0], side="left"))
-        if ready == 0:
+        out: list[StrokeLog] = []
+        while True:
+            self._make_events()
+            if len(ev) < 2:
+                self._trim(ev[0] if ev else None)
+                return out
+            if final:
+                ready = len(ev) - 1
+            else:
+                # a stroke is complete once a finite speed sample lies after its end
+                assert self._f_last is not None
+                ready = int(np.searchsorted(np.asarray(ev[1:]), self._f_last[0], side="left"))
+            if ready == 0:
+                self._trim(ev[0])
+                return out
+            te = np.asarray(ev[: ready + 1], dtype=np.float64)
+            del ev[:ready]
+            out.append(self._strokes(te[:-1], te[1:]))
             self._trim(ev[0])
-            return None
-        te = np.asarray(ev[: ready + 1], dtype=np.float64)
-        del ev[:ready]
-        log = self._strokes(te[:-1], te[1:])
-        self._trim(ev[0])
-        return log
 
     def _trim(self, a_next: float | None) -> None:
         """Drop the samples that no stroke from ``a_next`` on needs (keep one before)."""
@@ -444,9 +407,6 @@ class StreamResampler:
         keep = max(0, keep)
         if keep == 0:
             return
-        for n, c0 in self._cum0.items():
-            cum = cumulative_integral(t[: keep + 1], self._c[n][: keep + 1], c0)
-            self._cum0[n] = float(cum[keep])
         self._t = t[keep:].copy()
         for n in self._c:
             self._c[n] = self._c[n][keep:].copy()
@@ -457,7 +417,6 @@ class StreamResampler:
         t = self._t
         c = self._c
         rpm, air, torque = c["rpm"], c["air"], c["torque"]
-        cums = {n: cumulative_integral(t, c[n], c0) for n, c0 in self._cum0.items()}
         n = int(b.size)
 
         steps = np.diff(t)
@@ -465,22 +424,24 @@ class StreamResampler:
         fin_rpm = np.isfinite(rpm)
         fin_core = fin_rpm & np.isfinite(air) & np.isfinite(torque)
         running = np.where(fin_rpm, rpm, -np.inf) >= mapping.resample.stop_rpm
-        nonfinite = ~(fin_core[:-1] & fin_core[1:])
+        nonfinite = ~(fin_core[:-1] & fin_core[1:])  # with the samples out of range, blanked
         stopped = ~(running[:-1] & running[1:])
-        ja, jb = _span(t, a, b)
-        in_gap = _count_in_span(gap, ja, jb) > 0
-        in_nonfinite = _count_in_span(nonfinite, ja, jb) > 0
-        in_stopped = _count_in_span(stopped & ~nonfinite, ja, jb) > 0
+        out = c["implausible"] > 0
+        ja, jb = span(t, a, b)
+        in_gap = count_in_span(gap, ja, jb) > 0
+        in_nonfinite = count_in_span(nonfinite, ja, jb) > 0
+        in_stopped = count_in_span(stopped & ~nonfinite, ja, jb) > 0
+        in_out = count_in_span(out[:-1] | out[1:], ja, jb) > 0
         valid = ~(in_gap | in_nonfinite | in_stopped)
 
         def sample(name: str) -> FloatArray:
-            return _sample(t, c[name], a, b, self.how[name], cums.get(name))
+            return sample_as(t, c[name], a, b, self.how[name])
 
         rpm_k = sample("rpm")
         q_air = mapping.air
         if q_air.unit in MG_PER_S:
             if q_air.sample == "mean":
-                air_k = segment_integral(t, air, a, b, cums["air"]) * MG_PER_S[q_air.unit]
+                air_k = segment_integral(t, air, a, b) * MG_PER_S[q_air.unit]
             else:
                 sps = eng.strokes_per_s(np.interp(b, t[fin_rpm], rpm[fin_rpm]))
                 with np.errstate(divide="ignore", invalid="ignore"):
@@ -499,13 +460,17 @@ class StreamResampler:
             v = sample(name)
             opt_k[name] = np.round(v) if name == "gear" else v
         extra_k = {x: sample(f"extra:{x}") for x in self.extra}
+        air_out = self.check.air_outside(np.where(valid, air_k, np.nan))
+        in_out |= air_out
+        valid &= ~air_out
 
         invalid = ~valid
         for col in (rpm_k, air_k, torque_k, *opt_k.values(), *extra_k.values()):
             col[invalid] = np.nan
         self._in_gap += int(np.count_nonzero(in_gap))
         self._stopped += int(np.count_nonzero(in_stopped & ~in_gap))
-        self._nonfinite += int(np.count_nonzero(in_nonfinite & ~in_gap))
+        self._implausible += int(np.count_nonzero(in_out & ~in_gap))
+        self._nonfinite += int(np.count_nonzero(in_nonfinite & ~in_gap & ~in_out))
         k0 = self._k
         self._k += n
         return StrokeLog(
@@ -561,12 +526,8 @@ def resample(
     parts: list[StrokeLog] = []
     for a in range(0, max(n, 1), max(step, 1)):
         s = slice(a, a + step)
-        got = rs.push(table.time[s], {k: v[s] for k, v in table.channels.items()})
-        if got is not None:
-            parts.append(got)
-    last = rs.finish()
-    if last is not None:
-        parts.append(last)
+        parts += rs.push(table.time[s], {k: v[s] for k, v in table.channels.items()})
+    parts += rs.finish()
     return concat_logs(parts, rs), rs.stats
 
 

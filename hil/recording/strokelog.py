@@ -55,8 +55,9 @@ class StrokeLog:
     segment : ndarray of int64
         Run of consecutive valid strokes the stroke belongs to, 0, 1, …; −1 when invalid.
     valid : ndarray of bool
-        False for strokes in a dropout, with the engine stopped (below ``stop_rpm``) or
-        touching a non-finite speed, air or torque sample; their values are NaN.
+        False for strokes in a dropout, with the engine stopped (below ``stop_rpm``),
+        touching a non-finite speed, air or torque sample or one outside its plausible
+        range, or with an air outside ``mapping.air.range_mg``; their values are NaN.
     rpm : ndarray of float64
         Engine speed, rev/min.
     air_mg : ndarray of float64
@@ -316,7 +317,11 @@ class ImportSummary:
     segments : int
         Runs of consecutive valid strokes.
     strokes_invalid : int
-        Strokes marked invalid (dropouts, engine stopped, non-finite values).
+        Strokes marked invalid (dropouts, engine stopped, non-finite values, values outside
+        the plausible ranges).
+    strokes_implausible : int
+        Of those, strokes with a speed, air or torque outside its plausible range
+        (``mapping.speed.range_rpm`` …; the warnings say which).
     duration_s : float
         Span of the recording, s.
     sample_rate_hz : float
@@ -337,6 +342,7 @@ class ImportSummary:
     strokes: int
     segments: int
     strokes_invalid: int
+    strokes_implausible: int
     duration_s: float
     sample_rate_hz: float
     stroke_rate_hz: StrokeRate
@@ -353,6 +359,7 @@ class ImportSummary:
             "strokes": self.strokes,
             "segments": self.segments,
             "strokes_invalid": self.strokes_invalid,
+            "strokes_implausible": self.strokes_implausible,
             "duration_s": _num(self.duration_s),
             "sample_rate_hz": _num(self.sample_rate_hz),
             "stroke_rate_hz": self.stroke_rate_hz.to_json(),
