@@ -609,7 +609,8 @@ def format_error(exc: ValidationError, *, what: str = "configuration", prefix: s
         return f"missing {what} key {loc!r}"
     more = f" (and {len(exc.errors()) - 1} more)" if len(exc.errors()) > 1 else ""
     given = err.get("input")
-    shown = "" if isinstance(given, dict) or given is None else f" (got {given!r})"
+    text = "" if isinstance(given, dict) or given is None else repr(given)
+    shown = f" (got {text if len(text) <= 80 else text[:77] + '…'})" if text else ""
     where = f"{loc}: " if loc else ""
     return f"invalid {what}: {where}{msg}{shown}{more}"
 

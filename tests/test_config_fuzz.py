@@ -233,3 +233,9 @@ def test_every_model_refuses_a_bool_or_a_string_for_a_number(model: type[Section
                 if any(e["loc"][:1] == (name,) for e in exc.errors()):
                     continue
             pytest.fail(f"{model.__name__}.{name} took {value!r} for a number")
+
+
+def test_an_echoed_value_is_cut_short() -> None:
+    with pytest.raises(ConfigError) as info:
+        load_hil(None, [f'nominal.K="{"9" * 100_000}"'])
+    assert len(str(info.value)) < 200
