@@ -31,8 +31,9 @@ from ecu.model import DEFAULT_CYLINDERS, ETA_MIN, DemParameters
 from ecu.section import Interval, Section
 
 MAX_STROKES = 10_000_000
-"""Largest stroke count of a run or a stroke setting (10⁷ strokes: 55 h at 1500 rpm; the
-per-stroke series of a run that long take about a gigabyte)."""
+"""Largest stroke count of a run or a stroke setting (10⁷ strokes: 55 h at 1500 rpm). The
+per-stroke series of a run cost about 0.12 kB a stroke in ``hil simulate`` (1.2 GB at the cap)
+and 0.42 kB in ``hil bench`` (4 GB)."""
 
 MAX_COEFFICIENT = 1e6
 """Largest magnitude of a filter coefficient (a realisable Q has coefficients of order 1)."""

@@ -16,7 +16,7 @@ import subprocess
 import sys
 import tempfile
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -34,6 +34,8 @@ from ecu.bus.frames import (
     TorqueRequest,
     signal,
 )
+from ecu.bus.ranges import check_sent_ranges
+from ecu.columns import StrokeCodes
 from ecu.config import dump_toml
 from ecu.control import ControllerOutput, Mode
 from ecu.errors import ConfigError, EcuDobError
@@ -57,6 +59,7 @@ from hil.nodes.plant import PlantReport
 from hil.nodes.tcu import TcuReport
 from hil.scenarios import reference_profile
 from hil.simulate import (
+    check_run_length,
     make_plant,
     quantization_bound,
     simulate,
@@ -160,7 +163,7 @@ class BenchRun:
     disturbance: Array | None = None
     mode: NDArray[np.int_] | None = None
     nodes: dict[str, Report] = field(default_factory=dict)
-    mode_by_stroke: dict[int, int] = field(default_factory=dict)
+    mode_by_stroke: Mapping[int, int] = field(default_factory=dict)
     spark_efficiency: Array | None = None
     """η_sp the plant applied to each segment's combustion (with the ignition path)."""
     feedforward_torque: Array | None = None
@@ -208,16 +211,9 @@ class BenchError(EcuDobError):
 
 
 def check_bench_config(cfg: HilConfig) -> None:
-    """Refuse what a bus cannot do: the ECU's own rules (:meth:`EcuApplication.check_config`)."""
+    """Refuse what the ECU cannot do on the bench's bus and matrix (``dbc/engine.dbc``)."""
     EcuApplication.check_config(cfg)
-
-
-def _ignore(msg: can.Message) -> None:
-    return None
-
-
-def _never() -> bool:
-    return False
+    check_sent_ranges(FrameCodec(), cfg)
 
 
 def _drain(bus: can.BusABC, handle: Callable[[can.Message], object]) -> int:
@@ -230,9 +226,8 @@ def _drain(bus: can.BusABC, handle: Callable[[can.Message], object]) -> int:
 
 class _FaultBook:
     """What the bench counts about the faults it injects: the commands the ECU made (for
-    the limits), the modes (for recovery), exceptions that escaped a node. Recovery and the
-    worst steps are kept as running figures, so a soak of 10⁶ strokes needs no series; with
-    ``keep`` the mode and step of every stroke are kept too (for the fault table)."""
+    the limits), the modes (for recovery), exceptions that escaped a node, as running figures
+    (a soak of 10⁶ strokes needs no series); with ``keep`` the mode of each stroke, a byte."""
 
     def __init__(self, cfg: HilConfig, faults: Sequence[FaultSpec], *, keep: bool) -> None:
         a = cfg.actuator
@@ -242,7 +237,7 @@ class _FaultBook:
         self.worst_step = 0.0
         self._last: float | None = None
         self.keep = keep
-        self.modes: dict[int, int] = {}
+        self.modes = StrokeCodes()
         self.faults = tuple(faults)
         self.recovery = [0] * len(self.faults)
         self._recovered = [False] * len(self.faults)
@@ -307,8 +302,10 @@ def run_in_process(
     strokes). ``listener`` hears every frame on the bus (e.g. a
     :class:`~ecu.monitor.BusMonitor`), lockstep frames with their virtual time.
 
-    ``series=False`` keeps no per-stroke series (tracking errors, recovery and worst steps
-    as running figures, no offline simulation): memory stays flat over a soak of 10⁶ strokes.
+    Memory: ``series`` (``hil bench``) keeps the series behind the figures and runs the
+    offline simulation, ≈ 0.4 kB per stroke (some 4 GB at the command line's cap,
+    :data:`ecu.config.MAX_STROKES`); ``series=False`` keeps running figures only (no offline
+    simulation): memory stays flat over a soak of 10⁶ strokes.
 
     ``lockstep`` runs on virtual time: crank event k is at k·T (T the stroke period at
     ``plant.rpm``), every frame of an event is received at that time, and the ECU's pairing
@@ -334,6 +331,8 @@ def run_in_process(
     ecu_app = EcuApplication(cfg, codec(cfg.bus), keep_log=series)
     retired: list[EcuReport] = []  # the ECUs before an ecu-restart
     tcu_app = TcuApplication(reference, cfg.preview_horizon, cfg.tcu.lead_strokes, codec(cfg.bus))
+    check_run_length(cfg, strokes)
+    plant_app.partners.started()  # one process: no start-up handshake to keep requests for
     command_id = ecu_app.codec.frame_id(ThrottleAirCommand)
     injector = FaultInjector(
         faults, FrameCodec(), seed=seed, lead=cfg.tcu.lead_strokes + cfg.preview_horizon
@@ -398,7 +397,9 @@ def run_in_process(
         if recording:
             n += _drain(buses["log"], record)
         if faults:
-            _drain(raw["wire"], _ignore)  # the attacker's bus hears everyone: it keeps nothing
+            _drain(
+                raw["wire"], lambda _: None
+            )  # the attacker's bus hears everyone: it keeps nothing
         return n
 
     def record(m: can.Message) -> None:
@@ -458,7 +459,7 @@ def run_in_process(
                 raw["wire"].send(extra)
         pump()
 
-    recorder = FrameRecorder(log)  # its temporary file: removed by the finally below
+    recorder = FrameRecorder(log)  # removed by the finally below; a failed write stops the run
     # A bus that nobody reads costs a copy of every frame (python-can's virtual bus hands
     # each receiver its own): the log's only when there is a log or a listener, the
     # attacker's only with faults.
@@ -481,15 +482,15 @@ def run_in_process(
             event=event,
             serve=serve,
             has_command=plant_app.has_command,
-            stop=(lambda: on_stroke(plant_app.plant.k)) if on_stroke is not None else _never,
+            stop=lambda: recorder.failed or bool(on_stroke and on_stroke(plant_app.plant.k)),
         )
         pump()
         ok = plant_app.plant.k > 0  # stopped before the first stroke: nothing to report
     finally:
-        recorder.close(ok)
         for name, bus in raw.items():  # a wrapper's bus is shut down through the wrapper
             wrapper = buses.get(name)
             (wrapper if wrapper is not None else bus).shutdown()
+        recorder.close(ok)
 
     ecu_report = ecu_app.report()
     for old in retired:
@@ -533,10 +534,7 @@ class _Tracking:
     """Running rms and peak of torque − reference after ``settle`` strokes, N·m."""
 
     def __init__(self, settle: int) -> None:
-        self.settle = settle
-        self.n = 0
-        self.sum_sq = 0.0
-        self.peak = 0.0
+        self.settle, self.n, self.sum_sq, self.peak = settle, 0, 0.0, 0.0
 
     def add(self, k: int, error: float) -> None:
         if k >= self.settle:
@@ -901,6 +899,7 @@ def run_processes(
         "tcu": [a for t in to_tcu for a in ("--fault", t)] + ["--seed", str(seed)],
     }
     check_bench_config(cfg)
+    check_run_length(cfg, strokes)
     reference = reference_profile(cfg.scenario, strokes)
     book = _FaultBook(cfg, faults, keep=False) if faults else None
     with tempfile.TemporaryDirectory(prefix="ecu-dob-bench-") as tmpdir:
@@ -1015,9 +1014,9 @@ def run_processes(
                     except subprocess.TimeoutExpired:
                         proc.kill()
                         proc.wait()
-            recorder.close(ok)
             if watch_bus is not None:
                 watch_bus.shutdown()
+            recorder.close(ok)
     ecu_names = ["ecu"] + [f"ecu.{i + 1}" for i in range(1, len(ecus))]
     ecu_report = EcuReport.from_json(reports[ecu_names[-1]])
     for name in reversed(ecu_names[:-1]):

@@ -15,6 +15,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numpy.typing import NDArray
 
+from ecu.columns import CHUNK_STROKES, StrokeColumns
 from ecu.control import Mode, stroke_controller
 from ecu.errors import ConfigError
 from ecu.progress import progress_only
@@ -105,15 +106,17 @@ def run_loop(
     on_stroke : callable, optional
         ``on_stroke(k + 1)`` after stroke k (progress); a true answer ends the run there:
         the trace then holds the strokes done.
+
+    Notes
+    -----
+    The trace keeps 49 bytes per stroke (66 with the ignition path): float64, int64 and
+    bool columns, filled :data:`~ecu.columns.CHUNK_STROKES` strokes at a time.
     """
     n = len(reference)
     plant = plant if plant is not None else make_plant(cfg)
     ctrl = stroke_controller(cfg, observer_enabled=observer_enabled, spark_enabled=spark_enabled)
     with_spark = ctrl.spark is not None
     ignition: dict[int, float] = {}  # η_sp by segment, as the plant node keeps them
-    eta = np.ones(n)
-    air_ref = np.empty(n)
-    spark_lim = np.zeros(n, dtype=bool)
     lam = cfg.observer.transport_delay
     horizon = cfg.preview_horizon
     r_ahead = np.concatenate([reference, np.full(horizon, reference[-1])])
@@ -122,74 +125,91 @@ def run_loop(
     plant.reset_steady(u0)
     ctrl.reset(float(reference[0]), u0)
 
-    # The loop runs on Python floats and lists (arrays once it is done): numpy scalars would
-    # make every operation of the controller a numpy one, and an array's item access costs
-    # more than a list's. The values are the same (IEEE doubles either way).
-    y: list[float] = []
-    air: list[float] = []
-    out_ff: list[float] = []
-    out_d: list[float] = []
-    out_v: list[float] = []
-    mode: list[int] = []
-    limited: list[bool] = []
-    zero = [0.0] * n
-    given = perturb or {}
-    p_torque, p_air, p_command, p_reference = (
-        np.asarray(given[key], dtype=float).tolist() if key in given else zero
-        for key in ("torque", "air", "command", "reference")
-    )
-    r_list: list[float] = r_ahead.tolist()
-    requested_modes: list[int] | None = None if modes is None else [int(m) for m in modes]
+    # The loop runs on Python floats and lists: numpy scalars would make every operation of
+    # the controller a numpy one, and an array's item access costs more than a list's. Its
+    # inputs are taken and its outputs put away a chunk of strokes at a time (numpy columns:
+    # 8 bytes per value and stroke, not a Python float each). The values are the same.
+    names = ["torque", "air", "feedforward", "disturbance", "equivalent_input"]
+    dtypes: dict[str, type] = dict.fromkeys(names, float) | {"mode": int, "limited": bool}
+    if with_spark:
+        dtypes |= {"spark_efficiency": float, "air_reference": float, "spark_limited": bool}
+    cols = StrokeColumns(dtypes, capacity=n)
+    b = cols.buffers
+    y_append, air_append, ff_append = b["torque"].append, b["air"].append, b["feedforward"].append
+    d_append, v_append = b["disturbance"].append, b["equivalent_input"].append
+    mode_append, limited_append = b["mode"].append, b["limited"].append
+    if with_spark:
+        eta_append, aref_append = b["spark_efficiency"].append, b["air_reference"].append
+        slim_append = b["spark_limited"].append
+    given = {key: np.asarray(v, dtype=float) for key, v in (perturb or {}).items()}
+    zero = [0.0] * min(n, CHUNK_STROKES)
     active = Mode.OBSERVER_ACTIVE
     step = ctrl.step
     plant_step = plant.step
-    y_append, air_append, ff_append, d_append = y.append, air.append, out_ff.append, out_d.append
-    v_append, mode_append, limited_append = out_v.append, mode.append, limited.append
     command = u0
-    for k in range(n):
-        requested = active if requested_modes is None else Mode(requested_modes[k])
-        r = r_list[k + horizon] + p_reference[k]
-        if with_spark:
-            eta[k] = ignition.pop(k, 1.0)  # none for this combustion: base spark
-            plant.set_spark_efficiency(float(eta[k]))
-        if lam == 0:
-            # The paper's idealisation: T[k] is known before segment k's air is chosen.
-            out = step(k, plant.peek_torque() + p_torque[k], r, mode=requested)
-            sample = plant_step(out.air_command + p_command[k])
-        else:
-            sample = plant_step(command)
-            out = step(k, sample.torque + p_torque[k], r, air=sample.air + p_air[k], mode=requested)
-            command = out.air_command + p_command[k]
-        y_append(sample.torque)
-        air_append(sample.air)
-        ff_append(out.feedforward)
-        d_append(out.disturbance)
-        v_append(out.equivalent_input)
-        mode_append(int(out.mode))
-        limited_append(out.limited)
-        if with_spark:
-            ignition[out.spark_stroke] = out.spark_efficiency
-            air_ref[k] = out.air_reference
-            spark_lim[k] = out.spark_limited
-        if on_stroke is not None and on_stroke(k + 1) and k + 1 < n:
-            n = k + 1  # stopped: the strokes done (the lists hold them)
-            reference, eta, air_ref, spark_lim = reference[:n], eta[:n], air_ref[:n], spark_lim[:n]
+    done = n
+    for start in range(0, n, CHUNK_STROKES):
+        stop = min(n, start + CHUNK_STROKES)
+        r_list: list[float] = r_ahead[start + horizon : stop + horizon].tolist()
+        p_torque, p_air, p_command, p_reference = (
+            given[key][start:stop].tolist() if key in given else zero
+            for key in ("torque", "air", "command", "reference")
+        )
+        requested_modes = None if modes is None else [Mode(int(m)) for m in modes[start:stop]]
+        for k in range(start, stop):
+            i = k - start
+            requested = active if requested_modes is None else requested_modes[i]
+            r = r_list[i] + p_reference[i]
+            if with_spark:
+                eta = float(ignition.pop(k, 1.0))  # none for this combustion: base spark
+                eta_append(eta)
+                plant.set_spark_efficiency(eta)
+            if lam == 0:
+                # The paper's idealisation: T[k] is known before segment k's air is chosen.
+                out = step(k, plant.peek_torque() + p_torque[i], r, mode=requested)
+                sample = plant_step(out.air_command + p_command[i])
+            else:
+                sample = plant_step(command)
+                out = step(k, sample.torque + p_torque[i], r, air=sample.air + p_air[i],
+                           mode=requested)  # fmt: skip
+                command = out.air_command + p_command[i]
+            y_append(sample.torque)
+            air_append(sample.air)
+            ff_append(out.feedforward)
+            d_append(out.disturbance)
+            v_append(out.equivalent_input)
+            mode_append(int(out.mode))
+            limited_append(out.limited)
+            if with_spark:
+                ignition[out.spark_stroke] = out.spark_efficiency
+                aref_append(out.air_reference)
+                slim_append(out.spark_limited)
+            if on_stroke is not None and on_stroke(k + 1) and k + 1 < n:
+                done = k + 1  # stopped: the strokes done
+                break
+        cols.flush()
+        if done < n:
             break
-    trace = LoopTrace(
-        reference,
-        np.asarray(y, dtype=float),
-        np.asarray(air, dtype=float),
-        np.asarray(out_ff, dtype=float),
-        np.asarray(out_d, dtype=float),
-        np.asarray(out_v, dtype=float),
-        np.asarray(mode, dtype=int),
-        np.asarray(limited, dtype=bool),
-    )
+    c = cols.arrays()
+    ref = reference if done == n else reference[:done]
+    trace = LoopTrace(ref, c["torque"], c["air"], c["feedforward"], c["disturbance"],
+                      c["equivalent_input"], c["mode"], c["limited"])  # fmt: skip
     if with_spark:
-        trace.spark_efficiency = eta
-        trace.air_reference = air_ref
-        trace.spark_limited = spark_lim
+        trace.spark_efficiency = c["spark_efficiency"]
+        trace.air_reference = c["air_reference"]
+        trace.spark_limited = c["spark_limited"]
     return trace
+
+
+def check_run_length(cfg: HilConfig, strokes: int) -> None:
+    """Refuse a tracking run (``hil simulate``, ``hil bench``) whose figures would be of no
+    stroke: ``strokes`` must exceed ``scenario.settle_strokes``, the strokes not evaluated
+    (a one-line :class:`ConfigError`)."""
+    if strokes <= cfg.scenario.settle_strokes:
+        raise ConfigError(
+            f"--strokes {strokes} must exceed scenario.settle_strokes = "
+            f"{cfg.scenario.settle_strokes}"
+        )
 
 
 def tracking_metrics(reference: Array, torque: Array, settle: int) -> dict[str, float]:
@@ -313,12 +333,11 @@ def simulate(
     ``on_stroke(done)`` is told the strokes done over all runs (2 × ``strokes``, 3 with the
     ignition path); a true answer stops the first run there, and the other runs cover the
     same strokes (the result is of the strokes done).
+
+    Memory: every run's series are numpy columns (:func:`run_loop`), ≈ 0.12 kB per stroke in
+    all, some 1.2 GB at the command line's cap (:data:`ecu.config.MAX_STROKES`).
     """
-    if strokes <= cfg.scenario.settle_strokes:
-        raise ConfigError(
-            f"--strokes {strokes} must exceed scenario.settle_strokes = "
-            f"{cfg.scenario.settle_strokes}"
-        )
+    check_run_length(cfg, strokes)
     if cfg.scenario.kind == "throttle-step":
         raise ConfigError(
             "scenario.kind = 'throttle-step' is an open-loop experiment, not a tracking run"

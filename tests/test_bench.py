@@ -77,7 +77,7 @@ def test_bench_json_contract(linear_run):
 @pytest.mark.parametrize("ext", [".blf", ".asc", ".log", ".csv", ".trc"])
 def test_log_is_readable_by_python_can_and_decodable_by_cantools(tmp_path: Path, ext):
     path = tmp_path / f"bench{ext}"
-    run = run_bench(load_config(overrides=LINEAR), 60, log=path)
+    run = run_bench(load_config(overrides=[*LINEAR, "scenario.settle_strokes=10"]), 60, log=path)
     db = cantools.database.load_file(DEFAULT_DBC_PATH)
     names: dict[str, int] = {}
     strokes = set()
@@ -121,7 +121,9 @@ def test_faults_walk_the_ladder_and_come_back(tmp_path: Path):
 
 
 def test_realtime_pacing_is_paced():
-    cfg = load_config(overrides=[*LINEAR, "plant.pacing=realtime", "plant.rpm=6000"])
+    cfg = load_config(
+        overrides=[*LINEAR, "plant.pacing=realtime", "plant.rpm=6000", "scenario.settle_strokes=10"]
+    )
     m = run_bench(cfg, 60).metrics  # 5 ms per stroke
     assert m["strokes"] == 60
     assert m["strokes_per_s"] < 1.2 * 200.0  # paced: not faster than the crank

@@ -346,7 +346,8 @@ def test_the_secured_bench_runs_clean_in_observer_mode(clean, tmp_path: Path) ->
 
 def test_the_wire_carries_secured_fd_frames(secured_cfg, tmp_path: Path) -> None:
     log = tmp_path / "bench.asc"
-    run_bench(secured_cfg, 40, log)
+    short = secured_cfg.scenario.model_copy(update={"settle_strokes": 10})
+    run_bench(secured_cfg.model_copy(update={"scenario": short}), 40, log)
     frames = list(can.LogReader(str(log)))
     assert frames and all(f.is_fd and f.dlc == 12 for f in frames)
 

@@ -45,7 +45,7 @@ from pathlib import Path
 from typing import Any
 
 import can
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+from pydantic import ValidationError, field_validator
 
 from ecu.bus.codec import DecodedFrame, DecodeStatus, FrameCodec, UnknownNameError
 from ecu.bus.frames import (
@@ -58,10 +58,7 @@ from ecu.bus.frames import (
     TorqueRequest,
 )
 from ecu.errors import ConfigError
-
-
-class _Section(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+from ecu.section import Section
 
 
 def _dotted(v: str | None) -> str | None:
@@ -70,46 +67,48 @@ def _dotted(v: str | None) -> str | None:
     return v
 
 
-class Quantity(_Section):
+def _nonzero(v: float) -> float:
+    if v == 0.0:
+        raise ValueError("factor must not be 0")
+    return v
+
+
+class Quantity(Section):
     """One measured quantity: its ``Message.Signal``, a factor to the ECU's unit, and the
     message's stroke index signal if it has one."""
 
     source: str
-    factor: float = Field(1.0, allow_inf_nan=False)
+    factor: float = 1.0
     stroke: str | None = None
 
     _check = field_validator("source", "stroke")(classmethod(lambda cls, v: _dotted(v)))
-
-    @field_validator("factor")
-    @classmethod
-    def _nonzero(cls, v: float) -> float:
-        if v == 0.0:
-            raise ValueError("factor must not be 0")
-        return v
+    _factor = field_validator("factor")(classmethod(lambda cls, v: _nonzero(v)))
 
 
-class RequestQuantity(_Section):
+class RequestQuantity(Section):
     """The torque request: ``source`` × ``factor`` = N·m, ``target`` the stroke it is for."""
 
     source: str
-    factor: float = Field(1.0, allow_inf_nan=False)
+    factor: float = 1.0
     target: str | None = None
 
     _check = field_validator("source", "target")(classmethod(lambda cls, v: _dotted(v)))
+    _factor = field_validator("factor")(classmethod(lambda cls, v: _nonzero(v)))
 
 
-class CommandQuantity(_Section):
+class CommandQuantity(Section):
     """The command message: ``source`` = air [mg] / ``factor``; optional target and mode."""
 
     source: str
-    factor: float = Field(1.0, allow_inf_nan=False)
+    factor: float = 1.0
     target: str | None = None
     mode: str | None = None
 
     _check = field_validator("source", "target", "mode")(classmethod(lambda cls, v: _dotted(v)))
+    _factor = field_validator("factor")(classmethod(lambda cls, v: _nonzero(v)))
 
 
-class MatrixMapping(_Section):
+class MatrixMapping(Section):
     """The ECU's quantities on a user's DBC (see the module docstring)."""
 
     torque: Quantity
@@ -316,6 +315,11 @@ class MappedCodec:
         return k % STROKE_WRAP
 
     # -- send ------------------------------------------------------------------------------
+    def command_signals(self) -> tuple[str, str, str | None, float]:
+        """The command's message, its air and mode signals (no mode: ``None``) and the
+        factor (air [mg] = signal × factor): what :mod:`ecu.bus.ranges` checks."""
+        return self._cmd_msg, self._cmd_air, self._cmd_mode, self.mapping.command.factor
+
     def frame_id(self, name: str | type[Frame]) -> int:
         """The id of the message that carries an ECU frame (the command's for
         ``ThrottleAirCommand``)."""

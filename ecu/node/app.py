@@ -33,6 +33,7 @@ from ecu.bus.frames import (
     TorqueRequest,
 )
 from ecu.bus.matrix import MappedCodec
+from ecu.bus.ranges import check_sent_ranges
 from ecu.config import Config
 from ecu.control import ControllerOutput, Mode, stroke_controller
 from ecu.errors import ConfigError
@@ -156,6 +157,7 @@ class EcuApplication:
         self.check_config(cfg)
         self.cfg = cfg
         self.codec: FrameCodec | MappedCodec = codec or FrameCodec()
+        check_sent_ranges(self.codec, cfg)  # a matrix narrower than the limits: refused
         self.inputs = ReceivePipeline(cfg.ecu, self.codec)
         self.supervisor = self.inputs.supervisor
         self.assembler = self.inputs.assembler
