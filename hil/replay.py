@@ -14,7 +14,7 @@ import time
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import can
 import numpy as np
@@ -42,6 +42,7 @@ from ecu.supervision.pipeline import ReceivePipeline
 from hil.config import HilConfig
 from hil.logfiles import ReplayError as ReplayError  # (re-exported: hil.replay's API)
 from hil.logfiles import check_log_path as check_log_path
+from hil.logfiles import library_notes, notes_said
 from hil.nodes import PlantApplication
 from hil.recording.strokelog import StrokeLog
 from hil.simulate import make_plant
@@ -62,14 +63,14 @@ def read_log(path: str | Path) -> list[can.Message]:
     """All frames of a log, in file order. Raises ReplayError with one line."""
     p = check_log_path(path)
     try:
-        with can.LogReader(str(p)) as reader:
+        with library_notes("can") as said, can.LogReader(str(p)) as reader:
             msgs = [m for m in reader if not m.is_error_frame]
     except ImportError as exc:  # e.g. .mf4 without asammdf
         raise ReplayError(f"log {str(p)!r}: {exc}") from None
     except Exception as exc:  # a damaged file: the readers raise many kinds
         raise ReplayError(f"log {str(p)!r} is not a readable {p.suffix} file: {exc}") from None
     if not msgs:
-        raise ReplayError(f"log {str(p)!r} holds no frames")
+        raise ReplayError(f"log {str(p)!r} holds no frames{notes_said(said, 'python-can')}")
     bad = next((i for i, m in enumerate(msgs) if not math.isfinite(m.timestamp)), None)
     if bad is not None:
         raise ReplayError(
@@ -267,6 +268,9 @@ class ReplayReport(Report):
     segments: int = 0
     strokes_invalid: int = 0
     observer_restarts: int = 0
+    estimates_invalid: int = 0
+    """Strokes from the first valid one on whose estimate is not a finite number (left out
+    of the figures; an overflow carries on in the observer's state until a restart)."""
     intervention: InterventionReport | None = optional()
     units: dict[str, str] = field(
         default_factory=lambda: {"torque": "N·m", "air": "mg/stroke", "disturbance": "mg/stroke"}
@@ -387,6 +391,52 @@ def spark_efficiency_series(series: StrokeSeries, channel: str) -> Array:
     return np.where(np.isfinite(eta) & (eta >= SPARK_EFFICIENCY_FLOOR), eta, math.nan)
 
 
+class _Figures(NamedTuple):
+    """The figures of :class:`ReplayReport` that :func:`_figures` computes."""
+
+    rms_disturbance_mg: float
+    max_disturbance_mg: float
+    rms_equivalent_input_error_mg: float
+    estimates_invalid: int
+
+
+def _figures(series: StrokeSeries, first: int, est: Array, v: Array, u_delayed: Array) -> _Figures:
+    """The replay's figures over the strokes from ``first`` on whose estimate is finite
+    (``v − u_delayed``: the equivalent input's error).
+
+    Raises
+    ------
+    ReplayError
+        No finite estimate, or figures that overflow: one line naming the largest values.
+    """
+    ok = np.isfinite(est)
+    ok[:first] = False
+    d = est[ok]
+    with np.errstate(over="ignore", invalid="ignore"):
+        e2 = (v[ok] - u_delayed[ok]) ** 2
+        rms = float(np.sqrt(np.mean(d**2))) if d.size else math.nan
+        rms_e = float(np.sqrt(np.nanmean(e2))) if not np.isnan(e2).all() else math.nan
+    if math.isfinite(rms) and math.isfinite(rms_e):
+        invalid = est.size - first - d.size
+        return _Figures(rms, float(np.max(np.abs(d))), rms_e, invalid)
+
+    def largest(x: Array, unit: str) -> str:
+        size = np.where(np.isfinite(x), np.abs(x), -1.0)[first:]
+        i = int(np.argmax(size))
+        return f"{size[i]:.3g} {unit} at stroke {int(series.k[first + i])}"
+
+    logged = (
+        f"the log's air up to {largest(series.air, 'mg')}, torque {largest(series.torque, 'N·m')}"
+    )
+    if not d.size:
+        what = f"no stroke gives a finite disturbance estimate ({logged})"
+    elif not math.isfinite(rms):
+        what = f"its rms overflows (d̂ up to {largest(est, 'mg')}; {logged})"
+    else:
+        what = f"the rms of the equivalent input's error overflows ({logged})"
+    raise ReplayError(f"the replay gives no valid figures: {what}")
+
+
 def observe_log(
     cfg: HilConfig,
     series: StrokeSeries,
@@ -446,16 +496,13 @@ def observe_log(
             series = head_of(series, n)
             y, u, v, est, u_delayed = series.torque, series.air, v[:n], est[:n], u_delayed[:n]
             break
-    d = est[first:]
-    d = d[np.isfinite(d)]
+    figures = _figures(series, first, est, v, u_delayed)
     report = ReplayReport(
         strokes=int(n),
         frames_rejected=series.frames_rejected,
-        rms_disturbance_mg=float(np.sqrt(np.mean(d**2))) if d.size else None,
-        max_disturbance_mg=float(np.max(np.abs(d))) if d.size else None,
-        rms_equivalent_input_error_mg=float(
-            np.sqrt(np.nanmean((v[first:] - u_delayed[first:]) ** 2))
-        ),
+        rms_disturbance_mg=figures.rms_disturbance_mg,
+        max_disturbance_mg=figures.max_disturbance_mg,
+        rms_equivalent_input_error_mg=figures.rms_equivalent_input_error_mg,
         missing_torque_strokes=int(np.count_nonzero(~np.isfinite(y))),
         missing_air_strokes=int(np.count_nonzero(~np.isfinite(u))),
         supervision=series.supervision,
@@ -471,6 +518,7 @@ def observe_log(
         segments=series.segments,
         strokes_invalid=series.strokes_invalid,
         observer_restarts=restarts,
+        estimates_invalid=figures.estimates_invalid,
     )
     if cfg.nominal.Hu == 1.0:
         report.units["torque"] = "normalised"  # the paper's units (H_u = 1)
@@ -865,8 +913,16 @@ def takeover(cfg: HilConfig, msgs: Sequence[can.Message], at: int, strokes: int)
     later_frames = [m for m, f in decoded[rest:] if isinstance(f.value, TorqueRequest) and f.ok]
 
     before = series.k < at
-    air = series.air[before]
-    air = np.where(np.isfinite(air), air, np.nanmean(air))
+    air, log_before = series.air[before], series.torque[before]
+    for values, name in ((air, "air"), (log_before, "torque")):
+        if not np.isfinite(values).any():
+            later = series.k[~before & np.isfinite(series.air) & np.isfinite(series.torque)]
+            hint = f"; the first stroke with both is {int(later[0])}" if later.size else ""
+            raise ReplayError(
+                f"--takeover {at}: no stroke before {at} has a recorded {name} (the plant "
+                f"model starts from the engine's air and torque up to the takeover){hint}"
+            )
+    air = np.where(np.isfinite(air), air, np.mean(air[np.isfinite(air)]))
     plant = make_plant(cfg)
     plant.reset_steady(float(air[0]))
     for u in air:  # the recorded input drives the model to the engine's state at `at`
@@ -897,13 +953,13 @@ def takeover(cfg: HilConfig, msgs: Sequence[can.Message], at: int, strokes: int)
     model = np.asarray(app.torque)
     log_after = series.torque[(series.k >= at) & (series.k < at + strokes)]
     n = min(len(log_after), len(model))
-    log_before = series.torque[before]
+    torque_before = float(log_before[np.isfinite(log_before)][-1])  # the last recorded
     return TakeoverReport(
         takeover_stroke=at,
         strokes_after=strokes,
-        torque_before_takeover=float(log_before[-1]),
+        torque_before_takeover=torque_before,
         torque_at_takeover_model=float(model[0]),
-        torque_step_at_takeover=float(model[0] - log_before[-1]),
+        torque_step_at_takeover=float(model[0]) - torque_before,
         max_abs_model_minus_log=float(np.nanmax(np.abs(model[:n] - log_after[:n]))) if n else None,
         deadline_misses=app.deadline_misses,
         final_mode=ecu.ladder.mode.name,

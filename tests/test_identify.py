@@ -371,7 +371,8 @@ def test_non_minimum_phase_fit_is_refused_with_the_bound(tmp_path: Path, capfd):
     err = capfd.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "not minimum phase" in err[0] and "(1+F)/2" in err[0], err
     assert "nearest admissible is K_nom" in err[0]
-    assert not js.exists() and not toml.exists()
+    assert js.exists() and not toml.exists()  # the JSON kept, and it says why
+    assert json.loads(js.read_text())["nominal_refused"] in err[0]
     # without --toml the JSON is written and says so
     assert ecu_main([*argv[:4], "--bootstrap", "0"]) == 0
     data = json.loads(js.read_text())

@@ -20,22 +20,16 @@ def nominal_toml(report: IdentificationReport, json_path: str | Path | None = No
     Raises
     ------
     IdentifyError
-        If the fit did not converge, or is not minimum phase (the bound and the nearest
-        admissible K_nom in the message): no TOML that ``--config`` would refuse is written.
+        With :attr:`IdentificationReport.nominal_refused` (not converged, not better than
+        the static baseline — both figures in the message —, or not minimum phase: the
+        bound and the nearest admissible K_nom), or a section ``--config`` would refuse.
     """
     p = report.parameters
-    if not report.converged:
-        raise IdentifyError(
-            f"the identification did not converge (best fit {report.fit_percent:.1f} %): "
-            "no [nominal] section written"
-        )
-    if not report.minimum_phase:
-        raise IdentifyError(
-            f"the fit is not minimum phase: K = {p['K']:.4g} ≥ (1+F)/2 = "
-            f"{report.k_max_minimum_phase:.4g} (eq. 13), so it cannot be a nominal model; "
-            f"the nearest admissible is K_nom = {report.k_nom_admissible:g} "
-            "(no TOML written; --set nominal.K=… on the fitted values)"
-        )
+    refused = report.nominal_refused
+    if refused is not None:
+        only_phase = refused.startswith("the fit is not minimum phase")
+        hint = "; --set nominal.K=… on the fitted values" if only_phase else ""
+        raise IdentifyError(f"{refused} (no [nominal] written{hint})")
     lines = [
         f"# ecu identify: the DEM fitted to {', '.join(report.logs)}",
         f"# fit {report.fit_percent:.2f} % (static gain {report.baseline_fit_percent:.2f} %), "

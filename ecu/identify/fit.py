@@ -29,11 +29,11 @@ from __future__ import annotations
 import math
 import warnings
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.optimize import OptimizeResult, least_squares
+from scipy.optimize import least_squares
 from scipy.stats import chi2
 
 from ecu.identify.report import (
@@ -44,15 +44,13 @@ from ecu.identify.report import (
 )
 from ecu.identify.simulate import retention_from_speed, simulate_segment
 from ecu.identify.strokelog import MAX_STROKES, IdentifyError, StrokeData, spread_segments
+from ecu.identify.uncertainty import jacobian_half_widths, quantisation_half_widths
 from ecu.model import AFR_STOICH, k_max_minimum_phase
 from ecu.model.dem import HU_GASOLINE_MJ_PER_KG
 
 __all__ = ["IdentifyOptions", "fit_percent", "identify"]
 
 FloatArray = NDArray[np.float64]
-
-Z95 = 1.959963984540054
-"""Two-sided 95 % quantile of the standard normal distribution."""
 
 TIME_BASED_FORMATS = frozenset({"me7logger", "csv", "mdf"})
 """Stroke logs resampled from a time-based recording (interpolated between samples)."""
@@ -86,8 +84,8 @@ class IdentifyOptions:
         Evaluations per start of the optimiser.
     max_strokes : int
         Most strokes in the cost (:data:`~ecu.identify.strokelog.MAX_STROKES`): the fit
-        holds its residuals, Jacobian and series over them (some 80 bytes per stroke);
-        beyond, whole segments spread evenly over the logs are used
+        holds its residuals, Jacobian and the solver's copies of it over them (some 0.5 kB
+        per stroke at its peak); beyond, whole segments spread evenly over the logs are used
         (:func:`~ecu.identify.strokelog.spread_segments`), with a warning.
     """
 
@@ -139,7 +137,8 @@ def _segments(log: StrokeData, burn_in: int) -> list[_Segment]:
                 continue
             used = np.zeros(run.size, dtype=bool)
             used[burn_in:] = True
-            out.append(_Segment(log.air_mg[run], log.torque_nm[run], log.rpm[run], used))
+            at_run = slice(int(run[0]), int(run[-1]) + 1)  # views of the log, not copies
+            out.append(_Segment(log.air_mg[at_run], log.torque_nm[at_run], log.rpm[at_run], used))
     return out
 
 
@@ -231,11 +230,14 @@ def _static_predict(segs: Sequence[_Segment], d: int, coef: FloatArray) -> Float
 
 @dataclass
 class _Fit:
+    """One solve: its optimum (not scipy's result, whose Jacobian and residuals are some
+    48 bytes per stroke, for every start of every delay)."""
+
     theta: FloatArray
     cost: float
     converged: bool
     nfev: int
-    result: OptimizeResult | None = field(default=None, repr=False)
+    status: int  # of least_squares: 0 the evaluations ran out, > 0 converged
 
 
 def _solve(
@@ -271,7 +273,7 @@ def _solve(
             max_nfev=max_nfev,
         )
     ok = bool(res.status > 0) and bool(np.all(np.isfinite(res.x)))
-    return _Fit(np.asarray(res.x, dtype=float), float(res.cost), ok, int(res.nfev), res)
+    return _Fit(np.asarray(res.x, dtype=float), float(res.cost), ok, int(res.nfev), int(res.status))
 
 
 def _starts(model: _Model, segs: Sequence[_Segment], full: bool) -> list[FloatArray]:
@@ -322,42 +324,6 @@ def _jacobian(model: _Model, segs: Sequence[_Segment], theta: FloatArray) -> Flo
     return np.column_stack(cols)
 
 
-def _jacobian_half_widths(J: FloatArray, residual: FloatArray) -> FloatArray:
-    """1.96·σ from ``s²(JᵀJ)⁻¹``; inf for a direction the data do not determine."""
-    n, p = J.shape
-    s2 = float(residual @ residual) / max(1, n - p)
-    norms = np.linalg.norm(J, axis=0)
-    out = np.full(p, np.inf)
-    live = norms > 1e-12 * max(1.0, float(norms.max(initial=0.0)))
-    if not np.any(live):
-        return out
-    Js = J[:, live] / norms[live]
-    _, sv, Vt = np.linalg.svd(Js, full_matrices=False)
-    tiny = sv < 1e-9 * sv[0]
-    with np.errstate(divide="ignore"):
-        inv2 = np.where(tiny, np.inf, 1.0 / np.maximum(sv, 1e-300) ** 2)
-    V = Vt.T
-    # a parameter that takes part in an undetermined direction is undetermined
-    var = np.array(
-        [
-            np.sum(np.where(np.abs(V[i]) > 1e-6, V[i] ** 2 * inv2, 0.0))
-            if not np.any(tiny & (np.abs(V[i]) > 1e-3))
-            else np.inf
-            for i in range(V.shape[0])
-        ]
-    )
-    out[live] = Z95 * np.sqrt(s2 * var) / norms[live]
-    return out
-
-
-def _quantisation_half_widths(J: FloatArray, q: float) -> FloatArray:
-    """Worst case of a rounding error |e| ≤ q/2 per stroke on the least-squares estimate:
-    ``δθ = (JᵀJ)⁻¹Jᵀe``, so ``|δθ_i| ≤ q/2·‖row i of (JᵀJ)⁻¹Jᵀ‖₁``."""
-    if q <= 0.0:
-        return np.zeros(J.shape[1])
-    return np.asarray(0.5 * q * np.abs(np.linalg.pinv(J)).sum(axis=1), dtype=float)
-
-
 def _blocks(segs: Sequence[_Segment], block: int) -> NDArray[np.int64]:
     """Block number of every used stroke (segments split into runs of ≤ ``block``)."""
     ids: list[NDArray[np.int64]] = []
@@ -402,6 +368,13 @@ def _check_excitation(names: str, segs: Sequence[_Segment], min_strokes: int, bu
         )
     u = np.concatenate([s.u for s in segs])
     y = _measured(segs)
+    with np.errstate(over="ignore"):
+        squares = float(u @ u) + float(y @ y)
+    if not math.isfinite(squares):
+        raise IdentifyError(
+            f"{names}: air up to {float(np.max(np.abs(u))):.3g} mg, torque up to "
+            f"{float(np.max(np.abs(y))):.3g} N·m: beyond what a least-squares fit can square"
+        )
     scale = max(1.0, float(np.mean(np.abs(u))))
     if float(np.std(u)) <= 1e-3 * scale:
         raise IdentifyError(
@@ -490,9 +463,9 @@ def identify(
 
     # 95 % half-widths: Jacobian …
     J = _jacobian(model, segs, theta)
-    hw_jac = _jacobian_half_widths(J, resid)
+    hw_jac = jacobian_half_widths(J, resid)
     q_torque = max(log.torque_resolution for log in logs)
-    hw_q = _quantisation_half_widths(J, q_torque)
+    hw_q = quantisation_half_widths(J, q_torque)
     # … and block bootstrap over segments
     block = opts.block_strokes or max(50, y.size // 40)
     blocks = _blocks(segs, block)
@@ -507,7 +480,7 @@ def identify(
             counts = np.bincount(rng.integers(0, n_blocks, n_blocks), minlength=n_blocks)
             sqrt_w = np.sqrt(counts[blocks].astype(float))
             f = _solve(model, segs, y, theta, sqrt_w=sqrt_w, max_nfev=max(60, opts.max_nfev // 4))
-            if f.converged or (f.result is not None and f.result.status == 0):
+            if f.converged or f.status == 0:
                 boot.append(f.theta)
             else:
                 failed += 1

@@ -16,6 +16,21 @@ from ecu.identify.report import IdentificationReport
 
 __all__ = ["figures"]
 
+COLUMNS = 2000
+"""Columns a long series is drawn in: the min and max of each (a figure is some 1 000
+pixels wide), so that a figure holds a few thousand points, not every stroke of the log."""
+
+
+def _envelope(y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Stroke number and value to draw ``y`` with: all of it when short, else the min and
+    max of each of :data:`COLUMNS` runs of strokes."""
+    k = np.arange(y.size)
+    if y.size <= 2 * COLUMNS:
+        return k, y
+    start = np.linspace(0, y.size, COLUMNS + 1).astype(np.int64)[:-1]
+    lo, hi = np.minimum.reduceat(y, start), np.maximum.reduceat(y, start)
+    return np.repeat(k[start], 2), np.column_stack([lo, hi]).ravel()
+
 
 def _fit_figure(r: IdentificationReport) -> Figure:
     y = np.asarray(r.series["measured"])
@@ -25,10 +40,11 @@ def _fit_figure(r: IdentificationReport) -> Figure:
     k = np.arange(y.size)
     fig, axes = plt.subplots(3, 1, figsize=(9, 8))
     ax = axes[0]
-    ax.plot(k, y, color="0.3", lw=0.8, label="measured")
-    ax.plot(k, yh, color="C0", lw=0.8, label=f"DEM, d = {r.d} (fit {r.fit_percent:.1f} %)")
+    ax.plot(*_envelope(y), color="0.3", lw=0.8, label="measured")
+    fit = f"DEM, d = {r.d} (fit {r.fit_percent:.1f} %)"
+    ax.plot(*_envelope(yh), color="C0", lw=0.8, label=fit)
     base = f"static gain ({r.baseline_fit_percent:.1f} %)"
-    ax.plot(k, yb, color="C1", lw=0.6, alpha=0.8, label=base)
+    ax.plot(*_envelope(yb), color="C1", lw=0.6, alpha=0.8, label=base)
     ax.set_ylabel("torque [N·m]")
     ax.set_title(f"{', '.join(r.logs)}: {r.strokes_used} strokes used", fontsize=9)
     ax.legend(fontsize=7)
@@ -55,7 +71,7 @@ def _fit_figure(r: IdentificationReport) -> Figure:
 def _residual_figure(r: IdentificationReport) -> Figure:
     e = np.asarray(r.series["measured"]) - np.asarray(r.series["simulated"])
     fig, axes = plt.subplots(1, 3, figsize=(11, 3.4))
-    axes[0].plot(e, lw=0.6, color="C3")
+    axes[0].plot(*_envelope(e), lw=0.6, color="C3")
     axes[0].set_title(f"residual, rms {r.rms_residual_nm:.3g} N·m", fontsize=9)
     axes[0].set_xlabel("stroke")
     axes[0].set_ylabel("N·m")

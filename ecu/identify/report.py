@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -16,6 +17,11 @@ __all__ = ["BootstrapInfo", "IdentificationReport", "ParameterInterval", "SpeedS
 def _num(x: Any) -> float:
     """A JSON number back as float (``null`` → inf: an unbounded interval)."""
     return math.inf if x is None else float(x)
+
+
+def _figure(x: Any) -> float:
+    """A fit figure back as float (``null`` → NaN: the writer's NaN)."""
+    return math.nan if x is None else float(x)
 
 
 @dataclass
@@ -216,11 +222,53 @@ class IdentificationReport(Report):
         }
     )
 
+    @property
+    def nominal_refused(self) -> str | None:
+        """Why the fit may not be a nominal model (``--toml`` refused), else None: it did
+        not converge, it does not beat the static baseline, or it is not minimum phase.
+
+        The static baseline is the better of the mean torque (0 %) and the static gain
+        with the same delay: a fit that explains the torque no better than either has found
+        no dynamics, whatever its parameters (a negative air, a torque of noise).
+        """
+        p = self.parameters
+        why = []
+        if not self.converged:
+            why.append(f"the identification did not converge (best fit {self.fit_percent:.1f} %)")
+        static = self.baseline_fit_percent
+        base = max(0.0, static) if math.isfinite(static) else 0.0
+        if not self.fit_percent > base:
+            which = (
+                "a static gain with the same delay"
+                if base > 0.0
+                else f"the mean torque; a static gain with the same delay {static:.2f} %"
+                + ("" if "offset_nm" in p else "; for a brake torque fit --offset")
+            )
+            why.append(
+                f"the fit ({self.fit_percent:.2f} %) does not beat the static baseline "
+                f"({base:.2f} %, {which}): the model explains the torque no better than a "
+                "static one"
+            )
+        if not self.minimum_phase:
+            why.append(
+                f"the fit is not minimum phase: K = {p['K']:.4g} ≥ (1+F)/2 = "
+                f"{self.k_max_minimum_phase:.4g} (eq. 13), so it cannot be a nominal model; "
+                f"the nearest admissible is K_nom = {self.k_nom_admissible:g}"
+            )
+        return "; ".join(why) or None
+
     def to_json(self) -> dict[str, Any]:
-        """The JSON of ``ecu identify`` (the per-stroke series are left out)."""
-        out = super().to_json()
+        """The JSON of ``ecu identify``: ``nominal_refused`` after ``minimum_phase`` when
+        the fit may not be a nominal model; the per-stroke series left out (never turned
+        into lists: some 130 bytes a stroke)."""
+        out = super(IdentificationReport, dataclasses.replace(self, series={})).to_json()
         out.pop("series", None)
-        return out
+        refused = self.nominal_refused
+        if refused is None:
+            return out
+        items = list(out.items())
+        at = list(out).index("minimum_phase") + 1
+        return dict([*items[:at], ("nominal_refused", refused), *items[at:]])
 
     @classmethod
     def from_json(cls, data: Mapping[str, Any]) -> Self:
@@ -232,11 +280,11 @@ class IdentificationReport(Report):
                 parameters={k: float(v) for k, v in data["parameters"].items()},
                 confidence_95=ci,
                 d=int(data["d"]),
-                fit_percent=_num(data.get("fit_percent")),
-                validation_fit_percent=[_num(x) for x in data.get("validation_fit_percent", [])],
-                baseline_fit_percent=_num(data.get("baseline_fit_percent")),
+                fit_percent=_figure(data.get("fit_percent")),
+                validation_fit_percent=[_figure(x) for x in data.get("validation_fit_percent", [])],
+                baseline_fit_percent=_figure(data.get("baseline_fit_percent")),
                 baseline_validation_fit_percent=[
-                    _num(x) for x in data.get("baseline_validation_fit_percent", [])
+                    _figure(x) for x in data.get("baseline_validation_fit_percent", [])
                 ],
                 strokes_used=int(data.get("strokes_used", 0)),
                 segments_used=int(data.get("segments_used", 0)),
