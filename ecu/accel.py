@@ -17,9 +17,12 @@ never beside the sources, with a manifest of each source's SHA-256.
 system that loads a compiled module only if the manifest's hash is the one of the source
 on disk now: an edited source is imported as Python until the next build (an edited
 ``.pyx`` is not imported at all: its Python reference runs), so an edit can never be
-shadowed by an old binary. ``ECU_DOB_PURE=1`` (or no build, another interpreter, no C
-compiler at build time) imports everything as Python: the fallback, which the tests run too
-(``tests/test_accel.py``, ``tests/test_native.py``).
+shadowed by an old binary — and only if the compiled file is whole (:func:`binary_intact`:
+the size and SHA-256 the manifest recorded of it, or its ELF tables inside the file), as
+``dlopen`` of a file cut short can die of SIGBUS, which nothing catches.
+``ECU_DOB_PURE=1`` (or no build, another interpreter, no C compiler at build time) imports
+everything as Python: the fallback, which the tests run too (``tests/test_accel.py``,
+``tests/test_native.py``).
 """
 
 from __future__ import annotations
@@ -30,6 +33,7 @@ import importlib.machinery
 import importlib.util
 import json
 import os
+import struct
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -101,6 +105,44 @@ def module_hash(module: str) -> str:
     return h.hexdigest()
 
 
+def binary_record(path: Path) -> dict[str, Any]:
+    """What a build records of a compiled file in its manifest (``binaries``): its size
+    and SHA-256."""
+    data = path.read_bytes()
+    return {"bytes": len(data), "sha256": hashlib.sha256(data).hexdigest()}
+
+
+def _elf_extent(head: bytes) -> int | None:
+    """Bytes an ELF file needs to hold its program and section header tables, from its
+    header (None: not an ELF header, the loader is left to say what it is)."""
+    if len(head) < 64 or head[:4] != b"\x7fELF" or head[4] not in (1, 2) or head[5] not in (1, 2):
+        return None
+    order = "<" if head[5] == 1 else ">"
+    if head[4] == 2:  # 64-bit: e_phoff, e_shoff; e_phentsize, e_phnum, e_shentsize, e_shnum
+        phoff, shoff = struct.unpack_from(order + "QQ", head, 0x20)
+        phent, phnum, shent, shnum = struct.unpack_from(order + "HHHH", head, 0x36)
+    else:
+        phoff, shoff = struct.unpack_from(order + "II", head, 0x1C)
+        phent, phnum, shent, shnum = struct.unpack_from(order + "HHHH", head, 0x2A)
+    return int(max(phoff + phent * phnum, shoff + shent * shnum))
+
+
+def binary_intact(so: Path, record: object = None) -> bool:
+    """The compiled file is whole: its size and SHA-256 are the ones the build recorded
+    (:func:`binary_record`), or, without a record, its ELF header's tables lie inside it
+    (a file cut short behind an intact header fails this)."""
+    try:
+        if isinstance(record, dict) and "bytes" in record:
+            if so.stat().st_size != record["bytes"]:
+                return False
+            return bool(binary_record(so) == record) if "sha256" in record else True
+        with so.open("rb") as f:
+            extent = _elf_extent(f.read(64))
+        return extent is None or extent <= so.stat().st_size
+    except (OSError, TypeError, ValueError):
+        return False
+
+
 def build_dir(base: Path | None = None) -> Path:
     """The compiled modules of this interpreter (``<base>/<cache tag>``)."""
     if base is None:
@@ -150,9 +192,12 @@ class _CompiledLoader(importlib.abc.Loader):
 class _CompiledFinder(importlib.abc.MetaPathFinder):
     """Finds the compiled form of a module of :data:`COMPILED` whose source is unchanged."""
 
-    def __init__(self, directory: Path, hashes: dict[str, str]) -> None:
+    def __init__(
+        self, directory: Path, hashes: dict[str, str], binaries: dict[str, Any] | None = None
+    ) -> None:
         self.directory = directory
         self.hashes = hashes
+        self.binaries = binaries or {}
         self.loaded: list[str] = []
         self.stale: list[str] = []
         self.failed: dict[str, str] = {}  # built and current, but would not load: why
@@ -174,6 +219,9 @@ class _CompiledFinder(importlib.abc.MetaPathFinder):
         if not fresh:
             self.stale.append(fullname)
             return None  # the source, as Python
+        if not binary_intact(so, self.binaries.get(fullname)):
+            self.failed[fullname] = f"{so.name} is cut short or changed since the build"
+            return None  # the source (a native module: its Python reference)
         loader = _CompiledLoader(self, fullname, so, path)
         return importlib.util.spec_from_file_location(fullname, so, loader=loader)
 
@@ -209,10 +257,12 @@ def install() -> None:
     if _finder is not None or os.environ.get(PURE_ENV, "") not in ("", "0"):
         return
     directory = build_dir()
-    hashes = {m: h for m, h in manifest_hashes(read_manifest(directory)).items() if m in COMPILED}
+    manifest = read_manifest(directory)
+    hashes = {m: h for m, h in manifest_hashes(manifest).items() if m in COMPILED}
     if not hashes:
         return  # not built (or a broken build): pure Python
-    _finder = _CompiledFinder(directory, hashes)
+    binaries = manifest.get("binaries")
+    _finder = _CompiledFinder(directory, hashes, binaries if isinstance(binaries, dict) else {})
     sys.meta_path.insert(0, _finder)
 
 

@@ -9,23 +9,34 @@ import sys
 import warnings
 from collections.abc import Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from ecu.commandline import (
     OneLineParser,
     add_bus_options,
     add_common,
     add_idle_timeout,
+    check_workers,
     config_from,
+    count,
+    finite_float,
+    input_file,
+    input_text,
+    max_workers,
+    non_negative_float,
+    output_file,
+    positive_float,
     positive_int,
     run,
+    seed,
+    whole_number,
     without_mdf_support,
 )
-from ecu.config import PAPER_PRESET, Config
 from ecu.errors import ConfigError
 from ecu.io import Outputs
 
 if TYPE_CHECKING:
+    from ecu.config import Config
     from ecu.identify import StrokeData
     from ecu.tune.box import UncertaintyBox
 
@@ -33,7 +44,6 @@ if TYPE_CHECKING:
 def _identified_box(cfg: Config, path: str | None, widen: float | None) -> UncertaintyBox | None:
     """The identified box: ``path`` (an ``ecu identify`` JSON), else ``tune.identified`` when
     ``tune.box = "identified"``; widened by ``widen`` (default ``tune.widen``)."""
-    from ecu.identify.report import IdentificationReport
     from ecu.tune.box import UncertaintyBox
 
     source = path or (cfg.tune.identified if cfg.tune.box == "identified" else None)
@@ -50,13 +60,11 @@ def _identified_box(cfg: Config, path: str | None, widen: float | None) -> Uncer
     except (ValueError, UnicodeDecodeError):
         raise ConfigError(f"{source!r} is not JSON (an ecu identify --json output)") from None
     try:
-        report = IdentificationReport.from_json(data)
-        box = UncertaintyBox.from_identification(
-            report, factor, source=f"identified: {p.name}", spread=cfg.tune.spread.model_dump()
+        box = UncertaintyBox.from_identify_json(
+            data, factor, source=f"identified: {p.name}", spread=cfg.tune.spread.model_dump()
         )
     except (ValueError, TypeError) as exc:
-        msg = str(exc).splitlines()[0]
-        raise ConfigError(f"{source!r}: {msg}") from None
+        raise ConfigError(f"{source!r}: {str(exc).splitlines()[0]}") from None
     nominal = cfg.nominal.dem()
     if nominal.cylinders != box.base.cylinders:
         raise ConfigError(
@@ -80,7 +88,9 @@ def _identified_box(cfg: Config, path: str | None, widen: float | None) -> Uncer
 def _analyze(args: argparse.Namespace) -> int:
     from ecu.analysis.study import analyze
 
-    cfg: Config = config_from(args, preset=ANALYZE_PRESET)
+    if args.workers is not None:
+        check_workers(args.workers)
+    cfg: Config = config_from(args, preset=analyze_preset())
     outputs = Outputs()
     if args.json:
         outputs.check(args.json)
@@ -174,7 +184,7 @@ def _analyze(args: argparse.Namespace) -> int:
 
 
 def _identify(args: argparse.Namespace) -> int:
-    from ecu.identify import IdentifyOptions, identify, read_stroke_log
+    from ecu.identify import IdentifyError, IdentifyOptions, identify, read_stroke_log
     from ecu.identify.export import nominal_toml
 
     cfg: Config = config_from(args)
@@ -215,15 +225,22 @@ def _identify(args: argparse.Namespace) -> int:
     with bar:
         report = identify(logs, validation, opts, on_refit=bar)
     outputs.add_json(args.json, report.to_json())
+    refused: IdentifyError | None = None
     if args.toml:
-        text = nominal_toml(report, args.json)  # refuses what --config would refuse
-        outputs.add(args.toml, lambda p: _write_text(p, text))
+        try:
+            text = nominal_toml(report, args.json)  # refuses what --config would refuse
+        except IdentifyError as exc:
+            refused = exc  # the JSON (nominal_refused) and the figures are written all the same
+        else:
+            outputs.add(args.toml, lambda p: _write_text(p, text))
     if args.plot:
         from ecu.identify.plots import figures
 
         for name, fig in figures(report).items():
             outputs.add_figure(Path(args.plot) / f"{name}.png", fig)
     outputs.commit()
+    if refused is not None:
+        raise IdentifyError(f"{refused}; the results are in {args.json}") from None
     p = report.parameters
     ci = report.confidence_95
     fitted = ", ".join(
@@ -459,9 +476,9 @@ def _run(args: argparse.Namespace) -> int:
         if live is not None:
             live.stop()
         bus.shutdown()
-        recorder.close(ok)
         if keep is not None:
             keep.save(force=True)  # an orderly stop keeps the last point
+        recorder.close(ok)  # raises one line if the log could not be written
     report = app.report()
     if beacon is not None and beacon.sent:  # the announcements are frames sent too
         name = EcuStatus.NAME
@@ -485,35 +502,19 @@ def _run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _max_strokes(text: str) -> int:
-    try:
-        n = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
-    if n < 1000:
-        raise argparse.ArgumentTypeError(f"expected at least 1000, got {n}")
-    return n
+def analyze_preset() -> dict[str, Any]:
+    """§4.3: H_u = 1, loop delay d, actual X 0.07, F 0.7, η 0.4 with K_act swept."""
+    from ecu.config import PAPER_PRESET
+
+    return {**PAPER_PRESET, "plant": {**PAPER_PRESET["plant"], "eta": 0.4}}
 
 
-def _count(text: str) -> int:
-    try:
-        n = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
-    if not 0 <= n <= 100_000:
-        raise argparse.ArgumentTypeError(f"expected 0 … 100000, got {n}")
-    return n
-
-
-def _delay(text: str) -> int:
-    n = _count(text)
-    if not 1 <= n <= 16:
-        raise argparse.ArgumentTypeError(f"the largest candidate delay must be 1 … 16, got {n}")
-    return n
-
-
-ANALYZE_PRESET = {**PAPER_PRESET, "plant": {**PAPER_PRESET["plant"], "eta": 0.4}}
-"""§4.3: H_u = 1, loop delay d, actual X 0.07, F 0.7, η 0.4 with K_act swept."""
+def __getattr__(name: str) -> Any:
+    """``ANALYZE_PRESET`` (:func:`analyze_preset`), built when asked for: importing this
+    module imports no configuration model (see :mod:`ecu.commandline`)."""
+    if name == "ANALYZE_PRESET":
+        return analyze_preset()
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def build(parser: OneLineParser) -> None:
@@ -522,13 +523,14 @@ def build(parser: OneLineParser) -> None:
     add_common(p)
     p.add_argument(
         "--box",
+        type=input_file,
         metavar="IDENTIFY.json",
         help="the uncertainty box of an identification (ecu identify --json) instead of "
         "analysis.box; shows where the paper's and the configured Q lose the small gain",
     )
     p.add_argument(
         "--widen",
-        type=float,
+        type=positive_float,
         default=None,
         metavar="W",
         help="factor on the identified 95 %% half-widths (default tune.widen)",
@@ -540,7 +542,7 @@ def build(parser: OneLineParser) -> None:
         metavar="N",
         help="also evaluate N random plants of the box (vectorised; with a confidence interval)",
     )
-    p.add_argument("--seed", type=int, default=0, help="seed of --samples (default 0)")
+    p.add_argument("--seed", type=seed, default=0, help="seed of --samples (default 0)")
     p.add_argument(
         "--scheduler", metavar="ADDRESS", help="with --samples: a Dask scheduler, tcp://host:8786"
     )
@@ -549,7 +551,8 @@ def build(parser: OneLineParser) -> None:
         type=int,
         default=None,
         metavar="N",
-        help="with --samples: a LocalCluster of N processes on 127.0.0.1",
+        help="with --samples: a LocalCluster of N processes on 127.0.0.1 (at most 4 per "
+        f"CPU and 64: {max_workers()} here)",
     )
     p.set_defaults(func=_analyze)
 
@@ -558,13 +561,16 @@ def build(parser: OneLineParser) -> None:
         help="the nominal DEM (X, F, K, η, d) fitted to stroke logs, with 95 %% intervals",
     )
     add_common(p, json=False, plot=False)
-    p.add_argument("logs", nargs="+", metavar="STROKELOG", help="stroke logs (.parquet) to fit")
     p.add_argument(
-        "--validate", nargs="+", metavar="STROKELOG", help="stroke logs to evaluate the fit on"
+        "logs", nargs="+", type=input_file, metavar="STROKELOG", help="stroke logs (.parquet)"
     )
-    p.add_argument("--json", required=True, metavar="OUT.json", help="write the results")
-    p.add_argument("--toml", metavar="OUT.toml", help="write the [nominal] section --config takes")
-    p.add_argument("--plot", metavar="DIR", help="write the figures into DIR")
+    p.add_argument("--validate", nargs="+", type=input_file, metavar="STROKELOG",
+                   help="stroke logs to evaluate the fit on")  # fmt: skip
+    p.add_argument("--json", required=True, type=output_file, metavar="OUT.json",
+                   help="write the results")  # fmt: skip
+    p.add_argument("--toml", type=output_file, metavar="OUT.toml",
+                   help="write the [nominal] section --config takes")  # fmt: skip
+    p.add_argument("--plot", type=output_file, metavar="DIR", help="write the figures into DIR")
     p.add_argument(
         "--torque",
         metavar="CHANNEL",
@@ -572,14 +578,14 @@ def build(parser: OneLineParser) -> None:
     )
     p.add_argument(
         "--torque-scale",
-        type=float,
+        type=finite_float,
         default=1.0,
         metavar="NM",
         help="N·m per unit of --torque (ME7's %%: MDNORM/100, e.g. 6)",
     )
     p.add_argument(
         "--torque-resolution",
-        type=float,
+        type=non_negative_float,
         default=None,
         metavar="NM",
         help="quantisation step of the torque (default: the DBC's for our CAN logs, else 0)",
@@ -592,18 +598,24 @@ def build(parser: OneLineParser) -> None:
         action="store_true",
         help="schedule the film over speed: fit τ_f, F = exp(−4π/(ω_e τ_f)) per stroke",
     )
-    p.add_argument("--max-delay", type=_delay, default=6, metavar="D", help="candidate delays 1…D")
+    p.add_argument(
+        "--max-delay",
+        type=whole_number(1, 16, "the largest candidate delay"),
+        default=6,
+        metavar="D",
+        help="candidate delays 1…D",
+    )
     p.add_argument(
         "--bootstrap",
-        type=_count,
+        type=count,
         default=100,
         metavar="N",
         help="block-bootstrap refits (0: Jacobian intervals only; default 100)",
     )
-    p.add_argument("--seed", type=_count, default=0, help="seed of the bootstrap")
+    p.add_argument("--seed", type=seed, default=0, help="seed of the bootstrap")
     p.add_argument(
         "--max-strokes",
-        type=_max_strokes,
+        type=whole_number(1000, 10_000_000, "a stroke count"),
         default=None,
         metavar="N",
         help="most valid strokes read and fitted per log (default 500000; beyond, whole "
@@ -616,26 +628,33 @@ def build(parser: OneLineParser) -> None:
         help="the fastest Q whose robust stability is certified over the uncertainty box",
     )
     add_common(p, json=False, plot=False)
-    p.add_argument("--json", required=True, metavar="OUT.json", help="write the results")
-    p.add_argument("--toml", metavar="OUT.toml", help="write [nominal] and [observer] for --config")
-    p.add_argument("--plot", metavar="DIR", help="write the figure into DIR")
+    p.add_argument("--json", required=True, type=output_file, metavar="OUT.json",
+                   help="write the results")  # fmt: skip
+    p.add_argument("--toml", type=output_file, metavar="OUT.toml",
+                   help="write [nominal] and [observer] for --config")  # fmt: skip
+    p.add_argument("--plot", type=output_file, metavar="DIR", help="write the figure into DIR")
     p.set_defaults(func=_tune_q)
 
     p = sub.add_parser("run", help="the ECU node on a python-can bus (crank-event driven)")
     add_common(p, plot=False)
     p.add_argument("--strokes", type=positive_int, default=None, help="stop after N strokes")
     add_idle_timeout(p)
-    p.add_argument("--log", metavar="FILE", help="record every frame the ECU receives")
+    p.add_argument(
+        "--log", type=output_file, metavar="FILE", help="record every frame the ECU receives"
+    )
     p.add_argument(
         "--keep-alive",
+        type=output_file,
         metavar="FILE",
         help="keep the last operating point in FILE (saved every 50 strokes and at the stop, "
         "atomically) and start warm from it after a restart",
     )
     add_bus_options(p)
-    p.add_argument("--dbc", metavar="FILE.dbc", help="run on this CAN matrix (with --mapping)")
+    p.add_argument("--dbc", type=input_file, metavar="FILE.dbc",
+                   help="run on this CAN matrix (with --mapping)")  # fmt: skip
     p.add_argument(
         "--mapping",
+        type=input_text,
         metavar="FILE.toml",
         help="which Message.Signal of --dbc carries torque, air, speed, request and command",
     )
@@ -645,31 +664,16 @@ def build(parser: OneLineParser) -> None:
         help="show the live dashboard of hil monitor on the terminal while the node runs",
     )
 
-    def rt_priority(text: str) -> int:
-        n = positive_int(text)
-        if not 1 <= n <= 99:
-            raise argparse.ArgumentTypeError(f"SCHED_FIFO priorities are 1 … 99, got {n}")
-        return n
-
-    def cpu_number(text: str) -> int:
-        try:
-            n = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"expected a CPU number, got {text!r}") from None
-        if n < 0:
-            raise argparse.ArgumentTypeError(f"expected a CPU number >= 0, got {n}")
-        return n
-
     p.add_argument(
         "--rt-priority",
-        type=rt_priority,
+        type=whole_number(1, 99, "a SCHED_FIFO priority"),
         default=None,
         metavar="N",
         help="run under SCHED_FIFO at priority N (1…99; needs CAP_SYS_NICE, else a warning)",
     )
     p.add_argument(
         "--cpu",
-        type=cpu_number,
+        type=whole_number(0, 4095, "a CPU number"),
         default=None,
         metavar="N",
         help="pin the node to CPU N (e.g. one isolated with isolcpus)",

@@ -7,17 +7,27 @@ input prints one line on stderr and exits with status 2; nothing half-written is
 from __future__ import annotations
 
 import argparse
+import contextlib
 import logging
+import math
+import os
 import signal
 import sys
 import threading
 import warnings
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from types import FrameType
-from typing import Any, NoReturn, TypeVar
+from typing import TYPE_CHECKING, Any, NoReturn, TypeVar, overload
 
-from ecu.config import MAX_STROKES, Config, dump_toml, load_config
-from ecu.errors import EcuDobError
+from ecu.errors import ConfigError, EcuDobError
+from ecu.io import same_file_key
+
+if TYPE_CHECKING:
+    from ecu.config import Config
+
+# This module and the two command lines import nothing heavy (no numpy, pydantic, the
+# configuration models) when they are imported: :func:`run` installs the stop signals'
+# handlers first, so a Ctrl-C during the imports that follow is one line too.
 
 EXIT_USAGE = 2
 
@@ -31,6 +41,8 @@ class OneLineParser(argparse.ArgumentParser):
 
 def positive_int(text: str) -> int:
     """argparse type: a positive whole number (of strokes)."""
+    from ecu.config import MAX_STROKES
+
     try:
         n = int(text)
     except ValueError:
@@ -44,9 +56,165 @@ def positive_int(text: str) -> int:
     return n
 
 
+def whole_number(lo: int, hi: int, what: str = "a whole number") -> Callable[[str], int]:
+    """argparse type: a whole number ``lo`` … ``hi`` (``what`` names it in the error)."""
+
+    def parse(text: str) -> int:
+        try:
+            n = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+        if not lo <= n <= hi:
+            raise argparse.ArgumentTypeError(f"expected {what} {lo} … {hi}, got {n}")
+        return n
+
+    return parse
+
+
+count = whole_number(0, 100_000)
+"""argparse type: a count of refits, replicates … (0 … 100 000)."""
+
+seed = whole_number(0, 2**63 - 1, "a seed")
+"""argparse type: the seed of a random generator (numpy takes no negative one)."""
+
+
+def _number(text: str, ok: Callable[[float], bool], expected: str) -> float:
+    try:
+        x = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not (math.isfinite(x) and ok(x)):
+        raise argparse.ArgumentTypeError(f"expected {expected}, got {text!r}")
+    return x
+
+
+def finite_float(text: str) -> float:
+    """argparse type: a finite number (not NaN or infinite)."""
+    return _number(text, lambda x: True, "a finite number")
+
+
+def positive_float(text: str) -> float:
+    """argparse type: a finite number > 0 (a rate, a duration, a factor)."""
+    return _number(text, lambda x: x > 0.0, "a finite number > 0")
+
+
+def non_negative_float(text: str) -> float:
+    """argparse type: a finite number ≥ 0 (a tolerance, a resolution; 0 often: none)."""
+    return _number(text, lambda x: x >= 0.0, "a finite number >= 0")
+
+
+MAX_WORKERS_CAP = 64
+"""Most worker processes of a local cluster on any machine (see :func:`max_workers`)."""
+
+
+def max_workers() -> int:
+    """Most worker processes of a local Dask cluster: 4 per CPU this process may use, at
+    most :data:`MAX_WORKERS_CAP` (each is a Python process of a few hundred MB)."""
+    try:
+        cpus = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        cpus = os.cpu_count() or 1
+    return max(1, min(MAX_WORKERS_CAP, 4 * cpus))
+
+
+def check_workers(n: int, what: str = "--workers") -> int:
+    """``n`` worker processes, 0 … :func:`max_workers` (else a one-line ConfigError)."""
+    limit = max_workers()
+    if not 0 <= n <= limit:
+        raise ConfigError(
+            f"{what} {n}: expected 0 … {limit} worker processes (4 per CPU, at most "
+            f"{MAX_WORKERS_CAP}); for more, start a cluster and give --scheduler"
+        )
+    return n
+
+
+# -- the files a command reads and writes ----------------------------------------------------
+# Options name their role by their argparse type; :func:`run` checks them all together
+# before the command starts: inputs that are files must be regular files, and no output
+# may be another output or an input under a second name.
+
+
+def input_file(text: str) -> str:
+    """argparse type of a file the command reads and seeks in (a log, a DBC, a JSON): it
+    must be a regular file (checked by :func:`check_paths`, after parsing)."""
+    return text
+
+
+def input_text(text: str) -> str:
+    """argparse type of a text input read once in whole (a TOML configuration, a mapping
+    or a preset name): a pipe does, e.g. ``--config <(…)``."""
+    return text
+
+
+def output_file(text: str) -> str:
+    """argparse type of a file or directory the command writes."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError("an output path is empty")
+    return text
+
+
+def _label(action: argparse.Action) -> str:
+    return (
+        action.option_strings[-1] if action.option_strings else str(action.metavar or action.dest)
+    )
+
+
+def _chosen_actions(
+    parser: argparse.ArgumentParser, args: argparse.Namespace
+) -> list[argparse.Action]:
+    """The actions of ``parser`` and of the sub-command chosen in ``args``."""
+    out: list[argparse.Action] = []
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            chosen = action.choices.get(getattr(args, action.dest, None) or "")
+            if chosen is not None:
+                out += _chosen_actions(chosen, args)
+        else:
+            out.append(action)
+    return out
+
+
+def check_paths(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
+    """Refuse, in one line, an input file that is not a regular file, two outputs that are
+    one file (relative paths, symbolic and hard links resolved), and an output that is
+    an input file: before the command does any work, so nothing is lost."""
+    inputs: dict[object, str] = {}
+    outputs: dict[object, str] = {}
+    for action in _chosen_actions(parser, args):
+        value = getattr(args, action.dest, None)
+        if value is None or action.type not in (input_file, input_text, output_file):
+            continue
+        for path in value if isinstance(value, list) else [value]:
+            label = f"{_label(action)} {path!r}"
+            if action.type is input_file:
+                if not os.path.exists(path):
+                    raise ConfigError(f"{label} does not exist")
+                if os.path.isdir(path):
+                    raise ConfigError(f"{label} is a directory, not a file")
+                if not os.path.isfile(path):
+                    raise ConfigError(
+                        f"{label} is not a regular file (a pipe or a device): give a file"
+                    )
+            if action.type is output_file:
+                key = same_file_key(path)
+                if key in inputs:
+                    raise ConfigError(f"{label} is the input {inputs[key]}: give another file")
+                if key in outputs and outputs[key] != label:
+                    raise ConfigError(f"{label} and {outputs[key]} are the same file: "
+                                      "give each output its own")  # fmt: skip
+                outputs[key] = label
+            elif os.path.exists(path):  # (a preset name is not a file)
+                key = same_file_key(path)
+                if key in outputs:
+                    raise ConfigError(f"{outputs[key]} is the input {label}: give another file")
+                inputs.setdefault(key, label)
+
+
 def add_common(p: argparse.ArgumentParser, *, json: bool = True, plot: bool = True) -> None:
     """``--config``, ``--set`` and, where the command writes them, ``--json``/``--plot``."""
-    p.add_argument("--config", metavar="FILE.toml", help="configuration file (TOML)")
+    p.add_argument(
+        "--config", type=input_text, metavar="FILE.toml", help="configuration file (TOML)"
+    )
     p.add_argument(
         "--set",
         dest="overrides",
@@ -61,10 +229,13 @@ def add_common(p: argparse.ArgumentParser, *, json: bool = True, plot: bool = Tr
         help="print the effective configuration as TOML (every key) and exit",
     )
     if json:
-        p.add_argument("--json", metavar="PATH", help="write the results as JSON")
+        p.add_argument("--json", type=output_file, metavar="PATH", help="write the results as JSON")
     if plot:
         p.add_argument(
-            "--plot", metavar="PATH", help="write the figure(s); the format from the suffix"
+            "--plot",
+            type=output_file,
+            metavar="PATH",
+            help="write the figure(s); the format from the suffix",
         )
 
 
@@ -73,7 +244,7 @@ def add_idle_timeout(p: argparse.ArgumentParser) -> None:
     frame); 60 s by default, 0 never."""
     p.add_argument(
         "--idle-timeout",
-        type=float,
+        type=non_negative_float,
         default=60.0,
         metavar="S",
         help="stop after S s of a quiet bus, after its first frame (default 60; 0: never)",
@@ -86,9 +257,10 @@ def add_bus_options(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("bus (python-can)")
     g.add_argument("-i", "--interface", help="python-can interface, e.g. socketcan, vector")
     g.add_argument("-c", "--channel", help="channel, e.g. vcan0, can0, 0 (Vector, PCAN …)")
-    g.add_argument("-b", "--bitrate", type=int, help="bit rate, bit/s")
+    bit_rate = whole_number(1, 100_000_000, "a bit rate, bit/s,")
+    g.add_argument("-b", "--bitrate", type=bit_rate, help="bit rate, bit/s")
     g.add_argument("--fd", action="store_true", default=None, help="CAN FD")
-    g.add_argument("--data-bitrate", type=int, help="CAN FD data bit rate, bit/s")
+    g.add_argument("--data-bitrate", type=bit_rate, help="CAN FD data bit rate, bit/s")
 
 
 def _bus_overrides(args: argparse.Namespace) -> list[str]:
@@ -125,18 +297,31 @@ def without_mdf_support(*outputs: str | None) -> None:
     sys.modules["asammdf"] = None  # type: ignore[assignment]  # import asammdf → ImportError
 
 
-C = TypeVar("C", bound=Config)
+C = TypeVar("C", bound="Config")
+
+
+@overload
+def config_from(args: argparse.Namespace, preset: Mapping[str, Any] | None = None) -> Config: ...
+
+
+@overload
+def config_from(
+    args: argparse.Namespace, preset: Mapping[str, Any] | None = None, *, model: type[C]
+) -> C: ...
 
 
 def config_from(
     args: argparse.Namespace,
     preset: Mapping[str, Any] | None = None,
-    model: type[C] = Config,  # type: ignore[assignment]
-) -> C:
-    """Load the configuration named on the command line as ``model`` (``-i/-c/-b`` last);
-    with ``--print-config`` print it as TOML and stop."""
+    model: type[Config] | None = None,
+) -> Config:
+    """Load the configuration named on the command line as ``model`` (default
+    :class:`~ecu.config.Config`; ``-i/-c/-b`` last); with ``--print-config`` print it as
+    TOML and stop."""
+    from ecu.config import Config, dump_toml, load_config
+
     overrides = [*args.overrides, *_bus_overrides(args)]
-    cfg = load_config(args.config, overrides, preset=preset, model=model)
+    cfg = load_config(args.config, overrides, preset=preset, model=model or Config)
     if getattr(args, "print_config", False):
         print(dump_toml(cfg, defaults=type(cfg)()), end="")
         raise PrintedConfig
@@ -186,6 +371,25 @@ def _raise_interrupted(signum: int, frame: FrameType | None) -> None:
     raise Interrupted(signum)
 
 
+@contextlib.contextmanager
+def signals_deferred() -> Iterator[None]:
+    """Hold the stop signals off until the block is done (work that must not be cut in the
+    middle, e.g. starting or closing a cluster): a signal meanwhile is raised again as the
+    block ends, to the handler it would have reached. (Main thread only; elsewhere a no-op.)"""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    caught: list[int] = []
+    previous = {sig: signal.signal(sig, lambda n, f: caught.append(n)) for sig in STOP_SIGNALS}
+    try:
+        yield
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+        for signum in dict.fromkeys(caught):
+            signal.raise_signal(signum)
+
+
 def make_parser(prog: str, build: Callable[[OneLineParser], None]) -> OneLineParser:
     """The command line of ``prog``: ``--version``, ``-v``/``-q`` and ``build``'s
     sub-commands."""
@@ -204,22 +408,18 @@ def run(
 ) -> int:
     """Parse ``argv``, dispatch to the chosen sub-command, map errors to status 2.
 
-    SIGTERM and SIGHUP are handled as SIGINT: the command unwinds, its outputs are not
-    written, its temporary files are removed; the status is 128 + the signal's number.
-    (A node's own :class:`~ecu.node.process.StopFlag` turns them into an orderly stop
-    instead, with its report written.)
+    The stop signals' handlers come first, before the parser and the command import
+    anything: SIGINT, SIGTERM and SIGHUP at any moment unwind the command (its outputs are
+    not written, its temporary files are removed) with one line and the status 128 + the
+    signal's number. (A node's own :class:`~ecu.node.process.StopFlag` turns them into an
+    orderly stop instead, with its report written.) An error of the system (a full disk, a
+    failing device) is one line and status 2 too.
     """
-    args = make_parser(prog, build).parse_args(argv)
-    args.command_line = argv is None  # a process of its own (not called from Python)
-    level = logging.WARNING - 10 * (args.verbose - args.quiet)
-    logging.basicConfig(level=max(logging.DEBUG, min(logging.CRITICAL, level)), stream=sys.stderr,
-                        format=f"{prog}: %(levelname)s: %(message)s")  # fmt: skip
-    warnings.showwarning = _one_line_warning
     previous = {}
     if threading.current_thread() is threading.main_thread():
         previous = {sig: signal.signal(sig, _raise_interrupted) for sig in STOP_SIGNALS}
     try:
-        status: int = args.func(args)
+        return _dispatch(prog, build, argv)
     except PrintedConfig:
         return 0
     except EcuDobError as exc:
@@ -230,7 +430,23 @@ def run(
         return 128 + exc.signum
     except KeyboardInterrupt:
         return 128 + signal.SIGINT
+    except OSError as exc:  # what the system refused (ENOSPC, EIO …): no traceback
+        name = f" {str(exc.filename)!r}" if exc.filename else ""
+        print(f"{prog}: error: {exc.strerror or exc}{name}: stopped", file=sys.stderr)
+        return EXIT_USAGE
     finally:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
+
+
+def _dispatch(prog: str, build: Callable[[OneLineParser], None], argv: Sequence[str] | None) -> int:
+    parser = make_parser(prog, build)
+    args = parser.parse_args(argv)
+    args.command_line = argv is None  # a process of its own (not called from Python)
+    level = logging.WARNING - 10 * (args.verbose - args.quiet)
+    logging.basicConfig(level=max(logging.DEBUG, min(logging.CRITICAL, level)), stream=sys.stderr,
+                        format=f"{prog}: %(levelname)s: %(message)s")  # fmt: skip
+    warnings.showwarning = _one_line_warning
+    check_paths(parser, args)
+    status: int = args.func(args)
     return status

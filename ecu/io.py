@@ -19,6 +19,16 @@ class OutputError(EcuDobError, OSError):
     file is asked for, a full disk). An :class:`OSError` too."""
 
 
+def same_file_key(path: str | Path) -> object:
+    """What two names of one file share: the device and inode of an existing file (hard
+    links too), else the absolute path with its symbolic links resolved."""
+    try:
+        st = os.stat(path)
+    except OSError:
+        return os.path.realpath(os.path.abspath(path))
+    return (st.st_dev, st.st_ino)
+
+
 def check_output(path: str | Path) -> Path:
     """The target, after checking that it can be written (one-line :class:`OutputError`):
     a file name, not a directory, in an existing directory this process may write."""
@@ -136,9 +146,16 @@ class Outputs:
         return check_output(target)
 
     def add(self, path: str | Path | None, writer: Callable[[Path], None]) -> None:
-        """Write ``path`` with ``writer(tmp_path)`` on commit (None: nothing)."""
-        if path is not None:
-            self._items.append((self._check(path), writer))
+        """Write ``path`` with ``writer(tmp_path)`` on commit (None: nothing); a second
+        output on the same file (or on a directory of this command) is refused."""
+        if path is None:
+            return
+        target = self._check(path)
+        key = same_file_key(target)
+        taken = [t for t, _ in self._items] + self._dirs
+        if any(same_file_key(t) == key for t in taken):
+            raise OutputError(f"cannot write {str(target)!r} twice: two outputs name that file")
+        self._items.append((target, writer))
 
     def add_json(self, path: str | Path | None, data: Any) -> None:
         """Write ``data`` as JSON on commit."""
@@ -177,40 +194,49 @@ class Outputs:
         """Write everything; move it into place only if all succeeded.
 
         A failure (a full disk, a writer that fails) is a one-line :class:`OutputError`,
-        and nothing of this command is left.
+        and nothing of this command is left: every temporary file is removed, on every
+        path, a signal's too.
         """
         made: list[Path] = []
         temps: list[tuple[Path, Path]] = []
+        spares: list[Path] = []  # the names staged for the files being replaced
         placed: list[tuple[Path, Path | None]] = []  # target, the file it replaced (moved)
+        at: Path | None = None  # the output being written
         try:
             for d in self._dirs:
+                at = d
                 if not d.is_dir():
                     d.mkdir()
                     made.append(d)
             for target, writer in self._items:
+                at = target
                 temps.append((stage(target), target))
                 writer(temps[-1][0])
             for tmp_path, target in temps:
+                at = target
                 old = None
                 if target.exists():
                     old = stage(target)
+                    spares.append(old)
                     os.replace(target, old)
                 placed.append((target, old))
                 publish(tmp_path, target)
         except BaseException as exc:
             for target, old in reversed(placed):  # undo: restore what was there before
-                if old is not None:
-                    os.replace(old, target)
-                else:
-                    discard(target)
-            for tmp_path, _ in temps:
-                discard(tmp_path)
+                with contextlib.suppress(OSError):
+                    if old is not None:
+                        os.replace(old, target)
+                    else:
+                        discard(target)
+            for tmp_path in [t for t, _ in temps] + spares:
+                with contextlib.suppress(OSError):
+                    discard(tmp_path)
             for d in reversed(made):
                 with contextlib.suppress(OSError):
                     d.rmdir()
             if isinstance(exc, OSError):
                 what = exc.strerror or str(exc)
-                name = f" {str(exc.filename)!r}" if exc.filename else ""
+                name = f" {str(at)!r}" if at is not None else ""
                 raise OutputError(
                     f"cannot write the outputs{name}: {what}; nothing written"
                 ) from None

@@ -34,6 +34,7 @@ from ecu.bus.frames import (
     TorqueRequest,
 )
 from ecu.control import Mode
+from ecu.errors import ConfigError
 from ecu.node.latency import LatencyHistogram
 from ecu.supervision import FaultFlag, unwrap
 
@@ -221,7 +222,6 @@ def check_dashboard(args: Any, command: str) -> None:
     """Refuse ``--monitor`` where it cannot be drawn: stdout not a terminal, or ``-q``."""
     import sys
 
-    from ecu.errors import ConfigError
     from ecu.progress import terminal
 
     if getattr(args, "quiet", 0) > 0:
@@ -244,7 +244,7 @@ class LiveDashboard:
     mon : BusMonitor
         The listener whose state is drawn.
     refresh_hz : float
-        Redraws per second, 1/s.
+        Redraws per second, 1/s (finite, > 0: else a one-line ConfigError).
     title : str
         The panel's title.
     file : text stream, optional
@@ -263,7 +263,9 @@ class LiveDashboard:
 
         self.mon = mon
         self.title = title
-        self.period_s = 1.0 / refresh_hz if refresh_hz > 0 else 0.25
+        if not (math.isfinite(refresh_hz) and refresh_hz > 0.0):
+            raise ConfigError(f"the refresh rate must be a finite number > 0 Hz, got {refresh_hz}")
+        self.period_s = 1.0 / refresh_hz
         self._next = 0.0
         self.redraws = 0
         console = Console(file=file) if file is not None else None

@@ -269,20 +269,26 @@ class BatchProgress:
             signal.signal(sig, handler)
         self._previous = {}
 
+    def cut_short(self, done: int, requested: int | None) -> bool:
+        """A stop signal arrived before the work was done (``requested`` None: unknown,
+        so cut short); one after the last unit leaves a whole result."""
+        return self.signum is not None and (requested is None or done < requested)
+
     def note(self, done: int, requested: int | None, unit: str = "strokes") -> str:
         """For a figure's title: ``partial: 300 of 1000 strokes (SIGINT)``, or ``""``."""
-        if self.signum is None:
+        if not self.cut_short(done, requested):
             return ""
         of = "" if requested is None else f" of {requested}"
         return f"partial: {done}{of} {unit} ({self.signal_name})"
 
-    def status(self, prog: str, done: int, requested: int, unit: str = "strokes") -> int:
-        """The command's exit status: 0, or after a stop 128 + the signal's number, with
-        one line on stderr saying what was written."""
-        if self.signum is None:
+    def status(self, prog: str, done: int, requested: int | None, unit: str = "strokes") -> int:
+        """The command's exit status: 0, or after a stop that cut the work short
+        128 + the signal's number, with one line on stderr saying what was written."""
+        if not self.cut_short(done, requested):
             return 0
+        of = "" if requested is None else f" of {requested}"
         print(
-            f"{prog}: stopped by {self.signal_name} after {done} of {requested} {unit}; "
+            f"{prog}: stopped by {self.signal_name} after {done}{of} {unit}; "
             "the results so far are written, marked partial",
             file=sys.stderr,
         )
@@ -296,7 +302,7 @@ def mark_partial(
     ``partial: true``, ``stopped_by`` and the strokes asked for (``strokes`` says those
     done; ``strokes_requested`` is left out when unknown). Unchanged when the run was not
     stopped."""
-    if not progress.stopped:
+    if not progress.cut_short(int(data.get("strokes", 0)), requested):
         return data
     out = {**data, "partial": True, "stopped_by": progress.signal_name}
     if requested is not None:

@@ -14,21 +14,32 @@ from ecu.commandline import (
     add_bus_options,
     add_common,
     add_idle_timeout,
+    check_workers,
+    count,
+    input_file,
+    input_text,
+    max_workers,
+    non_negative_float,
+    output_file,
+    positive_float,
     positive_int,
     run,
+    seed,
     without_mdf_support,
 )
 from ecu.commandline import config_from as _config_from
 from ecu.errors import ConfigError
 from ecu.io import Outputs, write_json
-from hil.config import HilConfig
 
 if TYPE_CHECKING:
+    from hil.config import HilConfig
     from hil.faults import FaultSpec
 
 
 def config_from(args: argparse.Namespace) -> HilConfig:
     """The whole configuration (the ECU's and the world's sections) of the command line."""
+    from hil.config import HilConfig
+
     return _config_from(args, model=HilConfig)
 
 
@@ -161,7 +172,7 @@ def _add_fault_options(p: argparse.ArgumentParser) -> None:
         "out-of-range silence flood babble spoof plant-restart ecu-restart tcu-silent "
         "(repeatable)",
     )
-    p.add_argument("--seed", type=int, default=0, help="seed of the random faults (default 0)")
+    p.add_argument("--seed", type=seed, default=0, help="seed of the random faults (default 0)")
 
 
 def _node_setup(args: argparse.Namespace):  # type: ignore[no-untyped-def]
@@ -505,7 +516,7 @@ def _observe(args: argparse.Namespace, cfg: HilConfig) -> int:
             f"{iv.rms_disturbance_mg or 0:.1f} mg (estimate) vs "
             f"{iv.rms_intervention_mg or 0:.1f} mg (intervention), {iv.strokes_used} strokes"
         )
-    return progress.status("hil replay", m.strokes, requested or m.strokes)
+    return progress.status("hil replay", m.strokes, requested)
 
 
 def _import(args: argparse.Namespace) -> int:
@@ -611,21 +622,16 @@ def _fleet(args: argparse.Namespace) -> int:
     out = Path(args.out)
     if out.suffix.lower() != ".parquet":
         raise ConfigError(f"--out {str(out)!r}: the fleet table is .parquet")
-    if args.workers is not None and args.workers < 0:
-        raise ConfigError(f"--workers must be 0 (serial) or more, got {args.workers}")
+    if args.workers is not None:
+        check_workers(args.workers)
     if args.scheduler is not None and args.workers is not None:
         raise ConfigError("--workers applies to the local cluster; it excludes --scheduler")
-    outputs = Outputs()  # --plot names a directory: checked below, not as a file
+    outputs = Outputs()
     for path in (args.out, args.json):
         if path:
             outputs.check(path)
-    plot_dir = Path(args.plot) if args.plot else None
-    if plot_dir is not None and plot_dir.exists() and not plot_dir.is_dir():
-        raise ConfigError(f"--plot {args.plot!r} is a file: it names a directory")
-    if plot_dir is not None and not plot_dir.parent.is_dir():
-        raise ConfigError(
-            f"--plot {args.plot!r}: directory {str(plot_dir.parent)!r} does not exist"
-        )
+    # --plot names a directory, made when the outputs are committed (not on a failure)
+    plot_dir = outputs.directory(args.plot) if args.plot else None
     settings = load_settings(
         args.config or (),
         args.overrides,
@@ -651,7 +657,6 @@ def _fleet(args: argparse.Namespace) -> int:
     if plot_dir is not None:
         from hil.fleet.plots import fleet_figures
 
-        plot_dir.mkdir(exist_ok=True)
         for name, fig in fleet_figures(run.rows, summary).items():
             outputs.add_figure(plot_dir / name, fig)
     outputs.commit()
@@ -689,7 +694,10 @@ def build(parser: OneLineParser) -> None:
         "--strokes", type=positive_int, default=1200, help="strokes to run (default 1200)"
     )
     p.add_argument(
-        "--log", metavar="FILE", help="record every frame (.blf, .asc, .log, .csv, .trc)"
+        "--log",
+        type=output_file,
+        metavar="FILE",
+        help="record every frame (.blf, .asc, .log, .csv, .trc)",
     )
     add_bus_options(p)
     _add_fault_options(p)
@@ -709,11 +717,13 @@ def build(parser: OneLineParser) -> None:
     add_common(p)
     p.add_argument(
         "log",
+        type=input_file,
         metavar="LOG",
         help="python-can log (.blf .asc .log .csv .trc .mf4 …) or a stroke log (.parquet)",
     )
     p.add_argument(
         "--series",
+        type=output_file,
         metavar="FILE",
         help="write one row per stroke (.parquet or .csv): k, t_s, segment, valid, rpm, "
         "air_mg, torque_nm, equivalent_input_mg, disturbance_mg and the extra channels",
@@ -726,7 +736,7 @@ def build(parser: OneLineParser) -> None:
     )
     p.add_argument(
         "--intervention-scale",
-        type=float,
+        type=positive_float,
         default=1.0,
         metavar="NM",
         help="N·m per unit of --intervention (ME7's %%: MDNORM/100, e.g. 6)",
@@ -747,19 +757,21 @@ def build(parser: OneLineParser) -> None:
         default="original",
         help="with --to-bus: recorded gaps, or one crank event per stroke at plant.rpm",
     )
-    p.add_argument("--speed", type=float, default=1.0, help="with --to-bus: time divided by this")
-    p.add_argument("--golden", metavar="FILE.json", help="compare the ECU's outputs to these")
+    p.add_argument("--speed", type=positive_float, default=1.0,
+                   help="with --to-bus: time divided by this")  # fmt: skip
+    p.add_argument("--golden", type=input_text, metavar="FILE.json",
+                   help="compare the ECU's outputs to these")  # fmt: skip
     p.add_argument("--update-golden", action="store_true", help="write --golden instead")
     p.add_argument(
         "--tolerance",
-        type=float,
+        type=non_negative_float,
         default=1e-6,
         metavar="MG",
         help="largest accepted difference of air command and estimate, mg",
     )
     p.add_argument(
         "--takeover",
-        type=int,
+        type=positive_int,
         metavar="N",
         help="replay up to stroke N, then the plant model runs on under the ECU",
     )
@@ -776,20 +788,22 @@ def build(parser: OneLineParser) -> None:
         help="a time-based recording (logger CSV, any CSV, MDF 4, a CAN log) onto crank events",
     )
     add_common(p)
-    p.add_argument("log", metavar="LOG", help="the recording")
+    p.add_argument("log", type=input_file, metavar="LOG", help="the recording")
     p.add_argument(
         "--out",
         required=True,
+        type=output_file,
         metavar="STROKELOG",
         help="the stroke log: .parquet, or a CAN log suffix (frames of dbc/engine.dbc)",
     )
     p.add_argument(
         "--mapping",
+        type=input_text,
         metavar="FILE|PRESET",
         help="channel mapping (TOML) or a preset (me7logger, ecu-dob); detected for ME7Logger "
         "CSV and our own CAN logs; --set mapping.<key>=… overrides it",
     )
-    p.add_argument("--dbc", metavar="FILE.dbc", help="the DBC of a CAN log")
+    p.add_argument("--dbc", type=input_file, metavar="FILE.dbc", help="the DBC of a CAN log")
     p.set_defaults(func=_import)
 
     p = sub.add_parser(
@@ -798,12 +812,14 @@ def build(parser: OneLineParser) -> None:
     )
     p.add_argument(
         "logs",
+        type=input_text,
         metavar="LOGS",
         nargs="+",
         help="log files, directories (searched recursively) or globs; fsspec URLs too",
     )
     p.add_argument(
         "--config",
+        type=input_text,
         metavar="FILE.toml",
         action="append",
         help="configuration (repeatable: a log takes the first whose nominal.cylinders is its "
@@ -818,24 +834,27 @@ def build(parser: OneLineParser) -> None:
         help="override a configuration (or mapping.*) key, e.g. --set nominal.K=0.5",
     )
     p.add_argument(
-        "--out", required=True, metavar="TABLE.parquet", help="the table, one row per log"
-    )
-    p.add_argument("--json", metavar="SUMMARY", help="write the summary as JSON")
-    p.add_argument("--plot", metavar="DIR", help="write the figures into DIR (PNG)")
+        "--out", required=True, type=output_file, metavar="TABLE.parquet",
+        help="the table, one row per log",
+    )  # fmt: skip
+    p.add_argument("--json", type=output_file, metavar="SUMMARY", help="write the summary")
+    p.add_argument("--plot", type=output_file, metavar="DIR", help="write the figures into DIR")
     p.add_argument(
         "--mapping",
+        type=input_text,
         metavar="FILE|PRESET",
         help="channel mapping of time-based recordings (ME7Logger CSV: preset me7logger)",
     )
     p.add_argument(
         "--compare",
+        type=input_text,
         metavar="FILE.toml",
         help="replay again with FILE.toml on top of the configuration; per-log differences",
     )
     p.add_argument("--identify", action="store_true", help="fit the DEM to each log (ecu.identify)")
     p.add_argument(
         "--bootstrap",
-        type=int,
+        type=count,
         default=0,
         metavar="N",
         help="with --identify: bootstrap replicates per log (default 0: Jacobian intervals)",
@@ -849,7 +868,8 @@ def build(parser: OneLineParser) -> None:
         "--workers",
         type=int,
         metavar="N",
-        help="worker processes of the local cluster (default the CPU count; 0: serial)",
+        help="worker processes of the local cluster (default the CPU count; 0: serial; at "
+        f"most 4 per CPU and 64: {max_workers()} here)",
     )
     p.add_argument(
         "--chunk-strokes",
@@ -871,18 +891,22 @@ def build(parser: OneLineParser) -> None:
     p = sub.add_parser("monitor", help="a live terminal view of a bus (or of a recorded log)")
     add_common(p, json=False, plot=False)
     add_bus_options(p)
-    p.add_argument("--log", metavar="FILE", help="play a recorded log instead of a live bus")
-    p.add_argument("--refresh", type=float, default=4.0, metavar="HZ", help="redraws per second")
-    p.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S s")
+    p.add_argument("--log", type=input_file, metavar="FILE",
+                   help="play a recorded log instead of a live bus")  # fmt: skip
+    p.add_argument("--refresh", type=positive_float, default=4.0, metavar="HZ",
+                   help="redraws per second")  # fmt: skip
+    p.add_argument("--duration", type=positive_float, default=None, metavar="S",
+                   help="stop after S s")  # fmt: skip
     p.set_defaults(func=_monitor)
 
     p = sub.add_parser("plant", help="the plant node on a python-can bus")
     add_common(p, plot=False)
     p.add_argument("--strokes", type=positive_int, default=1200)
-    p.add_argument("--torque-out", metavar="FILE.npy", help="write the plant torque series")
+    p.add_argument("--torque-out", type=output_file, metavar="FILE.npy",
+                   help="write the plant torque series")  # fmt: skip
     p.add_argument(
         "--start-timeout",
-        type=float,
+        type=positive_float,
         default=60.0,
         metavar="S",
         help="wait at most S s for the ECU and the TCU to announce themselves (default 60)",

@@ -11,10 +11,12 @@ through it.
 
 from __future__ import annotations
 
+import math
 import time
 
 import can
 
+from ecu.errors import ConfigError
 from ecu.monitor import HISTORY, BusMonitor, LiveDashboard, MonitorState, play, render
 
 __all__ = ["HISTORY", "BusMonitor", "LiveDashboard", "MonitorState", "play", "render", "watch"]
@@ -27,7 +29,10 @@ def watch(
     refresh_hz: float = 4.0,
     duration_s: float | None = None,
 ) -> None:
-    """Read ``bus`` until ``duration_s`` passes or Ctrl-C, refreshing the view."""
+    """Read ``bus`` until ``duration_s`` (finite, > 0) passes or Ctrl-C, refreshing the
+    view ``refresh_hz`` times a second."""
+    if duration_s is not None and not (math.isfinite(duration_s) and duration_s > 0.0):
+        raise ConfigError(f"the duration must be a finite number > 0 s, got {duration_s}")
     t_end = None if duration_s is None else time.monotonic() + duration_s
     with LiveDashboard(mon, refresh_hz=refresh_hz) as live:
         while t_end is None or time.monotonic() < t_end:

@@ -188,7 +188,7 @@ def test_python_can_configuration_is_honoured(tmp_path: Path, monkeypatch):
 
 
 def test_python_can_flags_on_the_command_line(capfd):
-    assert hil_main(["bench", "-i", "nosuchbus", "-c", "0", "--strokes", "10"]) == 2
+    assert hil_main(["bench", "-i", "nosuchbus", "-c", "0", "--strokes", "300"]) == 2
     err = capfd.readouterr().err
     assert "interface='nosuchbus' channel=0" in err
     assert hil_main(["simulate", "--print-config", "--set", "nominal.K=0.4"]) == 0
@@ -197,7 +197,7 @@ def test_python_can_flags_on_the_command_line(capfd):
 
 
 def test_bad_bus_is_one_line(capfd):
-    assert hil_main(["bench", "--set", "bus.interface=nosuchbus", "--strokes", "10"]) == 2
+    assert hil_main(["bench", "--set", "bus.interface=nosuchbus", "--strokes", "300"]) == 2
     err = capfd.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "cannot open bus" in err[0]
 

@@ -10,17 +10,20 @@ from __future__ import annotations
 
 import copy
 import importlib
+import json
 import math
 import types
 import typing
 import warnings
 from collections.abc import Iterator
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
 from pydantic import ValidationError
 
+from ecu.cli import main as ecu_main
 from ecu.config import Config, build_config, load_config
 from ecu.errors import ConfigError
 from ecu.section import Section
@@ -239,3 +242,14 @@ def test_an_echoed_value_is_cut_short() -> None:
     with pytest.raises(ConfigError) as info:
         load_hil(None, [f'nominal.K="{"9" * 100_000}"'])
     assert len(str(info.value)) < 200
+
+
+def test_tune_q_refuses_an_inverted_identified_box(tmp_path: Path, capfd) -> None:
+    ident = tmp_path / "id.json"
+    ident.write_text(json.dumps(_with("confidence_95.K.half_width", -0.05)))
+    out = tmp_path / "tune.json"
+    given = ["--set", "tune.box=identified", "--set", f"tune.identified={ident}"]
+    assert ecu_main(["tune-q", *given, "--json", str(out)]) == 2
+    err = capfd.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "confidence_95.K.half_width" in err[0], err
+    assert not out.exists()

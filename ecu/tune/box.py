@@ -67,20 +67,20 @@ class IdentifiedBox(_Read):
     speed_schedule: _Schedule | None = None
 
     @classmethod
-    def check(cls, data: Any, source: str) -> None:
+    def check(cls, data: Any) -> None:
         """Raise ValueError naming the first key of ``data`` that cannot make a box."""
         try:
             box = cls.model_validate(data)
         except ValidationError as exc:
-            raise ValueError(format_error(exc, what=f"identification {source!r}")) from None
+            raise ValueError(format_error(exc, what="identification")) from None
         missing = [n for n in BOX_AXES if n not in box.confidence_95]
         if missing:
-            raise ValueError(f"identification {source!r}: no confidence_95.{missing[0]}")
+            raise ValueError(f"invalid identification: no confidence_95.{missing[0]}")
         model = {**box.given, **box.parameters.model_dump(), "d": box.d, "cylinders": box.cylinders}
         try:
             DemParameters.model_validate(model)
         except ValidationError as exc:
-            raise ValueError(format_error(exc, what=f"identified model {source!r}")) from None
+            raise ValueError(format_error(exc, what="identified model")) from None
 
 
 def _clip(name: str, lo: float, hi: float) -> tuple[float, float]:
@@ -187,7 +187,7 @@ class UncertaintyBox:
         ValueError
             One line naming the key that cannot make a box.
         """
-        IdentifiedBox.check(data, source)
+        IdentifiedBox.check(data)
         report = IdentificationReport.from_json(data)
         return cls.from_identification(report, widen, source=source, spread=spread)
 

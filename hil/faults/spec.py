@@ -139,12 +139,21 @@ def parse_fault(text: str) -> FaultSpec:
             raise ConfigError(f"--fault {text!r}: the rate must lie in [0, 1], got {m['rate']}")
     else:
         start, length = int(m["start"]), int(m["length"])
-        if start + length > MAX_STROKES or length == 0:
-            raise ConfigError(f"--fault {text!r}: the window must be 1 … {MAX_STROKES} strokes")
+        if start >= MAX_STROKES:
+            raise ConfigError(
+                f"--fault {text!r}: the start stroke must be 0 … {MAX_STROKES - 1}, got {start}"
+            )
+        if not 1 <= length <= MAX_STROKES - start:
+            raise ConfigError(
+                f"--fault {text!r}: the window must be 1 … {MAX_STROKES - start} strokes (it "
+                f"ends by stroke {MAX_STROKES}), got {length}"
+            )
     default_arg = {"delay": 2, "plant-restart": 1000}.get(kind, 0)
     arg = int(m["arg"]) if m["arg"] is not None else default_arg
     if kind == "delay" and not 1 <= arg <= 64:
         raise ConfigError(f"--fault {text!r}: a delay is 1 … 64 strokes")
+    if kind == "plant-restart" and not 1 <= arg <= MAX_STROKES:
+        raise ConfigError(f"--fault {text!r}: the stroke-index jump is 1 … {MAX_STROKES}")
     if m["arg"] is not None and kind not in ("delay", "plant-restart"):
         raise ConfigError(f"--fault {text!r}: {kind} takes no '=N'")
     return FaultSpec(kind, frame, rate, start, length, arg, text)

@@ -18,7 +18,6 @@ every figure is computed by the same code on the same log (only ``wall_s`` diffe
 from __future__ import annotations
 
 import contextlib
-import logging
 import os
 import sys
 import time
@@ -26,6 +25,8 @@ from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from typing import Any, TextIO
 
+from ecu.analysis.sampling import LOOPBACK, distributed_api, local_cluster, quiet_distributed
+from ecu.commandline import max_workers
 from ecu.errors import ConfigError, EcuDobError
 from hil.fleet.logs import LogRef
 from hil.fleet.task import (
@@ -38,10 +39,7 @@ from hil.fleet.task import (
     process_range,
 )
 
-__all__ = ["FleetError", "FleetRun", "Progress", "local_cluster", "run_fleet"]
-
-LOOPBACK = "127.0.0.1"
-"""Where a LocalCluster listens: nothing of it is reachable from another machine."""
+__all__ = ["LOOPBACK", "FleetError", "FleetRun", "Progress", "local_cluster", "run_fleet"]
 
 
 class FleetError(EcuDobError):
@@ -118,55 +116,6 @@ class FleetRun:
     range_tasks: int = 0
 
 
-def _distributed() -> Any:
-    """``dask.distributed``, untyped (its API is only partly annotated)."""
-    import importlib
-
-    return importlib.import_module("distributed")
-
-
-@contextlib.contextmanager
-def quiet_distributed(level: int = logging.ERROR) -> Iterator[None]:
-    """Keep ``distributed``'s own log (a line per worker started or closed) off the
-    command's stderr, whatever the root logger lets through; restored afterwards."""
-    log = logging.getLogger("distributed")
-    before = log.level
-    log.setLevel(max(level, before))
-    try:
-        yield
-    finally:
-        log.setLevel(before)
-
-
-@contextlib.contextmanager
-def local_cluster(workers: int) -> Iterator[Any]:
-    """A ``LocalCluster`` of ``workers`` single-threaded processes on the loopback interface
-    (no dashboard), and a client for it; both closed on exit."""
-    import dask
-
-    dist = _distributed()
-    with (
-        quiet_distributed(),
-        dask.config.set(
-            {
-                "distributed.comm.timeouts.connect": "60s",
-                "distributed.comm.timeouts.tcp": "60s",
-            }
-        ),
-        dist.LocalCluster(
-            n_workers=workers,
-            threads_per_worker=1,
-            processes=True,
-            host=LOOPBACK,
-            dashboard_address=f"{LOOPBACK}:0",  # its HTTP server (health routes) too
-            silence_logs=logging.ERROR,
-        ) as cluster,
-        dist.Client(cluster) as client,
-    ):
-        client.wait_for_workers(workers, timeout=120)
-        yield client
-
-
 def _can_import() -> str:
     """Run on a worker: the project's version there (raises if it is not installed)."""
     from importlib.metadata import PackageNotFoundError, version
@@ -192,7 +141,7 @@ def remote_client(address: str) -> Iterator[Any]:
     quiet = contextlib.ExitStack()
     quiet.enter_context(quiet_distributed())
     try:
-        client = _distributed().Client(address, timeout="20s")
+        client = distributed_api().Client(address, timeout="20s")
     except Exception as exc:
         msg = " ".join(str(exc).split())[:200]
         quiet.close()
@@ -229,7 +178,7 @@ def _gather(
     on_row: Callable[[FleetRow], None],
     counts: dict[str, int] | None = None,
 ) -> list[FleetRow]:
-    as_completed = _distributed().as_completed
+    as_completed = distributed_api().as_completed
     shared = client.scatter(settings, broadcast=True)
     # a stroke log may be split: first a task plans its ranges (None: one task for it)
     split = settings.split_strokes is not None and not settings.identify
@@ -303,8 +252,9 @@ def run_fleet(
     scheduler : str, optional
         Address of a running scheduler (``tcp://host:8786``); without it a LocalCluster.
     workers : int, optional
-        Worker processes of the LocalCluster (default the CPU count); 0 runs the logs
-        one after the other in this process, without Dask.
+        Worker processes of the LocalCluster (default the CPU count; at most
+        :func:`ecu.commandline.max_workers`); 0 runs the logs one after the other in this
+        process, without Dask.
     progress : Progress, optional
         Told of every finished log.
     """
@@ -320,7 +270,7 @@ def run_fleet(
         return FleetRun(rows, time.perf_counter() - t0, 0, 1, "serial")
     try:
         if scheduler is None:
-            n = workers if workers is not None else (os.cpu_count() or 1)
+            n = workers if workers is not None else min(os.cpu_count() or 1, max_workers())
             with local_cluster(n) as client:
                 t0 = time.perf_counter()
                 rows = _gather(client, refs, settings, bar.update, counts)

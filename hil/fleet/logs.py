@@ -125,8 +125,10 @@ def _expand_local(item: str) -> list[str]:
     p = Path(item)
     if p.is_dir():
         return sorted(str(f) for f in p.rglob("*") if f.is_file() and _is_log(f.name))
-    if p.exists():
+    if p.is_file():
         return [item]
+    if p.exists():  # a pipe, a device: the readers seek in a log
+        raise ConfigError(f"LOGS {item!r} is not a regular file (a pipe or a device)")
     raise ConfigError(f"LOGS {item!r} does not exist")
 
 
