@@ -6,7 +6,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 OUT    := out
 
-.PHONY: demo test test-vcan lint typecheck bench golden clean accel
+.PHONY: demo test test-vcan lint typecheck bench golden clean accel docs
 
 $(STAMP): pyproject.toml
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV) || python3 -m venv $(VENV)
@@ -47,6 +47,12 @@ typecheck: $(STAMP)
 
 bench: accel
 	$(BIN)/python benchmarks/run.py
+
+# The documentation site (MkDocs, mkdocs.yml) into out/site; --strict fails on a broken link
+# or anchor. The reference pages are generated from the code as it builds
+# (scripts/mkdocs_hooks.py); tests/test_docs.py runs the same strict build in `make test`.
+docs: $(STAMP)
+	NO_MKDOCS_2_WARNING=1 $(BIN)/mkdocs build --strict
 
 clean:
 	rm -rf $(OUT) .pytest_cache .mypy_cache .ruff_cache build/accel
