@@ -92,6 +92,7 @@ nav:
       - The nonlinear engine: explanation/nonlinear-plant.md
       - Identification and the tuned Q: explanation/calibration.md
       - Streaming and memory: explanation/streaming.md
+      - Untrusted input: explanation/untrusted-input.md
       - The hot path and what it costs: explanation/hot-path.md
       - Performance: explanation/performance.md
       - Architecture: explanation/architecture.md
