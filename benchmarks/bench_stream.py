@@ -30,6 +30,7 @@ which it imports) is in the baseline.
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 import tempfile
@@ -118,7 +119,7 @@ ME7_STROKES_PER_ROW = 44_266 / 7_107
 def make_time_log(path: Path, n: int) -> None:
     """An ME7Logger CSV of about ``n`` strokes: the real log's rows, repeated with the time
     running on (its last, incomplete row dropped)."""
-    src = Path("/work/shared/data/real-engine-logs") / ME7_LOG
+    src = Path(os.environ.get("ECU_DOB_REAL_LOGS", ROOT / "tests" / "data" / "real")) / ME7_LOG
     if not src.is_file():
         src = ROOT / "tests" / "data" / "real" / ME7_LOG
     lines = src.read_text(encoding="latin-1").splitlines()

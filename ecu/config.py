@@ -272,7 +272,7 @@ class SecOCConfig(Section):
         Send and verify the secured messages as CAN FD frames Authentic I-PDU ‖ 8-bit
         freshness ‖ 24-bit AES-128-CMAC (needs ``bus.fd``).
     keys : str
-        The TOML key file (README "Authenticated frames"): ``key = "<32 hex digits>"`` and/or
+        The TOML key file (docs/how-to/secoc.md): ``key = "<32 hex digits>"`` and/or
         a ``[messages]`` table of per-message keys. Keep it ``chmod 600``.
     messages : list of str
         The secured messages; empty: every message of the DBC with a ``SecOCDataId``.
@@ -290,7 +290,7 @@ class SecOCConfig(Section):
     @model_validator(mode="after")
     def _keys_given(self) -> SecOCConfig:
         if self.enabled and not self.keys:
-            raise ValueError("enabled needs keys, the key file (README: Authenticated frames)")
+            raise ValueError("enabled needs keys, the key file (docs/how-to/secoc.md)")
         return self
 
 

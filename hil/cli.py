@@ -539,7 +539,7 @@ def _import(args: argparse.Namespace) -> int:
         if fmt not in ("me7logger", "can"):
             raise ConfigError(
                 f"{args.log!r} is a {fmt} file: give --mapping FILE.toml naming its channels "
-                "(see README, Replay your own engine logs)"
+                "(docs/how-to/own-logs.md)"
             )
         mapping_name = "me7logger" if fmt == "me7logger" else "ecu-dob"
     mapping = load_mapping(mapping_name, args.overrides)

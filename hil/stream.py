@@ -1174,7 +1174,7 @@ def open_source(
         if fmt != "me7logger":
             raise ConfigError(
                 f"{str(p)!r} is a {fmt} file: give --mapping FILE.toml naming its channels "
-                "(see README, Replay your own engine logs)"
+                "(docs/how-to/own-logs.md)"
             )
         from hil.recording import load_mapping
 

@@ -157,7 +157,7 @@ def remote_client(address: str) -> Iterator[Any]:
             msg = " ".join(str(exc).split())[:200]
             raise ConfigError(
                 f"the workers of {address!r} cannot run hil.fleet ({msg}): install ecu-dob "
-                "in their environment (README: Replay a fleet)"
+                "in their environment (docs/how-to/dask-cluster.md)"
             ) from None
         del versions
         yield client

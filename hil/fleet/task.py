@@ -422,7 +422,7 @@ def _cylinders_of(path: Path, settings: FleetSettings) -> tuple[str, int | None,
         if fmt != "me7logger":
             raise ConfigError(
                 f"a {fmt} file: give --mapping FILE.toml naming its channels "
-                "(see README, Replay your own engine logs)"
+                "(docs/how-to/own-logs.md)"
             )
         from hil.recording import load_mapping
 
