@@ -284,7 +284,7 @@ class BatchProgress:
     def status(self, prog: str, done: int, requested: int | None, unit: str = "strokes") -> int:
         """The command's exit status: 0, or after a stop that cut the work short
         128 + the signal's number, with one line on stderr saying what was written."""
-        if not self.cut_short(done, requested):
+        if self.signum is None or not self.cut_short(done, requested):
             return 0
         of = "" if requested is None else f" of {requested}"
         print(
