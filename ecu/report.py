@@ -4,7 +4,7 @@ Every command's result is a dataclass deriving from :class:`Report`. ``to_json()
 JSON object with the keys in field order (nested reports become objects; NaN and ±inf are
 turned into ``null`` by the writer, :func:`ecu.io.write_json`). A field declared with
 :func:`optional` is left out of the JSON while it is ``None``, so a key that a run cannot
-compute is absent rather than ``null`` (the contract of DESIGN §5). ``from_json`` reads a
+compute is absent rather than ``null`` (docs/reference/contracts.md). ``from_json`` reads a
 report back, e.g. the ECU's report of a node process gathered by the bench.
 """
 

@@ -95,7 +95,7 @@ class FaultSummary(Report):
 
 @dataclass
 class BenchReport(Report):
-    """``hil bench --json``: the keys of DESIGN §5, in this order.
+    """``hil bench --json``: the keys of docs/reference/json.md, in this order.
 
     Errors and the reference are in N·m, latencies in µs, counts in strokes or frames. The
     comparison with ``hil simulate`` (the last five fields) is there when the run is longer

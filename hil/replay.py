@@ -626,7 +626,7 @@ def intervention(
 
 
 def series_columns(observed: ObserverReplay) -> dict[str, NDArray[Any]]:
-    """One row per stroke: the columns of ``hil replay --series`` (DESIGN §5)."""
+    """One row per stroke: the columns of ``hil replay --series`` (docs/reference/contracts.md)."""
     s = observed.series
     cols: dict[str, NDArray[Any]] = {
         "k": s.k,

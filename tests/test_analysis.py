@@ -59,7 +59,7 @@ def test_robust_box_finds_its_worst_case(result):
 
 
 def test_json_has_the_keys_of_the_command_line_contract(result):
-    """DESIGN.md §5: the top-level and per-row keys of ``ecu analyze --json``."""
+    """docs/reference/json.md: the top-level and per-row keys of ``ecu analyze --json``."""
     out = result.to_json()
     assert list(out) == [
         "bandwidth",

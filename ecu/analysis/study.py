@@ -2,7 +2,7 @@
 
 The result is typed: an :class:`AnalysisReport` with one :class:`SweepRow` per K_act and a
 :class:`RobustBox` holding its :class:`WorstCase`; ``AnalysisReport.to_json()`` is the JSON
-of the command (the keys of DESIGN.md §5, in this order).
+of the command (the keys of docs/reference/json.md, in this order).
 """
 
 from __future__ import annotations
@@ -243,7 +243,7 @@ class AnalysisReport:
         return pd.DataFrame([row.to_json() for row in self.sweep])
 
     def to_json(self) -> dict[str, Any]:
-        """The JSON of ``ecu analyze`` (DESIGN.md §5; with an identified box also
+        """The JSON of ``ecu analyze`` (docs/reference/json.md; with an identified box also
         ``box_source`` and ``small_gain_limits``)."""
         out = {
             "bandwidth": self.bandwidth,

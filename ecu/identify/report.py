@@ -1,4 +1,4 @@
-"""What ``ecu identify`` finds: typed results with the JSON keys of DESIGN §5."""
+"""What ``ecu identify`` finds: typed results with the JSON keys of docs/reference/json.md."""
 
 from __future__ import annotations
 
@@ -119,7 +119,7 @@ class BootstrapInfo(Report):
 
 @dataclass
 class IdentificationReport(Report):
-    """``ecu identify --json``: the keys of DESIGN §5 first, then the details.
+    """``ecu identify --json``: the keys of docs/reference/json.md first, then the details.
 
     Attributes
     ----------

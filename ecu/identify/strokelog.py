@@ -1,4 +1,4 @@
-"""Read a stroke log (DESIGN §5) for identification, without the ``hil`` package.
+"""Read a stroke log (docs/reference/mapping.md) for identification, without ``hil``.
 
 A stroke log is the Parquet file that ``hil import --out X.parquet`` writes: one row per
 crank event with the columns ``k``, ``t_s``, ``segment``, ``valid``, ``rpm``, ``air_mg``,
@@ -44,7 +44,7 @@ __all__ = [
 ]
 
 METADATA_KEY: Final[bytes] = b"ecu-dob.strokelog"
-"""Parquet schema metadata key of the stroke log's JSON header (DESIGN §5)."""
+"""Parquet schema metadata key of the stroke log's JSON header (docs/reference/mapping.md)."""
 
 COLUMNS: Final[tuple[str, ...]] = ("k", "t_s", "segment", "valid", "rpm", "air_mg", "torque_nm")
 """The core columns of a stroke log."""
@@ -179,8 +179,8 @@ Columns = dict[str, NDArray[Any]]
 
 
 class StrokeLogFile:
-    """An open Parquet stroke log (DESIGN §5): its header and columns, read whole or in
-    record batches (the one reader of the format; ``hil`` uses it too).
+    """An open Parquet stroke log (docs/reference/mapping.md): its header and columns, read
+    whole or in record batches (the one reader of the format; ``hil`` uses it too).
 
     Parameters
     ----------
@@ -481,7 +481,7 @@ def read_stroke_log(
     max_strokes: int | None = None,
     extra: bool = True,
 ) -> StrokeData:
-    """Read a Parquet stroke log (DESIGN §5) into :class:`StrokeData`, batch by batch.
+    """Read a Parquet stroke log (docs/reference/mapping.md) into :class:`StrokeData`.
 
     The file is read in record batches of ``batch_strokes``: what is held is the arrays of
     :class:`StrokeData` (air, torque, speed, time: 8 bytes each per stroke, segment 8,

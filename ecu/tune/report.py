@@ -109,7 +109,7 @@ class QFigures(Report):
 
 @dataclass
 class TuneReport(Report):
-    """``ecu tune-q --json``: the keys of DESIGN §5 first, then the details.
+    """``ecu tune-q --json``: the keys of docs/reference/json.md first, then the details.
 
     Attributes
     ----------

@@ -279,7 +279,7 @@ def summarise(
     stats: ResampleStats,
     warnings: list[str],
 ) -> ImportSummary:
-    """The summary of an import (DESIGN §5 keys), with the warnings a user must read."""
+    """The summary of an import (docs/reference/json.md), with the warnings a user must read."""
     figs = StrokeFigures()
     figs.add(log, mapping)
     sps = np.asarray(mapping.engine.strokes_per_s(log.rpm[log.valid]), dtype=np.float64)

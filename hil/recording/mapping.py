@@ -1,7 +1,7 @@
 """The import mapping: which channel of a recording is which engine quantity, in which unit.
 
 A mapping is a TOML file or a preset name (:data:`PRESETS`), with ``mapping.<key>=value``
-overrides on top (DESIGN §5, "The import mapping"). Every section is a frozen pydantic
+overrides on top (docs/reference/mapping.md#import). Every section is a frozen pydantic
 model that forbids unknown keys; a bad mapping fails at load time with one line naming the
 key (:class:`~ecu.errors.ConfigError`).
 
@@ -410,7 +410,7 @@ class ResampleSection(Section):
 
 
 class ImportMapping(Section):
-    """The whole mapping (DESIGN §5)."""
+    """The whole mapping (docs/reference/mapping.md#import)."""
 
     format: Format | None = None
     engine: EngineSection = EngineSection()
@@ -504,7 +504,7 @@ PRESETS: Final[Mapping[str, Mapping[str, Any]]] = {
         },
     },
 }
-"""Named mappings: ``me7logger`` (DESIGN §5 exactly) and ``ecu-dob`` (our own CAN logs)."""
+"""Named mappings (docs/reference/mapping.md): ``me7logger`` and ``ecu-dob`` (our CAN logs)."""
 
 
 def build_mapping(tree: Mapping[str, Any]) -> ImportMapping:
@@ -528,7 +528,7 @@ def _read_file(path: Path) -> dict[str, Any]:
         tree = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"mapping file {str(path)!r} is not valid TOML: {exc}") from None
-    # a file may hold the mapping at its top level (DESIGN §5) or under [mapping]
+    # a file may hold the mapping at its top level (docs/reference/mapping.md) or under [mapping]
     if set(tree) == {"mapping"} and isinstance(tree["mapping"], dict):
         tree = tree["mapping"]
     can = tree.get("can")

@@ -1,7 +1,7 @@
 """The stroke log: one row per crank event, and the summary of an import.
 
-Columns (DESIGN §5, ``hil replay --series`` without the observer's): ``k``, ``t_s``,
-``segment``, ``valid``, ``rpm``, ``air_mg``, ``torque_nm``, the optional ``throttle``,
+Columns (docs/reference/mapping.md; ``hil replay --series`` without the observer's): ``k``,
+``t_s``, ``segment``, ``valid``, ``rpm``, ``air_mg``, ``torque_nm``, the optional ``throttle``,
 ``pedal``, ``gear``, ``spark`` and every extra channel under its log name. A Parquet file
 carries the cylinder count, the source format and the units in its schema metadata (key
 ``ecu-dob.strokelog``) and is written atomically (a temporary file beside the target, then
@@ -306,7 +306,7 @@ def _num(x: float) -> float | None:
 
 @dataclass(frozen=True)
 class ImportSummary:
-    """What an import gave (the JSON of ``hil import --json``, DESIGN §5).
+    """What an import gave (the JSON of ``hil import --json``, docs/reference/json.md).
 
     Attributes
     ----------
