@@ -652,6 +652,20 @@ def load_config(
     ------
     ConfigError
         One line naming what is wrong.
+
+    Examples
+    --------
+    >>> from ecu.config import PAPER_PRESET, load_config
+    >>> load_config().nominal
+    NominalConfig(K=0.5, F=0.7, X=0.07, eta=0.4, Hu=44.0, d=2, afr=14.7, cylinders=4)
+    >>> load_config("configs/me7-audi-2.7t.toml", ["observer.enabled=false"]).nominal.cylinders
+    6
+    >>> load_config(preset=PAPER_PRESET).nominal.Hu  # the paper's normalised units
+    1.0
+    >>> load_config(overrides=["nominal.cylinders=4.0"])
+    Traceback (most recent call last):
+    ecu.errors.ConfigError: invalid configuration: nominal.cylinders: Input should be a valid
+    integer (got 4.0)
     """
     tree: dict[str, Any] = _deep_merge({}, preset or {})
     if path is not None:

@@ -40,7 +40,22 @@ def _plain(x: Any) -> Any:
 
 
 class Report:
-    """Mixin for report dataclasses: ``to_json()`` and ``from_json()``."""
+    """Mixin for report dataclasses: ``to_json()`` and ``from_json()``.
+
+    Examples
+    --------
+    >>> from dataclasses import dataclass
+    >>> from ecu.report import Report, optional
+    >>> @dataclass
+    ... class Lap(Report):
+    ...     strokes: int
+    ...     rms_error_nm: float
+    ...     note: str | None = optional()  # no key while it is None
+    >>> Lap(600, 4.86).to_json()
+    {'strokes': 600, 'rms_error_nm': 4.86}
+    >>> Lap.from_json({"strokes": 600, "rms_error_nm": 4.86, "note": "dyno", "other": 1})
+    Lap(strokes=600, rms_error_nm=4.86, note='dyno')
+    """
 
     def to_json(self) -> dict[str, Any]:
         """The report as plain JSON types, keys in field order."""

@@ -1075,6 +1075,20 @@ def run_bench(
     The bus is resolved first (:func:`ecu.node.bus.resolve_bus`): python-can's own
     configuration counts when the configuration names no bus, and the node processes are
     given the bus that was resolved.
+
+    Examples
+    --------
+    Plant, TCU and ECU on python-can's ``virtual`` bus, the same 400 strokes as
+    ``simulate(cfg, 400)``: the CAN rounding moves the torque by a few mN·m.
+
+    >>> from hil.bench import run_bench
+    >>> from hil.config import load_config
+    >>> run = run_bench(load_config(overrides=["bus.interface=virtual"]), 400)
+    >>> r = run.report
+    >>> r.final_mode, r.deadline_misses, round(r.rms_error, 2), round(r.simulate_rms_error, 2)
+    ('OBSERVER_ACTIVE', 0, 5.45, 5.45)
+    >>> r.frames_sent["ThrottleAirCommand"], round(r.max_deviation_from_simulate, 3)
+    (400, 0.006)
     """
     kwargs, _ = resolve_bus(cfg)
     if kwargs["interface"] == "virtual":

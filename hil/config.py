@@ -225,5 +225,15 @@ def load_config(
     *,
     preset: Mapping[str, Any] | None = None,
 ) -> HilConfig:
-    """:func:`ecu.config.load_config` for the whole configuration (:class:`HilConfig`)."""
+    """:func:`ecu.config.load_config` for the whole configuration (:class:`HilConfig`).
+
+    Examples
+    --------
+    The ECU's sections and the world's (plant, scenario, bus), with the same dotted keys:
+
+    >>> from hil.config import load_config
+    >>> cfg = load_config(overrides=["plant.kind=mvem", "scenario.kind=sine"])
+    >>> type(cfg).__name__, cfg.plant.kind, cfg.scenario.kind, cfg.nominal.K, cfg.bus.interface
+    ('HilConfig', 'mvem', 'sine', 0.5, 'virtual')
+    """
     return _load(path, overrides, preset=preset, model=HilConfig)

@@ -60,7 +60,15 @@ class GoldenMismatchError(EcuDobError):
 
 
 def read_log(path: str | Path) -> list[can.Message]:
-    """All frames of a log, in file order. Raises ReplayError with one line."""
+    """All frames of a log, in file order. Raises ReplayError with one line.
+
+    Examples
+    --------
+    >>> from hil.replay import read_log
+    >>> frames = read_log("tests/data/mvem_gearshift.blf")
+    >>> len(frames), sorted({hex(m.arbitration_id) for m in frames})
+    (3007, ['0x100', '0x101', '0x110', '0x111', '0x120'])
+    """
     p = check_log_path(path)
     try:
         with library_notes("can") as said, can.LogReader(str(p)) as reader:
@@ -157,6 +165,16 @@ def read_series(
 
     ``on_phase("decoding", frames)`` announces the decoding of a CAN log and ``on_frame``
     follows it (:func:`strokes_from_log`).
+
+    Examples
+    --------
+    A log with corrupted torque frames and dropped air frames (``tests/data/README.md``):
+
+    >>> from hil.config import load_config
+    >>> from hil.replay import read_series
+    >>> s = read_series("tests/data/mvem_faults.csv", load_config())
+    >>> s.k.size, s.frames_rejected, s.strokes_invalid, s.segments
+    (400, 5, 8, 3)
     """
     if Path(path).suffix.lower() == ".parquet":
         from hil.recording import read_strokelog
@@ -460,6 +478,20 @@ def observe_log(
 
     ``on_stroke(i)`` after the i-th stroke (progress); a true answer ends the replay there
     (the result is of the strokes so far).
+
+    Examples
+    --------
+    A plant equal to the nominal model leaves (almost) nothing to observe; the nonlinear
+    plant's gear shift does (mg of air per stroke):
+
+    >>> from hil.config import load_config
+    >>> from hil.replay import observe_log, read_series
+    >>> cfg = load_config()
+    >>> for log in ("dem_nominal_sine.log", "mvem_gearshift.blf"):
+    ...     r = observe_log(cfg, read_series(f"tests/data/{log}", cfg)).report
+    ...     print(log, r.strokes, round(r.rms_disturbance_mg, 2))
+    dem_nominal_sine.log 400 0.02
+    mvem_gearshift.blf 600 51.53
     """
     if spark_efficiency is not None:
         return _observe_with_spark(cfg, series, spark_efficiency, on_stroke)

@@ -111,6 +111,23 @@ def run_loop(
     -----
     The trace keeps 49 bytes per stroke (66 with the ignition path): float64, int64 and
     bool columns, filled :data:`~ecu.columns.CHUNK_STROKES` strokes at a time.
+
+    Examples
+    --------
+    A constant 100 N·m on a plant 10 % less efficient than the nominal model: the
+    observer holds the torque; feed-forward alone lets it sag (the estimate, −26 mg, is
+    then computed but not applied).
+
+    >>> import numpy as np
+    >>> from hil.config import load_config
+    >>> from hil.simulate import run_loop
+    >>> cfg = load_config(overrides=["plant.eta=0.36"])  # nominal.eta is 0.4
+    >>> for observer in (True, False):
+    ...     trace = run_loop(cfg, np.full(60, 100.0), observer_enabled=observer)
+    ...     torque, estimate = float(trace.torque[-1]), float(trace.disturbance[-1])
+    ...     print(observer, round(torque, 2), round(estimate, 2))
+    True 100.0 -29.15
+    False 90.66 -26.24
     """
     n = len(reference)
     plant = plant if plant is not None else make_plant(cfg)
@@ -336,6 +353,19 @@ def simulate(
 
     Memory: every run's series are numpy columns (:func:`run_loop`), ≈ 0.12 kB per stroke in
     all, some 1.2 GB at the command line's cap (:data:`ecu.config.MAX_STROKES`).
+
+    Examples
+    --------
+    The default gear shift, with the observer and with feed-forward only (N·m):
+
+    >>> from hil.config import load_config
+    >>> from hil.simulate import simulate
+    >>> run = simulate(load_config(), 400)
+    >>> r = run.report
+    >>> r.scenario, round(r.rms_error, 2), round(r.rms_error_feedforward_only, 2)
+    ('gearshift', 5.45, 11.21)
+    >>> run.to_dataframe()[["reference_nm", "torque_nm", "mode"]].shape
+    (400, 3)
     """
     check_run_length(cfg, strokes)
     if cfg.scenario.kind == "throttle-step":

@@ -10,6 +10,7 @@ import dataclasses
 import doctest
 import importlib
 import logging
+import pkgutil
 import re
 import sys
 from collections.abc import Iterator, Mapping
@@ -241,30 +242,36 @@ def test_every_fallback_text_names_a_key():
 
 # -- doctests ------------------------------------------------------------------------------
 
-PUBLIC = (
-    "ecu.section", "ecu.config", "ecu.model", "ecu.lti", "ecu.control", "ecu.report",
-    "ecu.errors", "ecu.analysis.study", "ecu.identify", "ecu.tune", "ecu.bus",
-    "hil.config", "hil.simulate", "hil.bench", "hil.replay", "hil.recording", "hil.fleet",
-)  # fmt: skip
-"""The public modules whose docstring examples run."""
+PACKAGES = ("ecu", "hil")
+"""The packages whose docstring examples run: every module of them, so that no example is
+left in a module a list forgot."""
+
+
+def _modules() -> list[str]:
+    names = []
+    for package in PACKAGES:
+        path = importlib.import_module(package).__path__
+        names += [package, *(m.name for m in pkgutil.walk_packages(path, f"{package}."))]
+    return names
 
 
 def _doctests() -> list[doctest.DocTest]:
     finder = doctest.DocTestFinder(exclude_empty=True)
     tests = []
-    for name in PUBLIC:
-        module = importlib.import_module(name)
-        tests += [t for t in finder.find(module) if t.examples]
+    for name in _modules():
+        tests += [t for t in finder.find(importlib.import_module(name)) if t.examples]
     return tests
 
 
-def test_the_docstring_examples_run():
+def test_the_docstring_examples_run_as_doctests(monkeypatch: pytest.MonkeyPatch):
+    """Every ``>>>`` example of every docstring of ecu and hil runs and prints what it shows,
+    from the repository's root (the examples name its data by relative paths)."""
+    monkeypatch.chdir(ROOT)
     tests = _doctests()
     assert tests, "no docstring has an example"
     runner = doctest.DocTestRunner(optionflags=doctest.ELLIPSIS | doctest.NORMALIZE_WHITESPACE)
-    for t in tests:
-        runner.run(t)
-    assert runner.failures == 0, f"{runner.failures} of {runner.tries} examples failed"
+    failed = [t.name for t in tests if runner.run(t).failed]
+    assert not failed, f"{runner.failures} of {runner.tries} examples failed, in {failed}"
 
 
 # -- the changelog -------------------------------------------------------------------------

@@ -390,6 +390,23 @@ def analyze(
     ------
     ConfigError
         If ``nominal.cylinders`` and ``plant.cylinders`` (or the box's) differ.
+
+    Examples
+    --------
+    The paper's setting (Fig. 6) on a coarse grid: sup |QΔ| grows as the actual K leaves
+    the nominal 0.5, and stays below 1 (small gain) over this sweep:
+
+    >>> from ecu.analysis.study import analyze
+    >>> from ecu.config import PAPER_PRESET, load_config
+    >>> cfg = load_config(preset=PAPER_PRESET, overrides=[
+    ...     "plant.eta=0.4", "analysis.frequencies=256", "analysis.k_act=[0.2, 0.5, 0.8]",
+    ...     "analysis.box.points=3"])
+    >>> study = analyze(cfg)
+    >>> [(row.K_act, round(row.max_abs_q_delta, 3), row.small_gain_ok) for row in study.sweep]
+    [(0.2, 0.559, True), (0.5, 0.0, True), (0.8, 0.559, True)]
+    >>> box = study.robust_box
+    >>> box.cases, box.small_gain_ok_cases, round(study.k_nom_max_minimum_phase, 3)
+    (81, 67, 0.85)
     """
     base = cfg.plant.dem() if uncertainty is None else uncertainty.base
     nominal = cfg.nominal.dem()

@@ -773,6 +773,21 @@ class FrameCodec:
     :meth:`encode`; it is not thread-safe. :meth:`decode` is stateless (sequence checks
     belong to the receiver) except for SecOC's freshness: a secured frame accepted once is
     refused as a replay the second time.
+
+    Examples
+    --------
+    >>> from ecu.bus import FrameCodec
+    >>> from ecu.bus.frames import EngineTorque
+    >>> codec = FrameCodec()  # dbc/engine.dbc
+    >>> msg = codec.pack(EngineTorque(stroke=7, torque_nm=123.456, cylinder=3))
+    >>> hex(msg.arbitration_id), msg.dlc, codec.resolution("EngineTorque", "IndicatedTorque")
+    ('0x100', 8, 0.01)
+    >>> frame = codec.decode(msg)
+    >>> frame.status.name, frame.counter, frame.value.stroke, round(frame.value.torque_nm, 2)
+    ('OK', 0, 7, 123.46)
+    >>> msg.data[3] ^= 0xFF  # one corrupted byte
+    >>> codec.decode(msg).status.name
+    'CRC_ERROR'
     """
 
     def __init__(

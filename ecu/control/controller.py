@@ -159,6 +159,31 @@ class TorqueController:
     spark : IgnitionPath or None
         The ignition path of the torque split (None: the air path alone). Its ``delay``
         must not exceed the nominal model's ``d``.
+
+    Examples
+    --------
+    In closed loop with an engine 10 % less efficient than the nominal model (its G(z) as
+    a filter): the torque falls to 90 N·m, the observer finds the missing air and brings
+    it back to the requested 100 N·m.
+
+    >>> from ecu.config import load_config
+    >>> from ecu.control import TorqueController
+    >>> from ecu.lti import LinearFilter
+    >>> cfg = load_config()
+    >>> controller = TorqueController.from_config(cfg)
+    >>> engine = LinearFilter(cfg.nominal.dem().perturbed(eta=0.36).tf())
+    >>> air = controller.nominal.steady_state_air(100.0)  # mg per stroke
+    >>> engine.reset_steady(air)
+    >>> controller.reset(100.0)
+    >>> torque = []
+    >>> for k in range(60):
+    ...     torque.append(engine.step(air))  # segment k's torque, N·m
+    ...     out = controller.step(k, torque[-1], 100.0)
+    ...     air = out.air_command  # for segment k + 1
+    >>> [round(t, 1) for t in torque[::10]]
+    [90.0, 99.0, 99.9, 100.0, 100.0, 100.0]
+    >>> round(out.disturbance, 1), round(out.air_command, 1), out.mode.name
+    (-29.2, 291.5, 'OBSERVER_ACTIVE')
     """
 
     def __init__(

@@ -16,6 +16,22 @@ class Feedforward:
     ----------
     nominal : DemParameters
         Minimum-phase nominal model.
+
+    Examples
+    --------
+    A reference step from 100 to 110 N·m: the inverse model asks for a large first charge
+    (to build the wall film), rings at the film's period of four strokes and settles at
+    the steady air of 110 N·m.
+
+    >>> from ecu.control import Feedforward
+    >>> from ecu.model import DemParameters
+    >>> nominal = DemParameters()
+    >>> ff = Feedforward(nominal)
+    >>> ff.reset(100.0)
+    >>> [round(ff.step(r)) for r in [100.0] + [110.0] * 9]  # mg per stroke
+    [262, 1065, 315, 315, 315, 74, 299, 299, 299, 203]
+    >>> round(nominal.steady_state_air(110.0), 1)
+    288.6
     """
 
     def __init__(self, nominal: DemParameters) -> None:

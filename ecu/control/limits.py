@@ -18,6 +18,15 @@ class ActuatorLimits:
         Range, mg per 180° segment.
     rate_max : float
         Largest change between consecutive strokes, mg.
+
+    Examples
+    --------
+    >>> from ecu.control import ActuatorLimits
+    >>> limits = ActuatorLimits(air_min=20.0, air_max=800.0, rate_max=50.0)
+    >>> limits.apply(1000.0, previous=300.0), limits.apply(310.0, previous=300.0)
+    ((350.0, True), (310.0, False))
+    >>> limits.clamp(float("nan"))
+    20.0
     """
 
     air_min: float

@@ -48,6 +48,25 @@ class DisturbanceObserver:
         Minimum-phase nominal model; its ``d`` is the delay applied to u.
     q : TransferFunction
         The Q filter (stable, DC gain 1 for an offset-free estimate).
+
+    Examples
+    --------
+    Open loop on an engine 10 % less efficient than the nominal model, at a constant
+    262.39 mg: the estimate tends to the air it lacks, −26.24 mg (d̂ = v − u).
+
+    >>> from ecu.control import DisturbanceObserver
+    >>> from ecu.lti import LinearFilter, TransferFunction
+    >>> from ecu.model import DemParameters
+    >>> nominal = DemParameters()
+    >>> observer = DisturbanceObserver(nominal, TransferFunction([0.3], [1.0, -0.7]))
+    >>> engine = LinearFilter(nominal.perturbed(eta=0.36).tf())
+    >>> engine.reset_steady(262.39)
+    >>> observer.reset(262.39)
+    >>> for k in range(80):
+    ...     estimate = observer.observe(engine.step(262.39))  # torque of stroke k
+    ...     observer.record(262.39)  # the air applied in segment k
+    >>> round(estimate, 2), round(observer.equivalent_input, 2)
+    (-26.24, 236.15)
     """
 
     def __init__(self, nominal: DemParameters, q: TransferFunction) -> None:

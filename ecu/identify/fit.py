@@ -416,6 +416,28 @@ def identify(
     IdentifyError
         Too few valid strokes, no excitation (constant air), mixed cylinder counts, or no
         finite fit (one line each).
+
+    Examples
+    --------
+    A DEM of known parameters driven by air steps, its torque with 0.2 N·m of noise: the
+    fit finds the delay and each parameter within its 95 % interval.
+
+    >>> import numpy as np
+    >>> from ecu.identify import IdentifyOptions, StrokeData, identify, simulate_segment
+    >>> rng = np.random.default_rng(0)
+    >>> air = 200.0 + 30.0 * np.repeat(rng.standard_normal(40), 10)  # mg per stroke
+    >>> torque = simulate_segment(air, X=0.07, K=0.8, F=0.7, eta=0.35, d=2, Hu=44.0,
+    ...                           afr=14.7, cylinders=4) + rng.normal(0.0, 0.2, air.size)
+    >>> options = IdentifyOptions(bootstrap=0, delays=(1, 2, 3))
+    >>> r = identify([StrokeData.from_arrays(air, torque)], options=options)
+    >>> r.d, round(r.fit_percent, 1)
+    (2, 94.9)
+    >>> for name, value in r.parameters.items():
+    ...     print(f"{name} {value:.3f} ± {r.confidence_95[name].half_width:.1g}")
+    X 0.066 ± 0.04
+    F 0.677 ± 0.1
+    K 0.802 ± 0.07
+    eta 0.350 ± 0.0001
     """
     opts = options or IdentifyOptions()
     if not logs:

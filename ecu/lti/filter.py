@@ -46,6 +46,22 @@ class LinearFilter:
     It is generated once per filter with the coefficients bound and the state in closure
     cells, the recursion unrolled in this order: the same operations in the same order as
     the loop, so the same floats (and ``lfilter``'s), at a third of the loop's cost.
+
+    Examples
+    --------
+    The step response of Q = 0.3 / (1 − 0.7 z⁻¹), one stroke at a time and as a batch:
+
+    >>> from ecu.lti import LinearFilter, TransferFunction
+    >>> q = TransferFunction([0.3], [1.0, -0.7])
+    >>> f = LinearFilter(q)
+    >>> [round(f.step(1.0), 3) for _ in range(4)]
+    [0.3, 0.51, 0.657, 0.76]
+    >>> y, state = LinearFilter(q).filter([1.0, 1.0, 1.0, 1.0])
+    >>> y.round(3).tolist(), bool(state[0] == f.state[0])  # the same floats, the same state
+    ([0.3, 0.51, 0.657, 0.76], True)
+    >>> f.reset_steady(1.0)  # steady state at a constant input
+    >>> round(f.step(1.0), 9)
+    1.0
     """
 
     __slots__ = ("_a", "_b", "_gain", "_get", "_n", "_put", "peek", "step", "tf")

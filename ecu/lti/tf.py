@@ -47,6 +47,17 @@ class TransferFunction:
     ----------
     num, den : array_like
         Coefficients of increasing powers of z⁻¹. ``den[0]`` must be non-zero.
+
+    Examples
+    --------
+    The paper's Q filter, 0.3 / (1 − 0.7 z⁻¹), and the same two strokes later:
+
+    >>> from ecu.lti import TransferFunction
+    >>> q = TransferFunction([0.3], [1.0, -0.7])
+    >>> round(q.dc_gain(), 9), q.is_stable(), q.poles().real.tolist()
+    (1.0, True, [0.7])
+    >>> (TransferFunction.delay(2) * q).impulse(5).round(3).tolist()
+    [0.0, 0.0, 0.3, 0.21, 0.147]
     """
 
     num: FloatArray

@@ -139,6 +139,17 @@ class DemParameters(Section):
     cylinders : int
         Number of cylinders n of the four-stroke engine, 1…12: a stroke (segment) spans
         4π/n rad of crank and each cylinder's wall film recurs every n strokes.
+
+    Examples
+    --------
+    >>> from ecu.model import DemParameters
+    >>> m = DemParameters()  # the defaults: the nominal model of the configuration
+    >>> round(m.dc_gain, 4), round(m.steady_state_air(100.0), 2)  # N·m per mg, mg for 100 N·m
+    (0.3811, 262.39)
+    >>> round(m.zero_coefficient, 3), m.is_minimum_phase, m.perturbed(K=0.9).is_minimum_phase
+    (0.4, True, False)
+    >>> m.tf().order, round(m.tf().dc_gain(), 4)  # G(z) = z⁻ᵈ·G̃(z), eq. 4
+    (6, 0.3811)
     """
 
     K: float = Field(0.5, ge=0.0, le=1.0)

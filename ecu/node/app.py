@@ -145,6 +145,28 @@ class EcuApplication:
         Shared codec (one is built from the DBC otherwise).
     keep_log : bool
         Keep per-stroke series (:attr:`log`).
+
+    Examples
+    --------
+    Three strokes of frames as the plant and the TCU send them; the torque frame closes
+    each stroke and the ECU answers with its command for the next one and its status:
+
+    >>> from ecu.bus import FrameCodec
+    >>> from ecu.bus.frames import EngineAir, EngineTorque, TorqueRequest
+    >>> from ecu.config import load_config
+    >>> from ecu.node.app import EcuApplication
+    >>> ecu, plant = EcuApplication(load_config()), FrameCodec()
+    >>> for k in range(3):
+    ...     t_ns = k * 20_000_000  # the runner's clock
+    ...     for frame in (TorqueRequest(target_stroke=k + 3, torque_nm=100.0),
+    ...                   EngineAir(stroke=k, air_mg=262.39, rpm=1500.0),
+    ...                   EngineTorque(stroke=k, torque_nm=100.0, cylinder=1)):
+    ...         step = ecu.on_message(plant.pack(frame), t_ns)
+    >>> [ecu.codec.decode(f.msg).value for f in step.frames]
+    [ThrottleAirCommand(target_stroke=3, air_mg=262.38, mode=0),
+     EcuStatus(stroke=2, disturbance_mg=0.0, fault_flags=0, mode=0)]
+    >>> dict(ecu.modes), dict(ecu.sent)
+    ({'OBSERVER_ACTIVE': 3}, {'ThrottleAirCommand': 3, 'EcuStatus': 3})
     """
 
     def __init__(

@@ -22,7 +22,14 @@ HALF = WRAP // 2
 
 
 def unwrap(raw: int, reference: int) -> int:
-    """The k ≡ ``raw`` (mod 2^16) nearest to ``reference``."""
+    """The k ≡ ``raw`` (mod 2^16) nearest to ``reference``.
+
+    Examples
+    --------
+    >>> from ecu.supervision import unwrap
+    >>> unwrap(3, 65534), unwrap(65535, 2)  # across the wrap, both ways
+    (65539, -1)
+    """
     return reference + ((raw - reference + HALF) % WRAP) - HALF
 
 

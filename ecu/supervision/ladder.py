@@ -21,7 +21,20 @@ _ACTIVE = Mode.OBSERVER_ACTIVE
 
 
 class ModeLadder:
-    """Pure state machine from :class:`Health` to :class:`Mode`."""
+    """Pure state machine from :class:`Health` to :class:`Mode`.
+
+    Examples
+    --------
+    The torque missing for 1, 2 and 5 strokes, then back: down at once, up again after
+    ``recover_strokes`` (10) good strokes.
+
+    >>> from ecu.supervision import ModeLadder
+    >>> ladder = ModeLadder()
+    >>> [ladder.decide(missing, 0, False).name for missing in (0, 1, 2, 5)]
+    ['OBSERVER_ACTIVE', 'OBSERVER_HELD', 'OBSERVER_HELD', 'FEEDFORWARD_ONLY']
+    >>> [ladder.decide(0, 0, False).name for _ in range(10)][-2:]
+    ['FEEDFORWARD_ONLY', 'OBSERVER_ACTIVE']
+    """
 
     def __init__(self, cfg: LadderConfig | None = None, start: Mode = Mode.OBSERVER_ACTIVE) -> None:
         self.cfg = cfg or LadderConfig()

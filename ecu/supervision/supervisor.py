@@ -217,6 +217,23 @@ class FrameSupervisor:
         Message name → strokes without an accepted frame after which it has timed out.
     max_delta : int
         Largest accepted alive-counter step (P01 ``MaxDeltaCounter``).
+
+    Examples
+    --------
+    Frames with the alive counters 0, 1, 3 and 3 again, then nothing until stroke 7:
+
+    >>> from ecu.bus import FrameCodec
+    >>> from ecu.bus.frames import EngineTorque
+    >>> from ecu.supervision import FrameSupervisor
+    >>> codec = FrameCodec()
+    >>> sent = [codec.pack(EngineTorque(stroke=k, torque_nm=100.0, cylinder=1)) for k in range(4)]
+    >>> supervisor = FrameSupervisor({"EngineTorque": 3})  # timed out after 3 strokes
+    >>> [supervisor.check(codec.decode(sent[k]), k).name for k in (0, 1, 3, 3)]
+    ['ACCEPT', 'ACCEPT', 'ACCEPT_AFTER_LOSS', 'REPEATED']
+    >>> [flag.name for flag in supervisor.tick(3)], [flag.name for flag in supervisor.tick(7)]
+    (['COUNTER_ERROR', 'STALE'], ['TORQUE_TIMEOUT'])
+    >>> supervisor.stats()["EngineTorque"]["lost"]
+    1
     """
 
     def __init__(self, timeouts: Mapping[str, int], *, max_delta: int = 3) -> None:

@@ -236,6 +236,23 @@ def tune(
     """Synthesise the fastest certified Q over ``box`` and compare it with the paper's.
 
     See :func:`ecu.tune.synth.synthesise` for the parameters.
+
+    Examples
+    --------
+    A first-order Q over a box of K 0.75…0.85 around the default nominal model (a coarse
+    grid, to be quick): faster than the paper's Q, with sup |QΔ| certified below 0.9.
+
+    >>> from ecu.config import load_config
+    >>> from ecu.tune import UncertaintyBox, tune
+    >>> cfg = load_config(overrides=["analysis.box.K=[0.75, 0.85]", "analysis.box.F=[0.65, 0.75]",
+    ...                              "analysis.box.X=[0.06, 0.08]", "analysis.box.eta=[0.3, 0.4]"])
+    >>> box = UncertaintyBox.from_ranges(cfg.analysis.box, cfg.plant.dem())
+    >>> r = tune(cfg.nominal.dem(), box, loop_delay=3, order=1, frequencies=128, box_points=2,
+    ...          tol=1e-2)
+    >>> [round(c, 3) for c in r.q_num], [round(c, 3) for c in r.q_den]
+    ([0.819, -0.697], [1.0, -0.878])
+    >>> r.certified, round(r.certified_max_abs_q_delta, 2), round(r.bandwidth_ratio_to_paper, 2)
+    (True, 0.89, 1.55)
     """
     design = synthesise(
         nominal,

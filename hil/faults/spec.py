@@ -106,7 +106,27 @@ class FaultSpec:
 
 
 def parse_fault(text: str) -> FaultSpec:
-    """Read one ``--fault`` specification; a bad one is a one-line :class:`ConfigError`."""
+    """Read one ``--fault`` specification; a bad one is a one-line :class:`ConfigError`.
+
+    Examples
+    --------
+    Twenty torque frames dropped from stroke 100: the ECU holds the estimate, then runs
+    on feed-forward alone, and returns to the observer when the frames do.
+
+    >>> from hil.bench import run_bench
+    >>> from hil.config import load_config
+    >>> from hil.faults import parse_fault
+    >>> fault = parse_fault("drop:torque@100+20")
+    >>> fault.kind, fault.frame, fault.start, fault.length
+    ('drop', 'EngineTorque', 100, 20)
+    >>> r = run_bench(load_config(overrides=["bus.interface=virtual"]), 300, faults=[fault]).report
+    >>> r.modes, r.final_mode, r.commands_out_of_limits
+    ({'OBSERVER_ACTIVE': 270, 'OBSERVER_HELD': 4, 'FEEDFORWARD_ONLY': 26, 'LIMP': 0},
+     'OBSERVER_ACTIVE', 0)
+    >>> parse_fault("drop:torque")
+    Traceback (most recent call last):
+    ecu.errors.ConfigError: --fault 'drop:torque': expected KIND:FRAME:RATE or ...
+    """
     m = _SPEC.match(text.strip())
     if m is None:
         raise ConfigError(

@@ -257,6 +257,19 @@ def run_fleet(
         process, without Dask.
     progress : Progress, optional
         Told of every finished log.
+
+    Examples
+    --------
+    Two of the repository's logs, one after the other in this process (no Dask):
+
+    >>> from hil.fleet import expand_logs, load_settings, run_fleet
+    >>> refs = expand_logs(["tests/data/dem_nominal_sine.log", "tests/data/mvem_faults.csv"])
+    >>> run = run_fleet(refs, load_settings(), workers=0)
+    >>> for row in run.rows:
+    ...     print(row.file, row.format, row.strokes, row.frames_rejected,
+    ...           round(row.rms_disturbance_mg, 2))
+    tests/data/dem_nominal_sine.log can 400 0 0.02
+    tests/data/mvem_faults.csv can 400 5 54.66
     """
     bar = progress or Progress(len(refs))
     counts: dict[str, int] = {}

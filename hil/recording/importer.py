@@ -451,6 +451,21 @@ def import_recording(
     RecordingError
         One line: unreadable or mislabelled file, missing channel (listing the log's),
         unit that does not convert, DBC that does not parse.
+
+    Examples
+    --------
+    A real ME7Logger drive (``tests/data/real/``, a 6-cylinder engine logged at 20 Hz):
+
+    >>> from hil.recording import import_recording, load_mapping
+    >>> path = "tests/data/real/log_typical_20180429_140259.csv"
+    >>> log, summary = import_recording(path, load_mapping("me7logger"))
+    >>> summary.strokes, summary.segments, summary.cylinders, round(summary.rpm_max)
+    (3984, 1, 6, 3320)
+    >>> print(summary.warnings[0])
+    sampled at 20 Hz, below the stroke rate of 38–166 strokes/s: dynamics above 10 Hz are ...
+    >>> import tempfile, pathlib
+    >>> with tempfile.TemporaryDirectory() as tmp:
+    ...     log.write_parquet(pathlib.Path(tmp) / "drive.parquet")  # what ``hil replay`` reads
     """
     imp = ImportStream(path, mapping, dbc, chunk_samples)
     log = concat_logs(list(imp.logs()), imp.resampler)
@@ -491,6 +506,23 @@ def import_to_parquet(
     -------
     ImportSummary
         As :func:`import_recording`'s.
+
+    Examples
+    --------
+    A CAN log of the project's own matrix (the ``ecu-dob`` preset) onto strokes, and read
+    back:
+
+    >>> import pathlib, tempfile
+    >>> from hil.recording import import_to_parquet, load_mapping, read_strokelog
+    >>> mapping = load_mapping("ecu-dob")
+    >>> with tempfile.TemporaryDirectory() as tmp:
+    ...     out = pathlib.Path(tmp) / "gearshift.parquet"
+    ...     summary = import_to_parquet("tests/data/mvem_gearshift.blf", mapping, out)
+    ...     log = read_strokelog(out)
+    >>> summary.source_format, summary.strokes, summary.strokes_invalid, log.cylinders
+    ('can', 598, 0, 4)
+    >>> round(float(log.torque_nm[0]), 2), round(float(log.rpm[0]))
+    (100.28, 1500)
     """
     from ecu.identify.strokelog import StrokeLogFile
 

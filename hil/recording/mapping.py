@@ -563,6 +563,16 @@ def load_mapping(
     ------
     ConfigError
         One line naming the key (``mapping.air.unit`` …) or the file.
+
+    Examples
+    --------
+    >>> from hil.recording import load_mapping
+    >>> m = load_mapping("me7logger", ["mapping.torque.source=mibas_w"])
+    >>> m.speed.source, m.air.source, m.air.unit, m.torque.source
+    ('nmot', 'mshfm_w', 'g/s', 'mibas_w')
+    >>> load_mapping("me7logger", ["mapping.air.unit=kg"])
+    Traceback (most recent call last):
+    ecu.errors.ConfigError: invalid mapping: mapping.air.unit: Input should be ...
     """
     name = default_preset if path_or_preset is None else path_or_preset
     tree: dict[str, Any]

@@ -354,6 +354,14 @@ def detect_format(path: str | Path, declared: Format | None = None) -> Format:
     RecordingError
         Missing or empty file, content that is not what the suffix says, or a declared
         format the file is not.
+
+    Examples
+    --------
+    >>> from hil.recording import detect_format
+    >>> detect_format("tests/data/real/log_typical_20180429_140259.csv")
+    'me7logger'
+    >>> detect_format("tests/data/mvem_faults.csv")  # python-can's CSV: a CAN log
+    'can'
     """
     p = Path(path)
     if not p.is_file():
