@@ -169,7 +169,7 @@ def test_speed_and_time_that_no_engine_has(tmp_path, capfd):
 
 
 def test_negative_air_throughout_and_absurd_torque_references(tmp_path, capfd):
-    rows = {i: "-7.5" for i in range(1200)}
+    rows = {i: "-75" for i in range(1200)}
     rc, err = hil(capfd, "import", str(me7_with(tmp_path, "mshfm_w", rows)), "--out", "x.parquet")
     refused(rc, err, "no valid stroke", "not physical", "mapping.air.flow_range_g_per_s")
     rc, err = hil(

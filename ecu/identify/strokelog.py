@@ -60,7 +60,7 @@ class PhysicalRanges(NamedTuple):
     rpm: tuple[float, float] = (0.0, 20_000.0)
     air_mg: tuple[float, float] = (0.0, 5_000.0)
     torque_nm: tuple[float, float] = (-1_000.0, 5_000.0)
-    air_flow_g_per_s: tuple[float, float] = (0.0, 2_000.0)
+    air_flow_g_per_s: tuple[float, float] = (-50.0, 2_000.0)  # a hot film reads backflow
 
 
 PLAUSIBLE: Final[PhysicalRanges] = PhysicalRanges()

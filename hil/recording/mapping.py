@@ -310,9 +310,10 @@ class AirQuantity(_Quantity):
     Sampled as the mean over the segment by default (for a mass flow: the air that flowed
     during the stroke).
 
-    Plausible: a mass flow sample within ``flow_range_g_per_s`` (default 0 … 2 000 g/s), a
-    per-stroke sample (mg/stroke, or % of the full charge) and every stroke's air within
-    ``range_mg`` (default 0 … 5 000 mg); outside, the strokes are invalid.
+    Plausible: a mass flow sample within ``flow_range_g_per_s`` (default −50 … 2 000 g/s: a
+    hot-film sensor reads some backflow under pulsation), a per-stroke sample (mg/stroke, or
+    % of the full charge) and every stroke's air within ``range_mg`` (default 0 … 5 000 mg);
+    outside, the strokes are invalid.
     """
 
     unit: Literal["g/s", "kg/h", "mg/stroke", "%"] = "g/s"
