@@ -27,7 +27,7 @@ from ecu.bus.secoc import FreshnessState, SecOCKeys, SecOCSettings
 from ecu.config import Config, load_config
 from ecu.control import Mode
 from ecu.node import EcuApplication
-from ecu.node.keepalive import FORMAT, KeepAlive
+from ecu.node.keepalive import FORMAT, FRESHNESS_MARGIN, KeepAlive
 from ecu.node.process import ecu_beacon
 from ecu.node.runner import NodeStats
 
@@ -306,3 +306,20 @@ def test_restored_state_never_breaks_the_limits_nor_hides_a_fault(
     assert abs(estimate) <= span  # an implausible estimate is never restored
     _check_commands(cfg, out, held)
     assert all(math.isfinite(o.disturbance) for o in out)
+
+
+def test_good_freshness_is_restored_even_when_the_point_is_not(tmp_path: Path) -> None:
+    """An operating point the configuration in force refuses (air_max narrowed since the
+    save) still leaves valid freshness counters restored: a cold ECU must neither reuse a
+    value its receivers accepted nor refuse its partners' next frames."""
+    fresh = {"sent": {"ThrottleAirCommand": 5000}, "accepted": {"EngineTorque": 2000}}
+    path = tmp_path / "nvm.json"
+    _write(path, _point(air_mg=800.0, freshness=fresh))
+    app = EcuApplication(_cfg(air_max=300.0), _secured())
+    keep = KeepAlive(app, path)
+    assert keep.report.reason.startswith("implausible: air_mg")
+    assert keep.report.freshness_restored and keep.point is None
+    assert app.codec.secoc is not None
+    state = app.codec.secoc.freshness.state()
+    assert state.sent["ThrottleAirCommand"] == 5000 + FRESHNESS_MARGIN
+    assert state.accepted["EngineTorque"] == 2000

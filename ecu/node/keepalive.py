@@ -207,9 +207,9 @@ def load_point(path: Path) -> tuple[OperatingPoint | None, str]:
 
 
 def check_point(point: OperatingPoint, app: EcuApplication) -> str | None:
-    """Why ``point`` is not one the ECU configured as ``app`` could have stored (None: it
-    could). The CRC proves nothing about a value: each is checked against the configuration
-    in force."""
+    """Why the operating point is not one the ECU configured as ``app`` could have stored
+    (None: it could). The CRC proves nothing about a value: each is checked against the
+    configuration in force (the freshness counters: :func:`check_freshness`)."""
     lim = app.controller.limits
     span = lim.air_max - lim.air_min
     if point.mode not in Mode.__members__:
@@ -233,6 +233,13 @@ def check_point(point: OperatingPoint, app: EcuApplication) -> str | None:
             return f"a request for stroke {t} is not ahead of the stored stroke {point.stroke}"
         if not lo <= v <= hi:
             return f"a request of {v:.6g} N·m outside ecu.request_min_nm … request_max_nm"
+    return None
+
+
+def check_freshness(point: OperatingPoint, app: EcuApplication) -> str | None:
+    """Why the point's SecOC freshness counters cannot be restored (None: they can, or
+    there are none): a name that is no secured message, a value beyond the counter's width
+    less the restore margin or the acceptance window."""
     secoc = app.codec.secoc
     if secoc is None or point.freshness is None:
         return None
@@ -289,15 +296,21 @@ class KeepAlive:
         self.app = app
         self.path = Path(path)
         self.point, reason = load_point(self.path)
-        wrong = None if self.point is None else check_point(self.point, app)
-        if wrong is not None:
-            self.point, reason = None, f"implausible: {wrong}"
-        if reason != "no file" and self.point is None:
-            _log.warning("keep-alive %s: cold start, %s", self.path, reason)
         self.report = KeepAliveReport(reason=reason)
         if self.point is not None:
+            wrong = check_freshness(self.point, app)
+            if wrong is None:
+                # Whatever the point's age or plausibility: a restarted ECU must neither
+                # reuse a value its receivers accepted nor refuse its partners' next ones.
+                self._restore_freshness(self.point)
+            wrong = wrong or check_point(self.point, app)
+            if wrong is not None:
+                self.point = None
+                self.report.reason = reason = f"implausible: {wrong}"
+        if reason != "no file" and self.point is None:
+            _log.warning("keep-alive %s: cold start, %s", self.path, reason)
+        if self.point is not None:
             self.report.stored_stroke = self.point.stroke
-            self._restore_freshness(self.point)
         self._pending = True  # the first crank event decides warm or cold
         self._ids = {app.codec.frame_id(EngineTorque), app.codec.frame_id(EngineAir)}
         self._saved_at: int | None = None
