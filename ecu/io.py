@@ -136,14 +136,12 @@ class Outputs:
         return d
 
     def _check(self, path: str | Path) -> Path:
-        if not str(path).strip():
-            raise OutputError("an output path is empty")
         target = Path(path)
-        if target.parent in self._dirs:
-            if not str(target.name).strip():
-                raise OutputError("an output path is empty")
-            return target
-        return check_output(target)
+        if target.parent not in self._dirs:
+            return check_output(path)  # (the path as given: Path("") is ".")
+        if not target.name.strip():
+            raise OutputError("an output path is empty")
+        return target  # in a directory this command makes
 
     def add(self, path: str | Path | None, writer: Callable[[Path], None]) -> None:
         """Write ``path`` with ``writer(tmp_path)`` on commit (None: nothing); a second
