@@ -6,29 +6,24 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 OUT    := out
 
-.PHONY: demo test test-vcan lint typecheck bench golden clean accel docs
+.PHONY: demo test test-vcan lint typecheck bench golden clean docs
 
-$(STAMP): pyproject.toml
+$(STAMP): pyproject.toml constraints.txt
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV) || python3 -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -e '.[dev]'
+	$(BIN)/python -m pip install --quiet -c constraints.txt -e '.[all,dev]'
 	@touch $(STAMP)
 
-# The hot path compiled by Cython where a C compiler is there (ecu/accel.py): only the
-# modules whose source changed since the last build; without one, everything runs as Python.
-accel: $(STAMP)
-	@$(BIN)/python scripts/build_accel.py -q
-
-demo: accel
+demo: $(STAMP)
 	@mkdir -p $(OUT)
 	$(BIN)/hil bench --strokes 1200 \
 		--json $(OUT)/demo.json --plot $(OUT)/demo.png
 
-test: accel
-	$(BIN)/python -m pytest
+test: $(STAMP)
+	$(BIN)/python -m pytest -n auto --dist worksteal
 
 # SocketCAN tests on a real vcan0 inside a small VM (QEMU + virtme-ng; a few minutes).
-test-vcan: accel
+test-vcan: $(STAMP)
 	bash scripts/vm-test
 
 # Regenerate the synthetic test logs and the golden ECU outputs (after an intended change).
@@ -45,7 +40,7 @@ lint: $(STAMP)
 typecheck: $(STAMP)
 	$(BIN)/mypy
 
-bench: accel
+bench: $(STAMP)
 	$(BIN)/python benchmarks/run.py
 
 # The documentation site (MkDocs, mkdocs.yml) into out/site; --strict fails on a broken link
@@ -55,4 +50,4 @@ docs: $(STAMP)
 	NO_MKDOCS_2_WARNING=1 $(BIN)/mkdocs build --strict
 
 clean:
-	rm -rf $(OUT) .pytest_cache .mypy_cache .ruff_cache build/accel
+	rm -rf $(OUT) .pytest_cache .mypy_cache .ruff_cache

@@ -8,9 +8,11 @@ one run.
 Measured (all on ``EngineAir``, the 3-signal plant frame):
 
 * ``codec_encode`` / ``codec_decode`` — :class:`ecu.bus.codec.FrameCodec` hot path, including
-  the E2E P01 CRC (autosar-e2e) and building / reading the ``can.Message``; the decoder is
-  cantools' ``Message.decode`` behind the E2E and range checks and the typed value, the
-  encoder the compiled packer (``codec_pack_typed``: the same from a typed frame);
+  the E2E P01 CRC (autosar-e2e) and building / reading the ``can.Message``, the payload
+  packed and unpacked by the message's signal plan (:mod:`ecu.bus.plans`;
+  ``codec_pack_typed``: the same from a typed frame); ``*_cantools`` the same codec with
+  cantools packing and unpacking (``FrameCodec(compiled=False)``, the reference path), and
+  ``plan_*_speedup`` what the plan buys;
 * ``cantools_encode_strict`` / ``cantools_encode_nonstrict`` — ``Message.encode`` with
   ``strict=True`` (range and signal-set validation) and ``strict=False``, payload only;
 * ``cantools_decode_choices`` / ``cantools_decode_raw_choices`` — ``Message.decode`` with
@@ -141,6 +143,7 @@ def run(number: int = 5000, repeat: int = 7) -> dict[str, float]:
         Costs in µs per frame (keys ending ``_us``) and ratios (keys ending ``_ratio``).
     """
     codec = FrameCodec()
+    reference = FrameCodec(compiled=False)
     message = codec.database.get_message_by_name(FRAME)
     data_id = codec.data_id(FRAME)
     frame = codec.encode(FRAME, SIGNALS, counter=3)
@@ -156,6 +159,8 @@ def run(number: int = 5000, repeat: int = 7) -> dict[str, float]:
         "codec_encode": lambda: codec.encode(FRAME, SIGNALS),
         "codec_pack_typed": lambda: codec.pack(TYPED),
         "codec_decode": lambda: codec.decode(frame),
+        "codec_pack_typed_cantools": lambda: reference.pack(TYPED),
+        "codec_decode_cantools": lambda: reference.decode(frame),
         "cantools_encode_strict": lambda: message.encode(full, strict=True),
         "cantools_encode_nonstrict": lambda: message.encode(full, strict=False),
         "cantools_decode_choices": lambda: message.decode(payload, decode_choices=True),
@@ -175,6 +180,10 @@ def run(number: int = 5000, repeat: int = 7) -> dict[str, float]:
     res["cantools_strict_validation_us"] = strict_cost
     res["cantools_encode_strict_over_nonstrict_ratio"] = (
         res["cantools_encode_strict_us"] / res["cantools_encode_nonstrict_us"]
+    )
+    res["plan_decode_speedup"] = res["codec_decode_cantools_us"] / res["codec_decode_us"]
+    res["plan_pack_typed_speedup"] = (
+        res["codec_pack_typed_cantools_us"] / res["codec_pack_typed_us"]
     )
     res["cantools_decode_choices_over_raw_ratio"] = (
         res["cantools_decode_choices_mode_frame_us"]

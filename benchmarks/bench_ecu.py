@@ -19,9 +19,14 @@ moment ``ThrottleAirCommand(k+1)`` is handed to ``send`` (``perf_counter_ns``). 
   bench), each repeated and taken as the in-process figures are (the least per
   percentile, the most strokes per second; ``*_max_us_worst`` the max of the worst
   repeat); ``lockstep_`` alone is the recording run.
-* ``inproc_pure_*`` — the ECU on the same frames as Python (``ECU_DOB_PURE=1``, in a child
-  process): the fallback where the hot path is not compiled (``ecu.accel``); the other
-  figures are of what ``make`` built (``accel_compiled_modules`` of ``COMPILED``).
+* ``transport_*`` — the floor of the lockstep run: every frame of the recorded run sent
+  once on python-can's ``virtual`` bus by its sender (plant, TCU or ECU) and received by
+  the two other nodes, nothing else done: the frames as python-can reads them from the log
+  (``transport_``), and as the codec makes them (``transport_busmessage_``, whose copies
+  cost a quarter); repeated between the ``lockstep_target`` repeats, the most strokes per
+  second of the repeats. ``lockstep_over_transport_ratio`` is
+  ``lockstep_target_strokes_per_s`` over the first; ``in_process_interface_local`` says
+  whether the bench ran on :mod:`ecu.node.localbus` (1) or on ``virtual`` (0).
 * ``realtime_*`` — the same bench paced in real time at ``REALTIME_RPM``: deadline misses.
 * ``floor_*`` — a reference for the machine's own jitter: a fixed loop of integer
   arithmetic as long as the ECU's in-process p50, timed as often as the lockstep run and in
@@ -67,9 +72,19 @@ import can  # noqa: E402  (after the path set-up above)
 import peer_loop  # noqa: E402
 
 from ecu.bus.codec import DEFAULT_DBC_PATH, FrameCodec  # noqa: E402
-from ecu.bus.frames import EcuStatus, ThrottleAirCommand  # noqa: E402
+from ecu.bus.frames import (  # noqa: E402
+    EcuStatus,
+    EngineAir,
+    EngineTorque,
+    IgnitionCommand,
+    ThrottleAirCommand,
+    TorqueRequest,
+)
+from ecu.bus.message import BusMessage  # noqa: E402
 from ecu.node import EcuApplication  # noqa: E402
 from ecu.node.latency import LatencyHistogram  # noqa: E402
+from ecu.node.localbus import INTERFACE as LOCAL_INTERFACE  # noqa: E402
+from ecu.node.localbus import in_process_interface  # noqa: E402
 from ecu.node.runner import NodeStats, collect_in_slack, send_all  # noqa: E402
 
 PEER_TOLERANCE_MG = 1e-6
@@ -79,16 +94,13 @@ REALTIME_RPM = 8000.0
 """Engine speed of the real-time run: a stroke of 3.75 ms (four cylinders)."""
 
 TARGETS = {
-    "lockstep_gcoff_p50_us": 15.0,
-    "lockstep_gcoff_p99_us": 30.0,
-    "lockstep_gcoff_max_us": 300.0,
     "inproc_p50_ratio": 2.0,
     "inproc_p99_ratio": 2.0,
-    "lockstep_target_strokes_per_s": 5000.0,
+    "inproc_p999_us": 150.0,
+    "lockstep_over_transport_ratio": 0.5,
     "realtime_deadline_misses": 0.0,
-    "simulate_strokes_per_s": 1e5,
 }
-"""Issue 14's targets: upper bounds for the latencies and misses, lower bounds otherwise."""
+"""Issue 23's targets: upper bounds for the latencies and misses, lower bounds otherwise."""
 
 
 def _env_int(name: str, default: int) -> int:
@@ -192,28 +204,6 @@ def _keep_least(best: dict[str, float], figures: dict[str, float]) -> None:
         best[k] = min(best.get(k, v), v)
 
 
-def inprocess_ecu(cfg: Any, path: Path, repeats: int, prefix: str) -> dict[str, float]:
-    """The ECU alone on the recorded frames, the least of ``repeats`` per percentile."""
-    frames = _frames(path, FrameCodec())
-    best: dict[str, float] = {}
-    for _ in range(repeats):
-        _keep_least(best, _figures(prefix, run_ecu(cfg, frames)[0]))
-    return best
-
-
-def inprocess_pure(path: Path, repeats: int) -> dict[str, float]:
-    """:func:`inprocess_ecu` with every module as Python, in a child process."""
-    from ecu import accel
-
-    env = dict(os.environ, **{accel.PURE_ENV: "1"})
-    r = subprocess.run(
-        [sys.executable, __file__, "--inproc-pure", str(path), str(repeats)],
-        env=env, capture_output=True, text=True, check=True, cwd=ROOT,
-    )  # fmt: skip
-    out: dict[str, float] = json.loads(r.stdout.strip().splitlines()[-1])
-    return out
-
-
 def inprocess(cfg: Any, path: Path, repeats: int) -> dict[str, float]:
     """ECU and peer on the recorded frames, ``repeats`` times each, interleaved."""
     frames = _frames(path, FrameCodec())
@@ -250,33 +240,101 @@ def lockstep(
     gc_off: bool = False,
     overrides: Sequence[str] = (),
 ) -> dict[str, float]:
-    """``hil bench`` in this process; the ECU's latency histogram is taken from the runner's
-    statistics (the first NodeStats the bench makes is the ECU's)."""
-    import hil.bench as hb
+    """``hil bench`` in this process, with the ECU's latency histogram."""
+    from hil.bench import run_in_process
     from hil.config import load_config
 
     if overrides:
         cfg = load_config(overrides=overrides)
-    made: list[NodeStats] = []
-    original: Callable[[], NodeStats] = hb.NodeStats
-
-    def capture() -> NodeStats:
-        s = original()
-        made.append(s)
-        return s
-
-    hb.NodeStats = capture  # type: ignore[assignment,misc]
-    try:
-        with _quiet_heap(gc_off):
-            rep = hb.run_in_process(cfg, strokes, log, series=False).report
-    finally:
-        hb.NodeStats = original  # type: ignore[misc]
-    out = _figures(prefix, made[0].latency)
+    with _quiet_heap(gc_off):
+        run = run_in_process(cfg, strokes, log, series=False)
+    rep = run.report
+    assert run.latency is not None
+    out = _figures(prefix, run.latency)
     out[f"{prefix}_strokes_per_s"] = float(rep.strokes_per_s or 0.0)
     out[f"{prefix}_deadline_misses"] = float(rep.deadline_misses)
     out[f"{prefix}_late_commands"] = float(rep.late_commands)
     out[f"{prefix}_observer_active"] = float(rep.modes.get("OBSERVER_ACTIVE", 0))
     return out
+
+
+_Sent = tuple[int, int, bool, int, bytes]
+"""A frame of the run: (sender: 0 plant, 1 TCU, 2 ECU; arbitration id, extended, dlc, data)."""
+
+TRANSPORT_CHUNK = 5000
+"""Frames made at a time for the transport floor (untimed), then sent (timed): fresh frames,
+as a bench sends them, not a log's worth of frames long out of the caches."""
+
+
+def _transport_plan(path: Path, strokes: int) -> list[_Sent]:
+    """The frames of the first ``strokes`` strokes of a recorded lockstep run."""
+    codec = FrameCodec()
+    sender = {codec.frame_id(f): 0 for f in (EngineTorque, EngineAir)}
+    sender[codec.frame_id(TorqueRequest)] = 1
+    sender.update({codec.frame_id(f): 2 for f in (ThrottleAirCommand, EcuStatus, IgnitionCommand)})
+    torque_id = codec.frame_id(EngineTorque)
+    plan: list[_Sent] = []
+    events = 0
+    for m in can.LogReader(str(path)):
+        if m.arbitration_id == torque_id:
+            events += 1
+            if events > strokes:
+                break
+        plan.append(
+            (sender[m.arbitration_id], m.arbitration_id, m.is_extended_id, m.dlc, bytes(m.data))
+        )
+    return plan
+
+
+def transport_floor(plan: Sequence[_Sent], strokes: int, message: type[can.Message]) -> float:
+    """Strokes per second of the transport alone: each frame of ``plan``, a ``message``
+    (python-can's ``can.Message`` as a log reads it back, or the codec's ``BusMessage``),
+    sent once on the virtual bus by its sender's bus and received by the two other nodes'
+    buses (as ``hil bench`` runs: the collector on)."""
+    channel = f"ecu-dob-transport-floor-{os.getpid()}"
+    buses = [can.Bus(interface="virtual", channel=channel) for _ in range(3)]
+    others = [[b for b in buses if b is not bus] for bus in buses]
+    elapsed = 0.0
+    try:
+        for i in range(0, len(plan), TRANSPORT_CHUNK):
+            steps = [
+                (buses[s], message(arbitration_id=a, is_extended_id=e, dlc=n, data=bytearray(d)),
+                 others[s])
+                for s, a, e, n, d in plan[i : i + TRANSPORT_CHUNK]
+            ]  # fmt: skip
+            t0 = time.perf_counter()
+            for bus, msg, receivers in steps:
+                bus.send(msg)
+                for rx in receivers:
+                    rx.recv(timeout=0.0)
+            elapsed += time.perf_counter() - t0
+    finally:
+        for b in buses:
+            b.shutdown()
+    return strokes / elapsed
+
+
+def lockstep_against_transport(cfg: Any, log: Path, strokes: int, repeats: int) -> dict[str, float]:
+    """``lockstep_target`` (``hil bench`` as it runs) and the transport floor of the same
+    strokes, repeated in turn, each taken as :func:`lockstep_repeated` takes them; their
+    ratio. The floor is of python-can's own frames (``transport_``) and of the codec's
+    (``transport_busmessage_``, whose copies are cheaper)."""
+    plan = _transport_plan(log, strokes)
+    floor = {"plain": 0.0, "ours": 0.0}
+
+    def floors() -> None:
+        floor["plain"] = max(floor["plain"], transport_floor(plan, strokes, can.Message))
+        floor["ours"] = max(floor["ours"], transport_floor(plan, strokes, BusMessage))
+
+    best = lockstep_repeated(cfg, strokes, "lockstep_target", repeats, between=floors)
+    best["transport_frames"] = float(len(plan))
+    best["transport_strokes_per_s"] = floor["plain"]
+    best["transport_busmessage_strokes_per_s"] = floor["ours"]
+    rate = best["lockstep_target_strokes_per_s"]
+    best["lockstep_over_transport_ratio"] = rate / floor["plain"]
+    best["lockstep_over_transport_busmessage_ratio"] = rate / floor["ours"]
+    best["in_process_interface_local"] = float(in_process_interface() == LOCAL_INTERFACE)
+    return best
 
 
 def _fixed_work(n: int) -> int:
@@ -313,17 +371,25 @@ def machine_floor(samples: int, length_us: float) -> dict[str, float]:
 
 
 def lockstep_repeated(
-    cfg: Any, strokes: int, prefix: str, repeats: int, *, gc_off: bool = False
+    cfg: Any,
+    strokes: int,
+    prefix: str,
+    repeats: int,
+    *,
+    gc_off: bool = False,
+    between: Callable[[], object] | None = None,
 ) -> dict[str, float]:
     """:func:`lockstep` ``repeats`` times, taken as the in-process figures are: per latency
     figure the least of the repeats (:func:`_keep_least`), of everything else the most
     (strokes per second: the least disturbed run; deadline misses and late commands: the
     worst), of the strokes in observer mode the fewest; and the max of the worst repeat
-    (``{prefix}_max_us_worst``)."""
+    (``{prefix}_max_us_worst``). ``between`` runs after each repeat (interleaved figures)."""
     best: dict[str, float] = {}
     worst_max = 0.0
     for _ in range(repeats):
         got = lockstep(cfg, strokes, prefix, gc_off=gc_off)
+        if between is not None:
+            between()
         worst_max = max(worst_max, got[f"{prefix}_max_us"])
         least = {k: v for k, v in got.items() if k.endswith(("_us", "_observer_active"))}
         _keep_least(best, least)
@@ -337,7 +403,7 @@ def lockstep_repeated(
 
 def simulate_speed(cfg: Any, strokes: int) -> dict[str, float]:
     """``hil simulate``: strokes per second of the closed loop without a bus."""
-    from hil.simulate import simulate
+    from hil.simulation import simulate
 
     t0 = time.perf_counter()
     simulate(cfg, strokes)
@@ -447,19 +513,14 @@ def run() -> dict[str, float]:
         log = Path(tmp) / "lockstep.log"
         res.update(record(cfg, n, log))
         res.update(inprocess(cfg, log, repeats))
-        res.update(inprocess_pure(log, repeats))
-    res.update(lockstep_repeated(cfg, n_target, "lockstep_gcoff", repeats, gc_off=True))
-    res.update(lockstep_repeated(cfg, n_target, "lockstep_target", repeats))
+        res.update(lockstep_repeated(cfg, n_target, "lockstep_gcoff", repeats, gc_off=True))
+        res.update(lockstep_against_transport(cfg, log, n_target, repeats))
     res.update(machine_floor(n_target, res["inproc_p50_us"]))
     res.update(simulate_speed(cfg, n))
     if n_rt > 0:
         rt = ["plant.pacing=realtime", f"plant.rpm={REALTIME_RPM}"]
         res.update(lockstep(cfg, n_rt, "realtime", gc_off=True, overrides=rt))
     res.update(startup())
-    from ecu import accel
-
-    res["accel_compiled_modules"] = float(len(accel.compiled()))
-    res["accel_modules"] = float(len(accel.COMPILED))
     met = {}
     for key, bound in TARGETS.items():
         if key in res:
@@ -486,7 +547,6 @@ def table(res: dict[str, float], met: dict[str, bool]) -> str:
     ]
     for label, p in (
         ("ECU, recorded frames in process", "inproc"),
-        ("ECU as Python (ECU_DOB_PURE=1), same frames", "inproc_pure"),
         ("peer loop, same frames", "peer"),
         ("ECU on the virtual bus, lockstep (hil bench as is)", "lockstep_target"),
         ("ECU on the virtual bus, lockstep, gc frozen/off", "lockstep_gcoff"),
@@ -503,9 +563,9 @@ def table(res: dict[str, float], met: dict[str, bool]) -> str:
     )
     rows += [
         "",
-        f"hot path compiled: {f('accel_compiled_modules', '{:.0f}')} of "
-        f"{f('accel_modules', '{:.0f}')} modules; "
         f"lockstep strokes/s {f('lockstep_target_strokes_per_s', '{:.0f}')} "
+        f"= {f('lockstep_over_transport_ratio', '{:.2f}')}× the transport floor "
+        f"{f('transport_strokes_per_s', '{:.0f}')} "
         f"(gc off {f('lockstep_gcoff_strokes_per_s', '{:.0f}')}); lockstep max of the worst "
         f"of {f('lockstep_target_repeats', '{:.0f}')} repeats "
         f"{f('lockstep_target_max_us_worst', '{:.0f}')} µs "
@@ -522,10 +582,4 @@ def table(res: dict[str, float], met: dict[str, bool]) -> str:
 
 
 if __name__ == "__main__":
-    if sys.argv[1:2] == ["--inproc-pure"]:  # the child of inprocess_pure
-        from hil.config import load_config
-
-        figures = inprocess_ecu(load_config(), Path(sys.argv[2]), int(sys.argv[3]), "inproc_pure")
-        print(json.dumps(figures))
-    else:
-        run()
+    run()

@@ -93,7 +93,7 @@ def _big_strokelog(path: Path, n: int = 1_000_000) -> None:
     import numpy as np
 
     from ecu.segments import segments_of
-    from hil.recording.strokelog import StrokeLog
+    from ecu.strokelog import StrokeLog
 
     rng = np.random.default_rng(3)
     k = np.arange(n)

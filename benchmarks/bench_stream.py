@@ -1,14 +1,18 @@
-"""Streaming replay: peak resident memory for CAN logs of 10⁴, 10⁵ and 10⁶ strokes, and the
-speed of the observer replay itself, against today's whole-log path in the same run.
+"""Streaming replay: peak resident memory of ``hil replay`` itself for logs of 10⁴, 10⁵ and
+10⁶ strokes (a .blf and a stroke log), of the streamed library path against the in-memory
+one, and the speed of the observer replay itself.
 
 Each replay runs in a fresh process, its peak resident set read from ``VmHWM`` (Linux;
-``ru_maxrss`` would carry over the parent's from before ``exec``);
-``*_import_baseline_mb`` is the same process after its imports, before reading the log
-(numpy, scipy.signal, python-can, cantools, pydantic: the part that does not grow). The
-logs are written here (a sine of throttle air through a static gain with noise, one
-stroke in a thousand without its torque frame) as .blf, as ``hil bench --log`` writes them.
-The whole-log path (``hil.replay.read_series`` + ``observe_log``) is measured up to 10⁵
-strokes; at 10⁶ it would take some 3 GB.
+``ru_maxrss`` would carry over the parent's from before ``exec``). ``hil_replay_*``: the
+command as a user runs it (``hil replay LOG --json OUT``: ``hil.cli.main`` on the process's
+own command line, so that python-can goes without its MF4 support as the installed ``hil``
+does). ``*_import_baseline_mb`` is a process after its imports, before reading the log
+(numpy, scipy.signal — 76 MB of it —, python-can, cantools, pydantic: the part that does not
+grow). The logs are written here (a sine of throttle air through a static gain with noise,
+one stroke in a thousand without its torque frame) as .blf, as ``hil bench --log`` writes
+them, and as a stroke log (Parquet, as ``hil import`` writes one). The in-memory path
+(``hil.replay.read_series`` + ``observe_log``: every stroke's arrays kept, as ``--plot``
+does) is measured up to 10⁵ strokes.
 
 Time-based recordings (``time_*``): an ME7Logger CSV of 10⁴, 10⁵ and 10⁶ strokes (the real
 log ``log_typical_20171230_102030.csv``, 20 Hz, 45 channels, its rows repeated with the time
@@ -17,7 +21,7 @@ streamed path (``hil.recording.import_to_parquet``: chunks of samples, the resam
 carried across them) and by the whole-file path (``import_recording`` + ``write_parquet``,
 up to 10⁵), and replayed through the observer straight from the CSV (``replay_stream``).
 Their baseline is numpy, pydantic, the package and pyarrow as the stroke log's writer loads
-it (``ecu.identify.strokelog.load_pyarrow``); pandas is not loaded (``*_pandas_loaded``: 0).
+it; pandas is not loaded (``*_pandas_loaded``: 0).
 CAN logs with a DBC (``can_dbc_*``): the .blf logs above (2 frames a stroke) imported to
 Parquet by the same streamed path with the ``ecu-dob`` mapping (python-can and cantools in
 the baseline); 10⁶ strokes take some 30 s, the frames decoded one by one twice.
@@ -25,6 +29,9 @@ MDF files (``mdf_*``): an MF4 of 10⁴, 10⁵ and 10⁶ strokes as asammdf write
 of a four-cylinder; speed and torque at 100 Hz, air and gear at 20 Hz; 10⁶ strokes are
 58 MB), imported by the same streamed path (speed, air, torque); asammdf (and pandas,
 which it imports) is in the baseline.
+
+``python benchmarks/bench_stream.py --replay`` runs the ``hil replay`` figures alone
+(``hil_replay_*``; 10⁶ strokes of .blf take some 100 s), ``--time-based`` the imports alone.
 """
 
 from __future__ import annotations
@@ -51,7 +58,7 @@ def hwm_mb():  # peak resident set of this process image (VmHWM; reset by exec, 
 
 from ecu.commandline import without_mdf_support
 without_mdf_support()
-import scipy.signal  # noqa: F401  (both paths filter with it)
+import scipy.signal  # noqa: F401  (the observer filters with it)
 from hil import replay as rp
 from hil import stream as st
 from hil.config import load_config
@@ -70,6 +77,21 @@ print(json.dumps({"peak_mb": peak, "base_mb": base, "s": wall, "strokes": n, "rm
 """
 
 
+_COMMAND_CHILD = r"""
+import json, sys, time
+
+sys.argv = ["hil", "replay", *sys.argv[1:]]  # the command line of an installed ``hil``
+t0 = time.perf_counter()
+from hil.cli import main
+status = main()
+wall = time.perf_counter() - t0
+for line in open("/proc/self/status"):
+    if line.startswith("VmHWM:"):
+        peak = int(line.split()[1]) / 1024
+print(json.dumps({"peak_mb": peak, "s": wall, "status": status}))
+"""
+
+
 _TIME_CHILD = r"""
 import json, sys, time
 
@@ -82,7 +104,7 @@ from ecu.commandline import without_mdf_support
 if not sys.argv[1].endswith(".mf4"):
     without_mdf_support()  # as hil's commands do
 if sys.argv[2] != "replay":  # (a replay of a recording writes no stroke log: no pyarrow)
-    from ecu.identify.strokelog import load_pyarrow
+    from ecu.strokelog import load_pyarrow
     load_pyarrow()  # as the stroke log's writer loads it on first use
 from hil.recording import import_recording, import_to_parquet, load_mapping
 m = load_mapping(sys.argv[5])
@@ -263,9 +285,10 @@ def run_mdf(sizes: tuple[int, ...] = (10_000, 100_000, 1_000_000)) -> dict[str, 
 
 
 def make_log(path: Path, n: int, seed: int = 1) -> None:
-    """A synthetic CAN log of ``n`` strokes (our matrix), as the bench writes them."""
+    """A synthetic log of ``n`` strokes: a CAN log of our matrix, as the bench writes them,
+    or (``.parquet``) the stroke log of it."""
+    from ecu.strokelog import StrokeLog
     from hil.recording.canlog import write_strokelog_can
-    from hil.recording.strokelog import StrokeLog
 
     rng = np.random.default_rng(seed)
     k = np.arange(n, dtype=np.int64)
@@ -284,7 +307,30 @@ def make_log(path: Path, n: int, seed: int = 1) -> None:
         cylinders=4,
         source_format="can",
     )
-    write_strokelog_can(log, path)
+    if path.suffix == ".parquet":
+        log.write_parquet(path)
+    else:
+        write_strokelog_can(log, path)
+
+
+def run_command(sizes: tuple[int, ...] = (10_000, 100_000, 1_000_000)) -> dict[str, float]:
+    """Peak resident memory and strokes/s of ``hil replay LOG --json OUT`` in a process of
+    its own, for a .blf and a stroke log of each size."""
+    out: dict[str, float] = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for n in sizes:
+            for suffix in (".blf", ".parquet"):
+                path = Path(tmp) / f"log{n}{suffix}"
+                make_log(path, n)
+                js = Path(tmp) / "replay.json"
+                run = _run_child(_COMMAND_CHILD, str(path), "--json", str(js))
+                strokes = json.loads(js.read_text())["strokes"]
+                assert run["status"] == 0 and strokes == n, (run, strokes)
+                tag = f"hil_replay_{suffix[1:]}_{_size_tag(n)}"
+                out[f"{tag}_peak_mb"] = run["peak_mb"]
+                out[f"{tag}_strokes_per_s"] = strokes / run["s"]
+                path.unlink()
+    return out
 
 
 def _child(path: Path, how: str) -> dict[str, float]:
@@ -292,11 +338,10 @@ def _child(path: Path, how: str) -> dict[str, float]:
 
 
 def replay_speed(n: int = 1_000_000) -> dict[str, float]:
-    """Strokes per second of the observer replay alone (no parsing), new and old path."""
+    """Strokes per second of the observer replay alone (no parsing): the streamed observer
+    over chunks, short gaps bridged and long ones restarting it."""
     import scipy.signal  # noqa: F401  (imported before timing: it costs a second)
 
-    from ecu.segments import segments_of
-    from hil import replay as rp
     from hil import stream as st
     from hil.config import load_config
 
@@ -308,35 +353,14 @@ def replay_speed(n: int = 1_000_000) -> dict[str, float]:
     torque[rng.integers(0, n, n // 1000)] = np.nan  # bridged by the model
     for start in rng.integers(0, n - 10, 20):
         torque[start : start + 8] = np.nan  # restarts
-    best_new = np.inf
+    best = np.inf
     for _ in range(3):
         obs = st.ObserverStream(cfg)
         t0 = time.perf_counter()
         for a in range(0, n, st.CHUNK_STROKES):
             obs.push(torque[a : a + st.CHUNK_STROKES], air[a : a + st.CHUNK_STROKES])
-        best_new = min(best_new, time.perf_counter() - t0)
-    m = 100_000
-    valid = np.isfinite(torque[:m])
-    series = rp.StrokeSeries(
-        k=k[:m],
-        torque=torque[:m],
-        air=air[:m],
-        rpm=np.full(m, 1500.0),
-        frames_rejected=0,
-        supervision={},
-        assembly={},
-        t_s=k[:m].astype(np.float64) * 0.02,
-        segment=segments_of(valid),
-        valid=valid,
-    )
-    t0 = time.perf_counter()
-    rp.observe_log(cfg, series)
-    old = time.perf_counter() - t0
-    return {
-        "replay_strokes_per_s_stream": n / best_new,
-        "replay_strokes_per_s_whole_log": m / old,
-        "replay_speedup": (n / best_new) / (m / old),
-    }
+        best = min(best, time.perf_counter() - t0)
+    return {"replay_strokes_per_s_stream": n / best}
 
 
 def run() -> dict[str, float]:
@@ -351,12 +375,12 @@ def run() -> dict[str, float]:
             out[f"stream_{tag}_import_baseline_mb"] = new["base_mb"]
             out[f"stream_{tag}_strokes_per_s"] = new["strokes"] / new["s"]
             if n <= 100_000:
-                old = _child(path, "whole")
-                out[f"whole_{tag}_peak_mb"] = old["peak_mb"]
-                out[f"whole_{tag}_strokes_per_s"] = old["strokes"] / old["s"]
-                out[f"rms_difference_{tag}_mg"] = abs(new["rms"] - old["rms"])
+                kept = _child(path, "in-memory")
+                out[f"in_memory_{tag}_peak_mb"] = kept["peak_mb"]
+                out[f"in_memory_{tag}_strokes_per_s"] = kept["strokes"] / kept["s"]
             path.unlink()
     out.update(replay_speed())
+    out.update(run_command())
     out.update(run_time_based())
     out.update(run_can_dbc())
     out.update(run_mdf())
@@ -370,6 +394,13 @@ def run_imports() -> dict[str, float]:
 
 
 if __name__ == "__main__":
-    only_time = sys.argv[1:] == ["--time-based"]
-    for k, v in (run_imports() if only_time else run()).items():
+    what = sys.argv[1:]
+    figures = (
+        run_imports()
+        if what == ["--time-based"]
+        else run_command()
+        if what == ["--replay"]
+        else run()
+    )
+    for k, v in figures.items():
         print(f"{k:44s} {v:14.4f}")

@@ -7,7 +7,8 @@ input prints one line on stderr and exits with status 2; nothing half-written is
 from __future__ import annotations
 
 import argparse
-import contextlib
+import functools
+import importlib
 import logging
 import math
 import os
@@ -15,19 +16,20 @@ import signal
 import sys
 import threading
 import warnings
-from collections.abc import Callable, Iterator, Mapping, Sequence
-from types import FrameType
-from typing import TYPE_CHECKING, Any, NoReturn, TypeVar, overload
+from collections.abc import Callable, Mapping, Sequence
+from typing import Any, NoReturn, Protocol, cast
 
+from ecu.cluster import check_workers as check_workers
+from ecu.cluster import max_workers as max_workers
 from ecu.errors import ConfigError, EcuDobError
+from ecu.interrupt import STOP_SIGNALS, Interrupted, raise_interrupted
 from ecu.io import same_file_key
-
-if TYPE_CHECKING:
-    from ecu.config import Config
+from ecu.limits import MAX_STROKES
 
 # This module and the two command lines import nothing heavy (no numpy, pydantic, the
 # configuration models) when they are imported: :func:`run` installs the stop signals'
-# handlers first, so a Ctrl-C during the imports that follow is one line too.
+# handlers first, so a Ctrl-C during the imports of the command that follow is one line
+# too. (``check_workers`` and ``max_workers`` are the options' checks of --workers.)
 
 EXIT_USAGE = 2
 
@@ -41,8 +43,6 @@ class OneLineParser(argparse.ArgumentParser):
 
 def positive_int(text: str) -> int:
     """argparse type: a positive whole number (of strokes)."""
-    from ecu.config import MAX_STROKES
-
     try:
         n = int(text)
     except ValueError:
@@ -101,31 +101,6 @@ def positive_float(text: str) -> float:
 def non_negative_float(text: str) -> float:
     """argparse type: a finite number ≥ 0 (a tolerance, a resolution; 0 often: none)."""
     return _number(text, lambda x: x >= 0.0, "a finite number >= 0")
-
-
-MAX_WORKERS_CAP = 64
-"""Most worker processes of a local cluster on any machine (see :func:`max_workers`)."""
-
-
-def max_workers() -> int:
-    """Most worker processes of a local Dask cluster: 4 per CPU this process may use, at
-    most :data:`MAX_WORKERS_CAP` (each is a Python process of a few hundred MB)."""
-    try:
-        cpus = len(os.sched_getaffinity(0))
-    except (AttributeError, OSError):
-        cpus = os.cpu_count() or 1
-    return max(1, min(MAX_WORKERS_CAP, 4 * cpus))
-
-
-def check_workers(n: int, what: str = "--workers") -> int:
-    """``n`` worker processes, 0 … :func:`max_workers` (else a one-line ConfigError)."""
-    limit = max_workers()
-    if not 0 <= n <= limit:
-        raise ConfigError(
-            f"{what} {n}: expected 0 … {limit} worker processes (4 per CPU, at most "
-            f"{MAX_WORKERS_CAP}); for more, start a cluster and give --scheduler"
-        )
-    return n
 
 
 # -- the files a command reads and writes ----------------------------------------------------
@@ -210,19 +185,24 @@ def check_paths(parser: argparse.ArgumentParser, args: argparse.Namespace) -> No
                 inputs.setdefault(key, label)
 
 
-def add_common(p: argparse.ArgumentParser, *, json: bool = True, plot: bool = True) -> None:
-    """``--config``, ``--set`` and, where the command writes them, ``--json``/``--plot``."""
-    p.add_argument(
-        "--config", type=input_text, metavar="FILE.toml", help="configuration file (TOML)"
-    )
+def add_overrides(p: argparse.ArgumentParser, what: str = "a configuration key") -> None:
+    """``--set KEY=VALUE`` (repeatable) into ``args.overrides``."""
     p.add_argument(
         "--set",
         dest="overrides",
         action="append",
         default=[],
         metavar="KEY=VALUE",
-        help="override a configuration key, e.g. --set nominal.K=0.5 (repeatable)",
+        help=f"override {what}, e.g. --set nominal.K=0.5 (repeatable)",
     )
+
+
+def add_common(p: argparse.ArgumentParser, *, json: bool = True, plot: bool = True) -> None:
+    """``--config``, ``--set`` and, where the command writes them, ``--json``/``--plot``."""
+    p.add_argument(
+        "--config", type=input_text, metavar="FILE.toml", help="configuration file (TOML)"
+    )
+    add_overrides(p)
     p.add_argument(
         "--print-config",
         action="store_true",
@@ -263,25 +243,6 @@ def add_bus_options(p: argparse.ArgumentParser) -> None:
     g.add_argument("--data-bitrate", type=bit_rate, help="CAN FD data bit rate, bit/s")
 
 
-def _bus_overrides(args: argparse.Namespace) -> list[str]:
-    out = []
-    if getattr(args, "interface", None):
-        out.append(f"bus.interface={_toml_str(args.interface)}")
-    channel = getattr(args, "channel", None)
-    if channel:
-        out.append(f"bus.channel={channel if channel.isdigit() else _toml_str(channel)}")
-    for key in ("bitrate", "data_bitrate"):
-        if getattr(args, key, None) is not None:
-            out.append(f"bus.{key}={int(getattr(args, key))}")
-    if getattr(args, "fd", None):
-        out.append("bus.fd=true")
-    return out
-
-
-def _toml_str(text: str) -> str:
-    return '"' + text.replace("\\", "\\\\").replace('"', '\\"') + '"'
-
-
 def without_mdf_support(*outputs: str | None) -> None:
     """Let python-can do without its MF4 support in this process.
 
@@ -295,37 +256,6 @@ def without_mdf_support(*outputs: str | None) -> None:
     if any(o is not None and str(o).lower().endswith(".mf4") for o in outputs):
         return
     sys.modules["asammdf"] = None  # type: ignore[assignment]  # import asammdf → ImportError
-
-
-C = TypeVar("C", bound="Config")
-
-
-@overload
-def config_from(args: argparse.Namespace, preset: Mapping[str, Any] | None = None) -> Config: ...
-
-
-@overload
-def config_from(
-    args: argparse.Namespace, preset: Mapping[str, Any] | None = None, *, model: type[C]
-) -> C: ...
-
-
-def config_from(
-    args: argparse.Namespace,
-    preset: Mapping[str, Any] | None = None,
-    model: type[Config] | None = None,
-) -> Config:
-    """Load the configuration named on the command line as ``model`` (default
-    :class:`~ecu.config.Config`; ``-i/-c/-b`` last); with ``--print-config`` print it as
-    TOML and stop."""
-    from ecu.config import Config, dump_toml, load_config
-
-    overrides = [*args.overrides, *_bus_overrides(args)]
-    cfg = load_config(args.config, overrides, preset=preset, model=model or Config)
-    if getattr(args, "print_config", False):
-        print(dump_toml(cfg, defaults=type(cfg)()), end="")
-        raise PrintedConfig
-    return cfg
 
 
 class PrintedConfig(Exception):  # noqa: N818 (a stop, not an error)
@@ -354,40 +284,60 @@ def version() -> str:
         return "unknown"
 
 
-STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
-"""The signals that stop a command the way Ctrl-C does (an orderly stop, nothing left)."""
+class Command(Protocol):
+    """A sub-command's module (cantools' ``subparsers/`` layout): its line of help, its
+    options, and what it does (the exit status)."""
+
+    HELP: str
+
+    def add_arguments(self, p: argparse.ArgumentParser) -> None: ...
+
+    def run(self, args: argparse.Namespace) -> int: ...
 
 
-class Interrupted(KeyboardInterrupt):
-    """A stop signal arrived (SIGINT, SIGTERM or SIGHUP): unwinds like Ctrl-C, so every
-    ``finally`` runs — temporary files are removed and child processes are stopped."""
+def add_commands(
+    parser: argparse.ArgumentParser, commands: Mapping[str, str], only: str | None = None
+) -> None:
+    """The sub-commands ``name → module`` (each a :class:`Command`). With ``only`` just that
+    module is imported; the others get an empty parser, so that the usage still lists them."""
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=OneLineParser)
+    for name, module in commands.items():
+        if only is not None and name != only:
+            sub.add_parser(name)
+            continue
+        command = cast(Command, importlib.import_module(module))
+        p = sub.add_parser(name, help=command.HELP)
+        command.add_arguments(p)
+        p.set_defaults(func=command.run)
 
-    def __init__(self, signum: int) -> None:
-        super().__init__(signal.Signals(signum).name)
-        self.signum = signum
+
+def chosen_command(words: Sequence[str], commands: Mapping[str, str]) -> str | None:
+    """The sub-command ``words`` (the arguments after the program) name: the first that is
+    not an option, if it is one of ``commands`` (else None: all of them are built)."""
+    for word in words:
+        if word == "--" or word.startswith("-"):
+            continue
+        return word if word in commands else None
+    return None
 
 
-def _raise_interrupted(signum: int, frame: FrameType | None) -> None:
-    raise Interrupted(signum)
+def dispatch(
+    prog: str,
+    commands: Mapping[str, str],
+    argv: Sequence[str] | None,
+    *,
+    reads_mdf: Sequence[str] = (),
+) -> int:
+    """:func:`run` the command line of ``prog`` importing only the chosen command's module.
 
-
-@contextlib.contextmanager
-def signals_deferred() -> Iterator[None]:
-    """Hold the stop signals off until the block is done (work that must not be cut in the
-    middle, e.g. starting or closing a cluster): a signal meanwhile is raised again as the
-    block ends, to the handler it would have reached. (Main thread only; elsewhere a no-op.)"""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    caught: list[int] = []
-    previous = {sig: signal.signal(sig, lambda n, f: caught.append(n)) for sig in STOP_SIGNALS}
-    try:
-        yield
-    finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
-        for signum in dict.fromkeys(caught):
-            signal.raise_signal(signum)
+    A process of its own (``argv`` None) does without python-can's MF4 support
+    (:func:`without_mdf_support`) unless a ``.mf4`` file is named or the command is one of
+    ``reads_mdf`` (which read recordings of any name)."""
+    words = sys.argv[1:] if argv is None else list(argv)
+    name = chosen_command(words, commands)
+    if argv is None and name not in reads_mdf:
+        without_mdf_support(*words)
+    return run(prog, functools.partial(add_commands, commands=commands, only=name), argv)
 
 
 def make_parser(prog: str, build: Callable[[OneLineParser], None]) -> OneLineParser:
@@ -417,7 +367,7 @@ def run(
     """
     previous = {}
     if threading.current_thread() is threading.main_thread():
-        previous = {sig: signal.signal(sig, _raise_interrupted) for sig in STOP_SIGNALS}
+        previous = {sig: signal.signal(sig, raise_interrupted) for sig in STOP_SIGNALS}
     try:
         return _dispatch(prog, build, argv)
     except PrintedConfig:

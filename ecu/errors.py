@@ -25,3 +25,9 @@ class ModelError(ConfigError):
 
 class FilterDesignError(ConfigError):
     """A filter that cannot be realised: unstable, improper or degenerate."""
+
+
+def one_line(exc: BaseException, limit: int = 300) -> str:
+    """An exception's message on one line (its type's name when it has none), at most
+    ``limit`` characters: what an error of a library becomes inside one of ours."""
+    return " ".join((str(exc).strip() or type(exc).__name__).split())[:limit]

@@ -14,16 +14,13 @@ loop (no thread of its own: the listener's state is only touched by one thread).
 from __future__ import annotations
 
 import math
+import sys
 import time
 from collections import Counter, deque
 from dataclasses import dataclass, field
 from typing import IO, Any
 
 import can
-from rich.console import Console, Group, RenderableType
-from rich.panel import Panel
-from rich.table import Table
-from rich.text import Text
 
 from ecu.bus.codec import FrameCodec
 from ecu.bus.frames import (
@@ -35,8 +32,17 @@ from ecu.bus.frames import (
 )
 from ecu.control import Mode
 from ecu.errors import ConfigError
+from ecu.extras import require
 from ecu.node.latency import LatencyHistogram
+from ecu.progress import terminal
 from ecu.supervision import FaultFlag, unwrap
+
+require("rich", "tui", "the live dashboard (hil monitor, --monitor)")  # one line if missing
+from rich.console import Console, Group, RenderableType  # noqa: E402
+from rich.live import Live  # noqa: E402
+from rich.panel import Panel  # noqa: E402
+from rich.table import Table  # noqa: E402
+from rich.text import Text  # noqa: E402
 
 HISTORY = 120
 """Strokes of torque and request kept for the trace (a ring buffer)."""
@@ -218,12 +224,13 @@ def play(mon: BusMonitor, msgs: list[can.Message]) -> None:
         mon.on_message_received(m)
 
 
+def show(mon: BusMonitor, title: str = "") -> None:
+    """Print the dashboard once on stdout (the last view of ``hil monitor``)."""
+    Console().print(render(mon, title))
+
+
 def check_dashboard(args: Any, command: str) -> None:
     """Refuse ``--monitor`` where it cannot be drawn: stdout not a terminal, or ``-q``."""
-    import sys
-
-    from ecu.progress import terminal
-
     if getattr(args, "quiet", 0) > 0:
         raise ConfigError(f"{command} --monitor draws on the terminal: it excludes -q")
     if not terminal(sys.stdout):
@@ -259,8 +266,6 @@ class LiveDashboard:
         title: str = "",
         file: IO[str] | None = None,
     ) -> None:
-        from rich.live import Live
-
         self.mon = mon
         self.title = title
         if not (math.isfinite(refresh_hz) and refresh_hz > 0.0):

@@ -9,8 +9,9 @@ bar on stderr (only on a terminal, and not with ``-q``), redraws a live view it 
 request, so that the command writes what was done, marked ``partial``; a second signal
 stops at once, as before, with nothing written.
 
-The computations import only :func:`progress_only` from here (no terminal, no signals:
-:mod:`ecu.commandline` and rich are imported when a bar is used).
+The computations import only :func:`progress_only` from here (no terminal, no signals
+handled); rich (the ``tui`` extra) is imported when a bar is drawn, and without it there is
+no bar.
 """
 
 from __future__ import annotations
@@ -27,6 +28,8 @@ from types import FrameType, TracebackType
 from typing import IO, Any
 
 from ecu.errors import EcuDobError
+from ecu.extras import MissingExtraError, require
+from ecu.interrupt import STOP_SIGNALS, Interrupted
 
 StrokeHook = Callable[[int], bool]
 """``hook(done)``: ``done`` units of work finished; return True to stop there."""
@@ -205,8 +208,6 @@ class BatchProgress:
 
     def _on_signal(self, signum: int, frame: FrameType | None) -> None:
         if self.signum is not None or not self.defer:
-            from ecu.commandline import Interrupted
-
             raise Interrupted(signum)  # the second, or a stage that cannot stop early
         self.signum = signum
         if self.enabled:
@@ -218,29 +219,23 @@ class BatchProgress:
 
     def __enter__(self) -> BatchProgress:
         if self.stoppable and threading.current_thread() is threading.main_thread():
-            from ecu.commandline import STOP_SIGNALS
-
             self._previous = {sig: signal.signal(sig, self._on_signal) for sig in STOP_SIGNALS}
         if self.enabled:
-            from rich.console import Console
-            from rich.progress import (
-                BarColumn,
-                MofNCompleteColumn,
-                Progress,
-                TextColumn,
-                TimeElapsedColumn,
-                TimeRemainingColumn,
-            )
-
-            self._bar = Progress(
-                TextColumn("{task.description}"),
-                BarColumn(),
-                MofNCompleteColumn(),
-                TextColumn("{task.fields[unit]}"),
-                TimeElapsedColumn(),
-                TextColumn("eta"),
-                TimeRemainingColumn(),
-                console=Console(file=self.stream),
+            try:
+                console = require("rich.console", "tui", "the progress bar")
+                bars = require("rich.progress", "tui", "the progress bar")
+            except MissingExtraError:
+                self.enabled = False  # no bar without rich; the command runs all the same
+        if self.enabled:
+            self._bar = bars.Progress(
+                bars.TextColumn("{task.description}"),
+                bars.BarColumn(),
+                bars.MofNCompleteColumn(),
+                bars.TextColumn("{task.fields[unit]}"),
+                bars.TimeElapsedColumn(),
+                bars.TextColumn("eta"),
+                bars.TimeRemainingColumn(),
+                console=console.Console(file=self.stream),
                 transient=True,
             )
             self._bar.start()
@@ -256,8 +251,6 @@ class BatchProgress:
     ) -> None:
         self.close()
         if isinstance(exc, EcuDobError) and self.signum is not None:
-            from ecu.commandline import Interrupted
-
             raise Interrupted(self.signum) from None  # too little done to report
 
     def close(self) -> None:

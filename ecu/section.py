@@ -27,6 +27,15 @@ from typing import Annotated, Any
 
 from pydantic import BaseModel, BeforeValidator, ConfigDict
 
+UNIT_SUFFIXES: dict[str, str] = {
+    "_mg": "mg/stroke", "_ms": "ms", "_us": "µs", "_nm": "N·m", "_strokes": "strokes",
+    "_deg": "°", "_bytes": "bytes", "_hz": "Hz", "_kpa": "kPa", "_k": "K", "_mm": "mm",
+    "_l": "L", "_s": "s", "_rpm": "rev/min", "_percent": "%", "_mg_per_s": "mg/s",
+    "_g_per_s": "g/s", "_m3": "m³", "_kg": "kg", "_kgm2": "kg·m²", "_m": "m", "_w": "W",
+    "_pa": "Pa",
+}  # fmt: skip
+"""A key's unit from its name's suffix: the project names its units so (``air_max_mg``)."""
+
 
 class Section(BaseModel):
     """A frozen configuration section: strict types (no bool or string for a number, no
@@ -34,6 +43,19 @@ class Section(BaseModel):
     refused."""
 
     model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False, strict=True)
+
+
+def unit_of(model: type[BaseModel], name: str) -> str:
+    """The unit of ``model``'s key ``name``: the ``unit`` of its field's metadata
+    (``Field(…, json_schema_extra={"unit": "strokes"})``, for a name that carries none),
+    else its name's suffix (:data:`UNIT_SUFFIXES`), else ``""`` (a flag, a text)."""
+    extra = model.model_fields[name].json_schema_extra
+    if isinstance(extra, dict) and isinstance(extra.get("unit"), str):
+        return str(extra["unit"])
+    for suffix in sorted(UNIT_SUFFIXES, key=len, reverse=True):
+        if name.endswith(suffix):
+            return UNIT_SUFFIXES[suffix]
+    return ""
 
 
 def _list_as_tuple(v: Any) -> Any:

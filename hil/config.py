@@ -12,19 +12,17 @@ import math
 import warnings
 from collections.abc import Iterable, Mapping
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Literal
+from typing import Any, Literal
 
 from pydantic import Field, field_validator, model_validator
 
-from ecu.config import MAX_STROKES, Config, PlantModel
+from ecu.config import MAX_STROKES, Config, NominalConfig, PlantModel
 from ecu.config import load_config as _load
 from ecu.errors import EcuDobError
 from ecu.model import require_same_cylinders
 from ecu.section import Section, StrokeWindow
+from hil.plants.mvem import MvemParameters, load_parameters
 from hil.plants.mvem.params import CYLINDERS as CYLINDERS_MVEM
-
-if TYPE_CHECKING:
-    from hil.plants.mvem import MvemParameters
 
 
 class PlantConfig(PlantModel):
@@ -46,13 +44,13 @@ class PlantConfig(PlantModel):
 
     kind: Literal["dem", "mvem"] = "dem"
     pacing: Literal["lockstep", "realtime"] = "lockstep"
-    rpm: float = Field(1500.0, ge=50.0, le=8000.0)
+    rpm: float = Field(1500.0, ge=50.0, le=8000.0, json_schema_extra={"unit": "rev/min"})
     command_timeout_ms: float = Field(500.0, gt=0.0, le=60_000.0)
     params: str | None = None
     mvem: dict[str, Any] = Field(default_factory=dict)
-    torque_noise_rel: float = Field(0.0, ge=0.0, le=1.0)
+    torque_noise_rel: float = Field(0.0, ge=0.0, le=1.0, json_schema_extra={"unit": "–"})
     torque_noise_abs_nm: float = Field(0.0, ge=0.0, le=100.0)
-    noise_seed: int = Field(0, ge=0, le=2**63 - 1)
+    noise_seed: int = Field(0, ge=0, le=2**63 - 1, json_schema_extra={"unit": "–"})
 
     @property
     def torque_noise(self) -> bool:
@@ -84,8 +82,6 @@ class PlantConfig(PlantModel):
         ValueError
             One line naming the bad parameter (pydantic reports it under ``plant``).
         """
-        from hil.plants.mvem import load_parameters
-
         try:
             return load_parameters(self.params, load={"dyno": {"rpm": self.rpm}}, **self.mvem)
         except (ValueError, OSError, EcuDobError) as exc:
@@ -102,11 +98,11 @@ class GearshiftConfig(Section):
     """
 
     torque_phase_strokes: int = Field(6, ge=1, le=100_000)
-    torque_phase_ratio: float = Field(0.8, gt=0.0, le=2.0)
+    torque_phase_ratio: float = Field(0.8, gt=0.0, le=2.0, json_schema_extra={"unit": "–"})
     inertia_phase_strokes: int = Field(20, ge=1, le=100_000)
-    inertia_phase_ratio: float = Field(0.6, gt=0.0, le=2.0)
+    inertia_phase_ratio: float = Field(0.6, gt=0.0, le=2.0, json_schema_extra={"unit": "–"})
     recovery_strokes: int = Field(40, ge=1, le=100_000)
-    recovery_ratio: float = Field(0.9, gt=0.0, le=2.0)
+    recovery_ratio: float = Field(0.9, gt=0.0, le=2.0, json_schema_extra={"unit": "–"})
 
 
 class ScenarioConfig(Section):
@@ -135,10 +131,12 @@ class ScenarioConfig(Section):
     """
 
     kind: Literal["sine", "gearshift", "step", "throttle-step"] = "gearshift"
-    torque: float = Field(100.0, ge=-100.0, le=400.0)
-    amplitude: float = Field(20.0, ge=-300.0, le=300.0)
-    omega: float = Field(0.05 * math.pi, gt=0.0, le=math.pi)
-    start_stroke: int = Field(250, ge=0, le=MAX_STROKES)
+    torque: float = Field(100.0, ge=-100.0, le=400.0, json_schema_extra={"unit": "N·m"})
+    amplitude: float = Field(20.0, ge=-300.0, le=300.0, json_schema_extra={"unit": "N·m"})
+    omega: float = Field(
+        0.05 * math.pi, gt=0.0, le=math.pi, json_schema_extra={"unit": "rad/stroke"}
+    )
+    start_stroke: int = Field(250, ge=0, le=MAX_STROKES, json_schema_extra={"unit": "strokes"})
     period_strokes: int = Field(300, ge=0, le=MAX_STROKES)
     settle_strokes: int = Field(200, ge=0, le=MAX_STROKES)
     throttle_from_deg: float = Field(5.0, ge=0.0, le=90.0)
@@ -169,10 +167,18 @@ class FaultConfig(Section):
         Strokes whose frame is sent with a flipped payload bit (the CRC no longer matches).
     """
 
-    torque_drop: list[StrokeWindow] = Field(default_factory=list)
-    air_drop: list[StrokeWindow] = Field(default_factory=list)
-    torque_corrupt: list[StrokeWindow] = Field(default_factory=list)
-    air_corrupt: list[StrokeWindow] = Field(default_factory=list)
+    torque_drop: list[StrokeWindow] = Field(
+        default_factory=list, json_schema_extra={"unit": "strokes"}
+    )
+    air_drop: list[StrokeWindow] = Field(
+        default_factory=list, json_schema_extra={"unit": "strokes"}
+    )
+    torque_corrupt: list[StrokeWindow] = Field(
+        default_factory=list, json_schema_extra={"unit": "strokes"}
+    )
+    air_corrupt: list[StrokeWindow] = Field(
+        default_factory=list, json_schema_extra={"unit": "strokes"}
+    )
 
     @field_validator("torque_drop", "air_drop", "torque_corrupt", "air_corrupt")
     @classmethod
@@ -193,10 +199,16 @@ class HilConfig(Config):
     """The whole configuration of a bench, simulation or replay: the ECU's sections and
     the world's."""
 
-    plant: PlantConfig = Field(default_factory=PlantConfig)
+    plant: PlantConfig = Field(default_factory=PlantConfig, validate_default=True)
     scenario: ScenarioConfig = Field(default_factory=ScenarioConfig)
     tcu: TcuConfig = Field(default_factory=TcuConfig)
     faults: FaultConfig = Field(default_factory=FaultConfig)
+
+    @classmethod
+    def plant_cylinders(cls, kind: object, nominal: NominalConfig) -> int:
+        """The engine's cylinders (``nominal.cylinders``); the nonlinear plant's own for
+        ``plant.kind = "mvem"`` (a four-cylinder model)."""
+        return CYLINDERS_MVEM if kind == "mvem" else nominal.cylinders
 
     @model_validator(mode="after")
     def _same_engine(self) -> HilConfig:

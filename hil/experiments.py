@@ -12,7 +12,7 @@ from ecu.report import Report
 from hil.config import HilConfig
 from hil.plants import DemPlant, MvemPlant
 from hil.plants.mvem import throttle_step_experiment
-from hil.simulate import make_plant
+from hil.simulation import make_plant
 
 Array = NDArray[np.float64]
 

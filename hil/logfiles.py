@@ -1,10 +1,10 @@
 """A recorded CAN log's path, checked, and the error of a log that cannot be replayed.
 
-Apart from :mod:`hil.replay` (which imports python-can, and with it asammdf and pandas) so
-that the streamed replay of a time-based recording (:mod:`hil.stream`) loads neither: some
-70 MB of a process that replays a log in bounded memory. ``hil.replay`` re-exports both.
-:func:`library_notes` keeps what python-can's readers and asammdf log about a damaged file
-off the terminal: the command says it in its own one line.
+Without python-can (which imports asammdf and pandas where they are installed: some 70 MB),
+so that the streamed replay of a stroke log or a time-based recording (:mod:`hil.stream`)
+loads none of them; ``hil.replay`` re-exports both. :func:`library_notes` keeps what
+python-can's readers and asammdf log about a damaged file off the terminal: the command
+says it in its own one line.
 """
 
 from __future__ import annotations

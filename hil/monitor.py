@@ -17,9 +17,18 @@ import time
 import can
 
 from ecu.errors import ConfigError
-from ecu.monitor import HISTORY, BusMonitor, LiveDashboard, MonitorState, play, render
+from ecu.monitor import HISTORY, BusMonitor, LiveDashboard, MonitorState, play, render, show
 
-__all__ = ["HISTORY", "BusMonitor", "LiveDashboard", "MonitorState", "play", "render", "watch"]
+__all__ = [
+    "HISTORY",
+    "BusMonitor",
+    "LiveDashboard",
+    "MonitorState",
+    "play",
+    "render",
+    "show",
+    "watch",
+]
 
 
 def watch(

@@ -10,19 +10,20 @@ curves. ``note`` (e.g. ``partial: 300 of 1000 strokes (SIGINT)``) is added to a 
 
 from __future__ import annotations
 
-import matplotlib
+from typing import TYPE_CHECKING
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt
 import numpy as np
-from matplotlib.axes import Axes
-from matplotlib.figure import Figure
 from numpy.typing import NDArray
 
-from ecu.analysis.plots import (
-    describe as describe_nominal,
-)
-from ecu.analysis.plots import (
+from ecu.control import Mode
+from ecu.extras import require
+
+matplotlib = require("matplotlib", "plots", "a figure (--plot)")  # one line if it is missing
+matplotlib.use("Agg")  # headless: figures are written to files
+import matplotlib.pyplot as plt  # noqa: E402
+
+from ecu.analysis.plots import describe as describe_nominal  # noqa: E402
+from ecu.analysis.plots import (  # noqa: E402
     legend_outside,
     merge_spans,
     plot_series,
@@ -30,13 +31,17 @@ from ecu.analysis.plots import (
     spans,
     stroke_axis,
 )
-from ecu.control import Mode
-from hil.bench import BenchRun
-from hil.config import HilConfig
-from hil.experiments import ThrottleStep
-from hil.recording.strokelog import StrokeLog
-from hil.replay import ObserverReplay
-from hil.simulate import SimulationResult
+
+if TYPE_CHECKING:  # the results drawn: the modules that make them import this one
+    from matplotlib.axes import Axes
+    from matplotlib.figure import Figure
+
+    from ecu.strokelog import StrokeLog
+    from hil.bench import BenchRun
+    from hil.config import HilConfig
+    from hil.experiments import ThrottleStep
+    from hil.replay import ObserverReplay
+    from hil.simulation import SimulationResult
 
 MODE_COLORS = {
     Mode.OBSERVER_HELD: "tab:olive",

@@ -1,7 +1,9 @@
-"""Shared fixtures: configurations that keep the loop linear (no limits reached)."""
+"""Shared fixtures: configurations that keep the loop linear (no limits reached), the size
+of the properties' fuzzing, the network-namespace mark."""
 
 from __future__ import annotations
 
+import os
 import shutil
 import subprocess
 
@@ -26,6 +28,16 @@ def linear_config(*overrides: str) -> Config:
 @pytest.fixture
 def cfg() -> Config:
     return linear_config()
+
+
+FUZZ_ENV = "ECU_DOB_FUZZ_EXAMPLES"
+"""Set (``ECU_DOB_FUZZ_EXAMPLES=N``), every property of the suite runs N examples: a long
+fuzz. ``make test`` runs each with the few hundred it names."""
+
+
+def fuzz_examples(default: int) -> int:
+    """The examples a hypothesis property runs: ``default``, or :data:`FUZZ_ENV`'s N."""
+    return int(os.environ.get(FUZZ_ENV) or default)
 
 
 def _netns_available() -> bool:

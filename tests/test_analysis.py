@@ -5,8 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from ecu.analysis.study import analyze
-from ecu.cli import ANALYZE_PRESET
+from ecu.analysis.study import ANALYZE_PRESET, analyze
 from ecu.config import load_config
 
 

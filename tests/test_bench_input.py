@@ -18,7 +18,7 @@ from ecu.node.recorder import FrameRecorder
 from hil.bench import run_bench
 from hil.cli import main as hil_main
 from hil.config import load_config
-from hil.simulate import simulate
+from hil.simulation import simulate
 
 FULL = OSError(errno.ENOSPC, "No space left on device")
 

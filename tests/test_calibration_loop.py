@@ -25,29 +25,39 @@ def _json(path: Path) -> dict:
     return json.loads(path.read_text())
 
 
-def _calibrate(
-    d: Path,
-    log: Path,
-    *plant: str,
-    strokes: int = 1200,
-    tune: tuple[str, ...] = ("--set", "tune.order=1"),
-    benches: dict[str, tuple[str, ...]] | None = None,
-) -> dict[str, dict]:
-    """import → identify → tune-q → bench (tuned and paper's Q); the JSON of each step.
-
-    ``benches`` names further plant settings to bench both Q on (``tuned@NAME``,
-    ``paper@NAME``)."""
+def _identify(d: Path, log: Path) -> Path:
+    """import → identify: the identified [nominal] and its box (``id.toml``, beside it the
+    JSON ``id.json`` it names)."""
     d.mkdir(parents=True, exist_ok=True)
     strokelog = d / "log.parquet"
     assert hil_main(["import", str(log), "--out", str(strokelog), "--mapping", "ecu-dob"]) == 0
     ident, nominal = d / "id.json", d / "id.toml"
     argv = ["identify", str(strokelog), "--json", str(ident), "--toml", str(nominal)]
     assert ecu_main([*argv, "--bootstrap", "40"]) == 0
+    return nominal
+
+
+def _calibrate(
+    d: Path,
+    nominal: Path,
+    *plant: str,
+    strokes: int = 1200,
+    tune: tuple[str, ...] = ("--set", "tune.order=1"),
+    benches: dict[str, tuple[str, ...]] | None = None,
+    base: bool = True,
+) -> dict[str, dict]:
+    """tune-q on an identification (:func:`_identify`) → bench (tuned and paper's Q); the
+    JSON of each step.
+
+    ``benches`` names further plant settings to bench both Q on (``tuned@NAME``,
+    ``paper@NAME``); ``base=False`` leaves out the benches on ``plant`` alone."""
+    d.mkdir(parents=True, exist_ok=True)
     tuned, calibration = d / "tune.json", d / "calibration.toml"
     argv = ["tune-q", "--config", str(nominal), "--json", str(tuned), "--toml", str(calibration)]
     assert ecu_main([*argv, *tune]) == 0
-    out = {"identify": _json(ident), "tune": _json(tuned)}
-    for case, settings in {"": (), **(benches or {})}.items():
+    out = {"identify": _json(nominal.with_suffix(".json")), "tune": _json(tuned)}
+    cases = {"": ()} if base else {}
+    for case, settings in {**cases, **(benches or {})}.items():
         for name, extra in (("tuned", []), ("paper", PAPER)):
             label = f"{name}@{case}" if case else name
             js = d / f"bench_{label}.json"
@@ -83,7 +93,7 @@ def test_dem_plant_loop(tmp_path: Path):
         "identified": spark,
     }
     tune = ("--set", "tune.spread.eta=0.06")
-    r = _calibrate(tmp_path, log, tune=tune, benches=corners)
+    r = _calibrate(tmp_path, _identify(tmp_path, log), tune=tune, benches=corners)
     ident, tune_r = r["identify"], r["tune"]
     assert ident["d"] == 2 and ident["fit_percent"] > 99.9
     for name, truth in (("X", 0.07), ("F", 0.7), ("K", 0.8), ("eta", 0.35)):
@@ -112,7 +122,8 @@ def test_nonlinear_plant_loop_and_analyze_on_the_identified_box(tmp_path: Path):
     ~76 % and the intervals are wide; the paper's Q is not certified over that box, the tuned
     Q is (and slower); on the same plant it tracks the gear shift better than the paper's Q
     (whose fast observer mostly feeds the torque sensor's noise back)."""
-    r = _calibrate(tmp_path, DATA / "mvem_gearshift.blf", "--set", "plant.kind=mvem", strokes=900)
+    nominal = _identify(tmp_path, DATA / "mvem_gearshift.blf")
+    r = _calibrate(tmp_path, nominal, "--set", "plant.kind=mvem", strokes=900)
     tune = r["tune"]
     assert tune["certified_max_abs_q_delta"] <= 0.9
     assert not tune["paper_q"]["small_gain_certified"]
@@ -157,12 +168,16 @@ def test_dem_plant_loop_with_a_noisy_torque_sensor(tmp_path: Path):
     seeded = (*noise, "--set", "plant.noise_seed=7")
     cases = {"noisy": (*spark, *seeded), "clean": spark}
     spread = ("--set", "tune.spread.eta=0.06")
-    free = _calibrate(tmp_path / "free", log, tune=spread, benches={"noisy": cases["noisy"]})
+    nominal = _identify(tmp_path / "identified", log)  # one log, one fit: both Q from it
+    free = _calibrate(
+        tmp_path / "free", nominal, tune=spread, benches={"noisy": cases["noisy"]}, base=False
+    )
     bounded = _calibrate(
         tmp_path / "bounded",
-        log,
+        nominal,
         tune=(*spread, "--set", "tune.max_command_gain=88.5"),
         benches=cases,
+        base=False,
     )
     t = bounded["tune"]
     assert t["command_gain"] <= 88.5 * 1.001 < free["tune"]["command_gain"]

@@ -279,15 +279,15 @@ def test_every_json_report_has_units():
     """The README's promise: every command's JSON carries a ``units`` object."""
     import dataclasses
 
-    from ecu.identify.report import IdentificationReport
-    from ecu.tune.report import TuneReport
+    from ecu.identification.report import IdentificationReport
+    from ecu.tuning.report import TuneReport
     from hil.bench import BenchReport
     from hil.experiments import ThrottleStepReport
     from hil.fleet.summary import FleetSummary
     from hil.nodes.plant import PlantReport
     from hil.nodes.tcu import TcuReport
     from hil.replay import GoldenReport, ReplayReport, TakeoverReport
-    from hil.simulate import SimulationReport
+    from hil.simulation import SimulationReport
 
     for cls in (
         IdentificationReport, TuneReport, BenchReport, ThrottleStepReport, FleetSummary,

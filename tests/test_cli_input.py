@@ -5,10 +5,8 @@ module cut short imported as Python instead of crashing."""
 
 from __future__ import annotations
 
-import json
 import math
 import os
-import shutil
 import signal
 import subprocess
 import sys
@@ -18,7 +16,6 @@ from pathlib import Path
 
 import pytest
 
-from ecu import accel
 from ecu.cli import main as ecu_main
 from ecu.errors import ConfigError
 from hil.cli import main as hil_main
@@ -188,48 +185,3 @@ def test_a_stop_signal_while_the_command_starts_is_one_line(tool: str, tmp_path:
     assert proc.returncode == 130, err
     assert err == f"{tool}: stopped by SIGINT\n", err
     assert list(tmp_path.iterdir()) == []
-
-
-def _status(env: dict[str, str], module: str) -> tuple[list[str], dict[str, str], str]:
-    code = (
-        f"import json, ecu.accel as a, {module} as m; "
-        "print(json.dumps([a.compiled(), a.failed(), m.__file__]))"
-    )
-    out = subprocess.run([sys.executable, "-c", code], env=env, cwd=ROOT, capture_output=True,
-                         text=True, check=True).stdout  # fmt: skip
-    compiled, failed, file = json.loads(out)
-    return compiled, failed, file
-
-
-def test_a_compiled_module_cut_short_is_imported_as_python(tmp_path: Path):
-    """A binary truncated behind an intact ELF header (dlopen of it dies of SIGBUS), one of
-    another size than its build recorded, and one of the same size with other bytes: each is
-    imported from its source; a binary as recorded is loaded compiled."""
-    built = accel.build_dir()
-    if not (built / accel.MANIFEST).is_file():
-        pytest.skip("not built")
-    module = "ecu.node.latency"
-    if accel.manifest_hashes(accel.read_manifest(built)).get(module) != accel.module_hash(module):
-        pytest.skip(f"{module} changed since the build (make builds it again)")
-    env = {k: v for k, v in os.environ.items() if k not in (accel.PURE_ENV, accel.DIR_ENV)}
-    env[accel.DIR_ENV] = str(tmp_path / "accel")
-    copy = tmp_path / "accel" / built.name
-    shutil.copytree(built, copy)
-    so = accel.extension_path(copy, module)
-    whole = so.read_bytes()
-    so.write_bytes(whole[:20_000])  # the ELF header intact, its tables cut off
-    compiled, failed, file = _status(env, module)
-    assert module not in compiled and module in failed and file.endswith("latency.py")
-    assert accel.binary_intact(accel.extension_path(built, module))
-
-    record = accel.binary_record(accel.extension_path(built, module))
-    manifest = json.loads((copy / accel.MANIFEST).read_text())
-    manifest["binaries"] = {module: record}
-    (copy / accel.MANIFEST).write_text(json.dumps(manifest))
-    so.write_bytes(whole + b"\0")  # an intact ELF file, but not the one the build recorded
-    assert module in _status(env, module)[1]
-    assert not accel.binary_intact(so, record)
-    so.write_bytes(whole[:-1] + bytes([whole[-1] ^ 1]))  # the size recorded, other bytes
-    assert not accel.binary_intact(so, record) and accel.binary_intact(so)
-    so.write_bytes(whole)
-    assert accel.binary_intact(so, record)

@@ -221,6 +221,11 @@ def test_golden_covers_every_message(codec: FrameCodec) -> None:
 
 
 # --------------------------------------------------------------------------- round trip
+STRICT, LENIENT = FrameCodec(DBC_PATH, strict=True), FrameCodec(DBC_PATH)
+"""One codec of each kind for every example (built once: 50 ms each; explicit counters, so
+no state carries from one example to the next)."""
+
+
 def _physical_strategy(sig: Any) -> st.SearchStrategy[float]:
     if float(sig.scale).is_integer() and float(sig.offset).is_integer():
         return st.integers(int(sig.minimum), int(sig.maximum)).map(float)
@@ -231,7 +236,7 @@ def _physical_strategy(sig: Any) -> st.SearchStrategy[float]:
 @settings(max_examples=150, deadline=None)
 @given(data=st.data())
 def test_round_trip(db: Any, name: str, data: st.DataObject) -> None:
-    codec = FrameCodec(DBC_PATH, strict=True)
+    codec = STRICT
     m = db.get_message_by_name(name)
     values = {s.name: data.draw(_physical_strategy(s), label=s.name) for s in payload_signals(m)}
     counter = data.draw(st.integers(0, 14), label="counter")
@@ -249,7 +254,7 @@ def test_round_trip(db: Any, name: str, data: st.DataObject) -> None:
 @given(data=st.data())
 def test_matches_cantools(db: Any, name: str, data: st.DataObject) -> None:
     """Cross-check the precompiled packing against cantools on on-grid values."""
-    codec = FrameCodec(DBC_PATH)
+    codec = LENIENT
     m = db.get_message_by_name(name)
     values: dict[str, float] = {}
     for s in payload_signals(m):

@@ -27,11 +27,11 @@ from ecu.cli import main as ecu_main
 from ecu.config import Config, build_config, load_config
 from ecu.errors import ConfigError
 from ecu.section import Section
-from ecu.tune.box import UncertaintyBox
+from ecu.tuning.box import UncertaintyBox
 from hil.config import HilConfig
 from hil.config import load_config as load_hil
 from hil.scenarios import reference_profile
-from hil.simulate import make_plant, run_loop
+from hil.simulation import make_plant, run_loop
 
 HOSTILE = (
     "true", "false", '"0.5"', '""', "0", "-1", "1e-300", "1e300", "-1e300",

@@ -13,7 +13,7 @@ from ecu.control import ActuatorLimits, Mode, TorqueController
 from ecu.lti import TransferFunction
 from hil.plants import DemPlant
 from hil.scenarios import reference_profile
-from hil.simulate import run_loop, simulate
+from hil.simulation import run_loop, simulate
 from tests.conftest import linear_config
 
 Q = TransferFunction([0.3], [1.0, -0.7])

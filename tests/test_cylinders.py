@@ -12,8 +12,7 @@ import numpy as np
 import pytest
 from pydantic import ValidationError
 
-from ecu.analysis.study import analyze, loop_for
-from ecu.cli import ANALYZE_PRESET
+from ecu.analysis.study import ANALYZE_PRESET, analyze, loop_for
 from ecu.cli import main as ecu_main
 from ecu.config import load_config
 from ecu.errors import ConfigError, ModelError
@@ -27,7 +26,7 @@ from ecu.model import (
 )
 from hil.plants import DemPlant
 from hil.scenarios import reference_profile
-from hil.simulate import run_loop
+from hil.simulation import run_loop
 from tests.conftest import linear_config
 
 CYLINDERS = [3, 4, 6, 8]
@@ -325,3 +324,51 @@ def test_nominal_and_plant_of_different_engines_are_refused(tmp_path: Path, caps
     assert "nominal.cylinders" in err and "plant.cylinders" in err
     assert len(err.strip().splitlines()) == 1
     assert not out.exists()
+
+
+# -- the engine's cylinders, written once ---------------------------------------------------
+
+
+def test_the_plant_reads_the_engines_cylinders_unless_it_overrides_them():
+    from hil.config import load_config as load_hil_config
+
+    assert load_config(overrides=["nominal.cylinders=6"]).plant.cylinders == 6
+    six = load_hil_config(overrides=["nominal.cylinders=6"])
+    assert six.plant.cylinders == six.nominal.cylinders == 6
+    assert load_hil_config("configs/me7-audi-2.7t.toml").plant.cylinders == 6
+    # the old way, both keys, means the same; an override of another engine is refused
+    both = load_hil_config(overrides=["nominal.cylinders=6", "plant.cylinders=6"])
+    assert both == six
+    with pytest.raises(ConfigError, match=r"nominal\.cylinders = 6 .* plant\.cylinders = 4"):
+        load_hil_config(overrides=["nominal.cylinders=6", "plant.cylinders=4"])
+    # the nonlinear plant is a four-cylinder engine: it keeps its own, as before
+    mvem = load_hil_config(overrides=["nominal.cylinders=6", "plant.kind=mvem"])
+    assert mvem.plant.cylinders == 4
+
+
+def test_every_command_reads_the_one_cylinder_count(tmp_path: Path, capsys):
+    from ecu.bus.codec import FrameCodec
+    from ecu.bus.frames import EngineTorque
+    from hil.cli import main as hil_main
+    from hil.fleet import load_settings
+    from hil.replay import read_log
+
+    six = ["--set", "nominal.cylinders=6", "--set", "scenario.torque=150"]
+    sim = tmp_path / "sim.json"
+    assert hil_main(["simulate", "--strokes", "300", *six, "--json", str(sim)]) == 0
+    log, bench = tmp_path / "six.blf", tmp_path / "bench.json"
+    assert (
+        hil_main(["bench", "--strokes", "300", *six, "--log", str(log), "--json", str(bench)]) == 0
+    )
+    codec = FrameCodec()
+    frames = [codec.decode(m) for m in read_log(log)]
+    labels = {f.value.cylinder for f in frames if f.ok and isinstance(f.value, EngineTorque)}
+    assert labels == set(range(1, 7))  # the bench's plant fires six cylinders
+    replayed = tmp_path / "replay.json"
+    assert hil_main(["replay", str(log), *six, "--json", str(replayed)]) == 0
+    assert json.loads(replayed.read_text())["strokes"] > 250
+    config = tmp_path / "six.toml"
+    config.write_text("[nominal]\ncylinders = 6\n")
+    settings = load_settings([str(config)])
+    assert settings.config_for(6)[0].cfg.plant.cylinders == 6
+    capsys.readouterr()

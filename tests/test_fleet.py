@@ -265,15 +265,15 @@ def test_the_serial_path_is_run_fleet_with_no_workers(fleet_dir: Path):
 
 
 def test_identify_fills_the_parameter_columns():
-    fit = pytest.importorskip("ecu.identify.fit")
-    from ecu.identify.strokelog import StrokeData
+    fit = pytest.importorskip("ecu.identification.fit")
+    from ecu.strokelog import StrokeLog
 
     path = DATA / "dem_nominal_sine.log"
     row = process_log(LogRef(str(path)), load_settings(identify=True))
     assert row.ok and row.identified is not None and not row.identified.error
     cfg = load_config()
     s = rp.read_series(path, cfg)
-    data = StrokeData(
+    data = StrokeLog(
         name=path.name,
         segment=s.segment.astype(np.int64),
         valid=s.valid & np.isfinite(s.rpm),
@@ -339,7 +339,7 @@ def _gappy_strokelog(path: Path, n: int = 40_000, seed: int = 2) -> Path:
     """A stroke log with gaps of 1…40 strokes (many longer than the observer's restart
     threshold) and missing air values."""
     from ecu.segments import segments_of
-    from hil.recording.strokelog import StrokeLog
+    from ecu.strokelog import StrokeLog
 
     rng = np.random.default_rng(seed)
     k = np.arange(n)

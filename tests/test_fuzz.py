@@ -9,6 +9,7 @@ runs N examples of 200 frames each instead of the default 550.
 
 from __future__ import annotations
 
+import functools
 import math
 import os
 import random
@@ -28,6 +29,7 @@ EXAMPLES = int(os.environ.get("ECU_DOB_FUZZ_EXAMPLES", "550"))
 FRAMES_PER_EXAMPLE = 200
 CFG = load_config()
 CODEC = FrameCodec()
+MUTATOR = FrameCodec()  # re-encodes a mutated frame (explicit counters)
 IDS = [CODEC.frame_id(n) for n in CODEC.message_names()]
 FED = {"frames": 0}
 
@@ -133,15 +135,17 @@ def test_codec_supervisor_and_assembler_never_raise(frames, strokes):
         asm.flush()
 
 
-def _valid_stream(n: int, start: int = 0) -> list[tuple[str, int, can.Message]]:
-    """A clean plant + TCU stream of n strokes: (name, stroke, frame)."""
+@functools.cache
+def _valid_stream(n: int, start: int = 0) -> tuple[tuple[str, int, can.Message], ...]:
+    """A clean plant + TCU stream of n strokes: (name, stroke, frame); built once per start
+    (a mutation replaces a frame, never changes one)."""
     codec = FrameCodec()
     out = []
     for k in range(start, start + n):
         out.append(("req", k, codec.pack(TorqueRequest(k + 7, 100.0 + (k % 40)))))
         out.append(("torque", k, codec.pack(EngineTorque(k, 100.0 + (k % 40), 1))))
         out.append(("air", k, codec.pack(EngineAir(k, 260.0 + 2 * (k % 40), 1500.0))))
-    return out
+    return tuple(out)
 
 
 _mutation = st.tuples(
@@ -155,7 +159,7 @@ _mutation = st.tuples(
 @given(mutations=st.lists(_mutation, max_size=25), start=st.sampled_from([0, 65_500]))
 def test_structured_mutations_of_a_valid_stream(mutations, start):
     stream = [m for _, _, m in _valid_stream(150, start)]
-    codec = FrameCodec()
+    codec = MUTATOR
     for kind, where, size in mutations:
         i = where % len(stream)
         if kind == "swap" and i + 1 < len(stream):

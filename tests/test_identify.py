@@ -2,7 +2,7 @@
 
 Oracles: the DEM's transfer function through ``scipy.signal.lfilter`` (for the simulator),
 the plant's own parameters (for the fit on logs of the DEM plant with sensor noise), a Monte
-Carlo of the fit (for the coverage of the intervals), ``hil.recording.read_strokelog`` (for
+Carlo of the fit (for the coverage of the intervals), ``ecu.strokelog.read_strokelog`` (for
 the reader), and the static baseline (on the real ME7 logs, fitted on one, validated on the
 other).
 """
@@ -19,25 +19,25 @@ from scipy.signal import lfilter
 
 from ecu.cli import main as ecu_main
 from ecu.config import load_config
-from ecu.identify import (
+from ecu.identification import (
     IdentificationReport,
     IdentifyError,
     IdentifyOptions,
-    StrokeData,
+    StrokeLog,
     fit_percent,
     identify,
     read_stroke_log,
     simulate_segment,
 )
-from ecu.identify.export import nominal_toml
-from ecu.identify.simulate import linear_recurrence, retention_from_speed
+from ecu.identification.export import nominal_toml
+from ecu.identification.simulate import linear_recurrence, retention_from_speed
 from ecu.model import DemParameters
 from hil.cli import main as hil_main
 from hil.config import load_config as hil_config
 from hil.plants import DemPlant
 from hil.plants.sensed import SensedPlant
 from hil.scenarios import reference_profile
-from hil.simulate import run_loop
+from hil.simulation import run_loop
 
 ROOT = Path(__file__).resolve().parents[1]
 DATA = ROOT / "tests" / "data"
@@ -91,13 +91,13 @@ def test_fit_percent_definition():
 # -- logs of the DEM plant with sensor noise ---------------------------------------------
 
 
-def dem_log(strokes: int, seed: int = 0) -> StrokeData:
+def dem_log(strokes: int, seed: int = 0) -> StrokeLog:
     """A closed-loop gear-shift log of the DEM plant (observer on, default nominal)."""
     cfg = hil_config(overrides=["scenario.start_stroke=50"])
     ref = reference_profile(cfg.scenario, strokes)
     noisy = SensedPlant(DemPlant(TRUTH), 0.01, 0.2, seed)  # the nonlinear plant's torque sensor
     trace = run_loop(cfg, ref, plant=noisy)
-    return StrokeData.from_arrays(trace.air, trace.torque, name=f"dem{strokes}")
+    return StrokeLog.from_arrays(trace.air, trace.torque, name=f"dem{strokes}")
 
 
 @pytest.fixture(scope="module")
@@ -144,7 +144,7 @@ def test_intervals_cover_the_truth_at_about_95_percent():
     for _ in range(runs):
         y = y0 + rng.normal(0.0, 0.5, u.size)
         r = identify(
-            [StrokeData.from_arrays(u, y)],
+            [StrokeLog.from_arrays(u, y)],
             options=IdentifyOptions(bootstrap=0, delays=(2,)),
         )
         for name in NAMES:
@@ -174,7 +174,7 @@ def test_speed_scheduled_film_recovers_tau_f():
     y = np.concatenate([np.full(d, u[0] / 14.7), m_f[:-d]]) * 44.0 * eta / math.pi
     y += rng.normal(0.0, 0.3, N)
     r = identify(
-        [StrokeData.from_arrays(u, y, rpm=rpm)],
+        [StrokeLog.from_arrays(u, y, rpm=rpm)],
         options=IdentifyOptions(bootstrap=0, delays=(2,), speed_scheduled=True),
     )
     assert r.speed_schedule is not None
@@ -190,7 +190,7 @@ def test_affine_offset_is_recovered():
     y = simulate_segment(
         u, X=0.07, K=0.5, F=0.7, eta=0.35, d=2, Hu=44.0, afr=14.7, cylinders=4, offset=-12.0
     ) + rng.normal(0.0, 0.5, u.size)
-    r = identify([StrokeData.from_arrays(u, y)], options=IdentifyOptions(offset=True, bootstrap=0))
+    r = identify([StrokeLog.from_arrays(u, y)], options=IdentifyOptions(offset=True, bootstrap=0))
     assert abs(r.parameters["offset_nm"] + 12.0) <= r.confidence_95["offset_nm"].half_width
 
 
@@ -205,7 +205,7 @@ def test_gaps_are_not_bridged():
         parts.append((u, y + rng.normal(0.0, 0.2, u.size)))
     u = np.concatenate([parts[0][0], [np.nan] * 5, parts[1][0]])
     y = np.concatenate([parts[0][1], [np.nan] * 5, parts[1][1]])
-    r = identify([StrokeData.from_arrays(u, y)], options=IdentifyOptions(bootstrap=0))
+    r = identify([StrokeLog.from_arrays(u, y)], options=IdentifyOptions(bootstrap=0))
     assert r.segments_used == 2
     assert r.fit_percent > 99.0
     assert abs(r.parameters["K"] - 0.5) <= r.confidence_95["K"].half_width
@@ -223,7 +223,7 @@ def mvem_strokelog(tmp_path_factory) -> Path:
 
 
 def test_reader_reads_what_hil_import_wrote(mvem_strokelog):
-    from hil.recording import read_strokelog
+    from ecu.strokelog import read_strokelog
 
     ours = read_stroke_log(mvem_strokelog)
     theirs = read_strokelog(mvem_strokelog)
@@ -280,14 +280,14 @@ def test_real_logs_cross_validate_at_least_as_well_as_the_static_gain(real_strok
 
 def test_constant_air_is_no_excitation():
     with pytest.raises(IdentifyError, match="no excitation"):
-        identify([StrokeData.from_arrays(np.full(1000, 200.0), np.full(1000, 60.0))])
+        identify([StrokeLog.from_arrays(np.full(1000, 200.0), np.full(1000, 60.0))])
 
 
 def test_too_few_valid_strokes():
     u = np.full(300, np.nan)
     u[:40] = 200.0 + np.arange(40)
     with pytest.raises(IdentifyError, match=r"only \d+ valid strokes"):
-        identify([StrokeData.from_arrays(u, u * 0.3)])
+        identify([StrokeLog.from_arrays(u, u * 0.3)])
 
 
 def _log_file(tmp_path: Path, name: str, u: np.ndarray, y: np.ndarray, cylinders: int = 4) -> Path:
@@ -389,7 +389,7 @@ def test_no_convergence_says_so_and_writes_no_toml():
     u = 250.0 + 60.0 * np.repeat(rng.choice([-1.0, 1.0], 40), 12)
     y = simulate_segment(u, X=0.07, K=0.5, F=0.7, eta=0.35, d=2, Hu=44.0, afr=14.7, cylinders=4)
     r = identify(
-        [StrokeData.from_arrays(u, y + rng.normal(0.0, 0.3, u.size))],
+        [StrokeLog.from_arrays(u, y + rng.normal(0.0, 0.3, u.size))],
         options=IdentifyOptions(bootstrap=0, max_nfev=3, delays=(2,)),
     )
     assert not r.converged
@@ -448,7 +448,7 @@ def test_reading_in_batches_is_reading_whole(tmp_path):
 
 
 def test_max_strokes_keeps_whole_segments_spread_over_the_log(tmp_path):
-    from ecu.identify.strokelog import spread_segments
+    from ecu.identification.logs import spread_segments
 
     path = _holed_log(tmp_path)
     whole = read_stroke_log(path)
@@ -487,12 +487,13 @@ def test_identify_within_max_strokes_warns_and_stays_close(tmp_path):
     # half the data, whole segments: the truth within the intervals (with the bootstrap's)
     boot = identify(
         [read_stroke_log(path)],
-        options=IdentifyOptions(bootstrap=20, delays=(1, 2, 3), max_strokes=2000),
+        options=IdentifyOptions(bootstrap=20, delays=(part.d,), max_strokes=2000),
     )
     assert boot.strokes_used == part.strokes_used
     for name in NAMES:
         err = abs(boot.parameters[name] - getattr(TRUTH, name))
         assert err <= boot.confidence_95[name].half_width, name
     # the reader's limit is reported too
-    read = identify([read_stroke_log(path, max_strokes=2000)], options=opts)
+    one_delay = IdentifyOptions(bootstrap=0, delays=(TRUTH.d,))  # only its warnings count
+    read = identify([read_stroke_log(path, max_strokes=2000)], options=one_delay)
     assert any("holed.parquet: " in w and "max_strokes 2000" in w for w in read.warnings)

@@ -14,15 +14,15 @@ import numpy as np
 import pytest
 
 from ecu.cli import main as ecu_main
-from ecu.identify import (
+from ecu.identification import (
     IdentificationReport,
     IdentifyError,
     IdentifyOptions,
-    StrokeData,
+    StrokeLog,
     identify,
     simulate_segment,
 )
-from ecu.identify.export import nominal_toml
+from ecu.identification.export import nominal_toml
 from tests.test_identify import _log_file
 
 FAST = IdentifyOptions(bootstrap=0, delays=(1, 2, 3), max_nfev=60)
@@ -46,7 +46,7 @@ def _hostile(kind: str, n: int = 600) -> tuple[np.ndarray, np.ndarray]:
 @pytest.mark.parametrize("kind", ["negative air", "noise"])
 def test_a_fit_below_the_static_baseline_is_no_nominal_model(kind):
     u, y = _hostile(kind)
-    r = identify([StrokeData.from_arrays(u, y, name=kind)], options=FAST)
+    r = identify([StrokeLog.from_arrays(u, y, name=kind)], options=FAST)
     base = max(0.0, r.baseline_fit_percent)
     assert not r.fit_percent > base
     why = r.nominal_refused
@@ -64,7 +64,7 @@ def test_a_fit_below_the_static_baseline_is_no_nominal_model(kind):
 
 def test_a_good_fit_is_not_refused_and_its_json_has_no_refusal():
     u, y = _steps(1200, seed=5)
-    r = identify([StrokeData.from_arrays(u, y)], options=FAST)
+    r = identify([StrokeLog.from_arrays(u, y)], options=FAST)
     assert r.nominal_refused is None and "nominal_refused" not in r.to_json()
     assert "[nominal]" in nominal_toml(r)
     # the refusal follows the figures, whatever wrote them: a null fit (NaN) is refused
@@ -95,13 +95,13 @@ def test_cli_refuses_the_toml_and_keeps_the_json_and_figures(tmp_path: Path, cap
 def test_values_beyond_squaring_are_one_line_not_a_traceback():
     u, y = _steps(600, seed=8)
     with pytest.raises(IdentifyError, match="beyond what a least-squares fit can square"):
-        identify([StrokeData.from_arrays(u * 1e300, y * 1e300)], options=FAST)
+        identify([StrokeLog.from_arrays(u * 1e300, y * 1e300)], options=FAST)
 
 
 # -- memory ----------------------------------------------------------------------------------
 
 
-def _traced_peak(log: StrokeData, delays: tuple[int, ...]) -> int:
+def _traced_peak(log: StrokeLog, delays: tuple[int, ...]) -> int:
     opts = IdentifyOptions(bootstrap=0, delays=delays, max_nfev=4)
     tracemalloc.start()
     try:
@@ -115,14 +115,14 @@ def test_the_multi_start_holds_no_solver_results():
     # every start of every candidate delay is kept (its optimum, for the likelihood
     # region): six delays must not hold more than one does
     u, y = _steps(3_000, seed=6)
-    log = StrokeData.from_arrays(u, y)
+    log = StrokeLog.from_arrays(u, y)
     one, six = _traced_peak(log, (2,)), _traced_peak(log, (1, 2, 3, 4, 5, 6))
     assert six < 1.25 * one, (six, one)
 
 
 def test_the_json_does_not_convert_the_series():
     u, y = _steps(1200, seed=7)
-    r = identify([StrokeData.from_arrays(u, y)], options=FAST)
+    r = identify([StrokeLog.from_arrays(u, y)], options=FAST)
     long = dataclasses.replace(
         r, series={k: np.tile(np.asarray(v), 200) for k, v in r.series.items()}
     )  # 240 000 strokes of series
@@ -136,3 +136,16 @@ def test_the_json_does_not_convert_the_series():
     finally:
         tracemalloc.stop()
     assert big < 2 * small + 100_000, (big, small)
+
+
+def test_the_figures_without_matplotlib_name_the_plots_extra(monkeypatch):
+    import importlib
+    import sys
+
+    from ecu.extras import MissingExtraError
+
+    monkeypatch.delitem(sys.modules, "ecu.identification.plots", raising=False)
+    for name in ("matplotlib", "matplotlib.pyplot"):
+        monkeypatch.setitem(sys.modules, name, None)
+    with pytest.raises(MissingExtraError, match=r"ecu identify --plot needs the 'plots' extra"):
+        importlib.import_module("ecu.identification.plots")

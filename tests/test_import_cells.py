@@ -9,7 +9,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from hil.recording.readers import _to_float_columns
+from hil.recording.formats.cells import to_float_columns
 
 CELLS = [
     "1.5", " 1.5", "1.5  ", "-0.25", "+3", ".5", "5.", "1e5", "1E+05", "-2.5e-3", "007",
@@ -30,7 +30,7 @@ alone decides."""
 
 
 def _former(lines: list[str], ncol: int, delim: str, decimal: str) -> list[np.ndarray]:
-    """What the readers did before (hil/recording/readers.py, with pandas)."""
+    """What the readers did before (with pandas)."""
     frame = pd.read_csv(
         io.BytesIO("\n".join(lines).encode("utf-8")),
         encoding="utf-8",
@@ -58,7 +58,7 @@ def _former(lines: list[str], ncol: int, delim: str, decimal: str) -> list[np.nd
 
 def _same(lines: list[str], ncol: int, delim: str = ",", decimal: str = ".") -> None:
     ref = _former(lines, ncol, delim, decimal)
-    got = _to_float_columns(lines, ncol, delim, decimal)
+    got = to_float_columns(lines, ncol, delim, decimal)
     for j in range(ncol):
         assert np.array_equal(got[j], ref[j], equal_nan=True), (j, got[j], ref[j])
         assert not np.any(np.signbit(got[j]) ^ np.signbit(ref[j]))
@@ -95,5 +95,5 @@ def test_decimal_commas_and_quotes(quoted: bool) -> None:
 def test_infinities_are_read_by_the_cell_alone() -> None:
     for cell, value in INFINITE.items():
         for lines in ([f"{cell},1", "2,3"], [f"{cell},1", "OK,3"]):
-            got = _to_float_columns(lines, 2, ",", ".")[0][0]
+            got = to_float_columns(lines, 2, ",", ".")[0][0]
             assert got == value or (np.isnan(value) and np.isnan(got)), (cell, lines)

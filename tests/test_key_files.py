@@ -20,7 +20,7 @@ from hil.cli import main as hil_main
 from hil.config import load_config
 from hil.nodes.plant import PlantApplication
 from hil.nodes.runners import Handshake, PartnersMissingError, wait_for_partners
-from hil.simulate import make_plant
+from hil.simulation import make_plant
 
 K1, K2 = "00112233445566778899aabbccddeeff", "0f0e0d0c0b0a09080706050403020100"
 

@@ -7,7 +7,7 @@ import pytest
 
 from ecu.analysis.loop import DobLoop
 from ecu.analysis.study import loop_for
-from hil.simulate import run_loop
+from hil.simulation import run_loop
 from tests.conftest import linear_config
 
 AMPLITUDE = 1.0  # N·m: small enough that the air command (≤ 80 mg/N·m) stays in range

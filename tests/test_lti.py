@@ -40,6 +40,53 @@ def test_step_equals_lfilter_from_any_state(num, poles, x, zi_scale):
     np.testing.assert_allclose(f.state, zf, rtol=1e-12, atol=1e-9)
 
 
+def _recursion(b: list[float], a: list[float], s: list[float], x: float) -> float:
+    """The transposed direct form II, written out in the order of operations the figures
+    and goldens were made with (``lfilter`` adds the same terms in another order)."""
+    n = len(s)
+    y = b[0] * x + (s[0] if n else 0.0)
+    for i in range(n - 1):
+        s[i] = b[i + 1] * x - a[i + 1] * y + s[i + 1]
+    if n:
+        s[n - 1] = b[n] * x - a[n] * y
+    return y
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    num=st.lists(st.floats(-2, 2), min_size=1, max_size=7),
+    den_tail=st.lists(st.floats(-0.9, 0.9), min_size=0, max_size=6),
+    x=st.lists(st.floats(-1e6, 1e6), min_size=1, max_size=60),
+    zi_scale=st.floats(-3, 3),
+)
+def test_step_is_the_recursion_bit_for_bit(num, den_tail, x, zi_scale):
+    f = LinearFilter(TransferFunction(num, [1.0, *den_tail]))
+    n = f.tf.order
+    zi = (zi_scale * np.arange(1, n + 1, dtype=float)).tolist()
+    f.reset(zi)
+    b = np.zeros(n + 1)
+    a = np.zeros(n + 1)
+    b[: len(f.tf.num)] = f.tf.num
+    a[: len(f.tf.den)] = f.tf.den
+    s = list(zi)
+    for v in x:
+        assert f.peek(v) == b[0] * v + (s[0] if n else 0.0)
+        assert f.step(v) == _recursion(b.tolist(), a.tolist(), s, v)  # exactly
+    assert f.state.tolist() == s
+
+
+def test_copies_have_their_own_state():
+    import copy
+
+    f = LinearFilter(TransferFunction([0.3], [1.0, -0.7]))
+    f.reset_steady(2.0)
+    assert f.step(2.0) == pytest.approx(2.0)
+    g = copy.deepcopy(f)
+    h = copy.copy(f)
+    f.step(5.0)
+    assert g.state.tolist() == h.state.tolist() != f.state.tolist()
+
+
 def test_batch_and_step_continue_each_other():
     tf = TransferFunction([0.3], [1.0, -0.7]) * TransferFunction([1, 0.5, 0.1], [1, -0.2])
     rng = np.random.default_rng(1)

@@ -131,9 +131,11 @@ def test_monitor_needs_a_terminal(argv, capfd, monkeypatch):
 
 
 def test_hil_bench_monitor_on_a_terminal(tmp_path: Path, monkeypatch, capsys):
+    import ecu.monitor
     import ecu.progress
 
     monkeypatch.setattr(ecu.progress, "terminal", lambda stream: True)
+    monkeypatch.setattr(ecu.monitor, "terminal", lambda stream: True)  # check_dashboard's
     js = tmp_path / "b.json"
     assert hil_main(["bench", "--strokes", "300", "--monitor", "--json", str(js)]) == 0
     out = capsys.readouterr().out
@@ -146,12 +148,14 @@ def test_ecu_run_monitor_on_a_terminal(tmp_path: Path, monkeypatch, capsys):
     recorded log: the dashboard shows what the ECU received and what it sent."""
     import threading
 
-    import ecu.node.bus as node_bus
+    import ecu.commands.run as node_bus  # the bus ecu run opens
+    import ecu.monitor
     import ecu.progress
     from ecu.bus.frames import ECU_INPUTS
     from ecu.cli import main as ecu_main
 
     monkeypatch.setattr(ecu.progress, "terminal", lambda stream: True)
+    monkeypatch.setattr(ecu.monitor, "terminal", lambda stream: True)  # check_dashboard's
     opened = threading.Event()
     real_open = node_bus.open_node_bus
 

@@ -134,12 +134,12 @@ def test_a_failed_fleet_leaves_no_plot_directory(work: Path, monkeypatch, capfd)
 def test_an_error_of_the_system_is_one_line(monkeypatch, capfd):
     """An OSError the command does not handle itself (a writer on a full disk) is one line
     with status 2, at the root every command goes through (ecu.commandline.run)."""
-    import hil.cli
+    import hil.commands.simulate
 
     def full_disk(args):
         raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), "/full/x.blf")
 
-    monkeypatch.setattr(hil.cli, "_simulate", full_disk)
+    monkeypatch.setattr(hil.commands.simulate, "run", full_disk)
     assert hil_main(["simulate"]) == 2
     err = capfd.readouterr().err
     assert err == "hil: error: No space left on device '/full/x.blf': stopped\n"

@@ -21,7 +21,7 @@ from hil.bench import run_in_process
 from hil.config import HilConfig, load_config
 from hil.experiments import throttle_step
 from hil.faults import parse_faults
-from hil.simulate import simulate
+from hil.simulation import simulate
 
 DATA = Path(__file__).resolve().parent / "data"
 UNIT = re.compile(r"\[[^\]]+\]")

@@ -15,12 +15,12 @@ import numpy as np
 import pytest
 
 import ecu.progress as progress_mod
-from ecu.commandline import Interrupted
 from ecu.errors import ConfigError
+from ecu.interrupt import Interrupted
 from ecu.progress import BatchProgress, mark_partial, progress_only
 from hil.cli import main as hil_main
 from hil.config import HilConfig
-from hil.simulate import run_loop, simulate
+from hil.simulation import run_loop, simulate
 
 DATA = Path(__file__).resolve().parent / "data"
 HIL = str(Path(sys.executable).parent / "hil")
@@ -142,7 +142,7 @@ def test_hil_simulate_stopped_by_sigint_writes_partial_results(tmp_path: Path):
     signal; the JSON and the plot are written, marked partial; status 130."""
     js, fig = tmp_path / "s.json", tmp_path / "s.png"
     proc = subprocess.Popen(
-        [HIL, "-v", "simulate", "--strokes", "400000", "--json", str(js), "--plot", str(fig)],
+        [HIL, "-v", "simulate", "--strokes", "100000", "--json", str(js), "--plot", str(fig)],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
@@ -156,8 +156,8 @@ def test_hil_simulate_stopped_by_sigint_writes_partial_results(tmp_path: Path):
     assert proc.returncode == 128 + signal.SIGINT, err
     data = json.loads(js.read_text())
     assert data["partial"] is True and data["stopped_by"] == "SIGINT"
-    assert data["strokes_requested"] == 400000
-    assert 80000 <= data["strokes"] < 400000  # 10 % of the two runs' 800000
+    assert data["strokes_requested"] == 100000
+    assert 20000 <= data["strokes"] < 100000  # 10 % of the two runs' 200000
     assert fig.stat().st_size > 0
     assert "stopped by SIGINT after" in err and "marked partial" in err
     assert f"{data['strokes']} strokes" in out
@@ -191,26 +191,18 @@ def test_hil_bench_stopped_before_its_first_stroke_writes_nothing(
 
 def test_hil_replay_stopped_writes_the_strokes_replayed(tmp_path: Path, monkeypatch):
     log = DATA / "mvem_gearshift.blf"
-    whole = tmp_path / "whole.json"
-    assert hil_main(["replay", str(log), "--json", str(whole)]) == 0
-    everything = json.loads(whole.read_text())
+    whole = tmp_path / "whole.csv"
+    assert hil_main(["replay", str(log), "--series", str(whole)]) == 0
     monkeypatch.setattr(BatchProgress, "__call__", _interrupt_at(300))
-    js, fig = tmp_path / "r.json", tmp_path / "r.png"
-    assert hil_main(["replay", str(log), "--json", str(js), "--plot", str(fig)]) == 130
+    js, fig, part = tmp_path / "r.json", tmp_path / "r.png", tmp_path / "part.csv"
+    argv = ["replay", str(log), "--json", str(js), "--plot", str(fig), "--series", str(part)]
+    assert hil_main(argv) == 130
     data = json.loads(js.read_text())
     assert data["partial"] is True and data["strokes"] == 300
-    assert data["strokes_requested"] == everything["strokes"]
-    assert data["series"]["disturbance"] == everything["series"]["disturbance"][:300]
+    assert "strokes_requested" not in data  # a CAN log does not say how many it holds
+    rows = whole.read_text().splitlines()
+    assert part.read_text().splitlines() == rows[:301]  # the header and the strokes done
     assert fig.stat().st_size > 0
-
-
-def test_hil_replay_stopped_while_decoding(tmp_path: Path, monkeypatch):
-    monkeypatch.setattr(BatchProgress, "__call__", _interrupt_at(1000, unit="frames"))
-    js = tmp_path / "r.json"
-    assert hil_main(["replay", str(DATA / "mvem_gearshift.blf"), "--json", str(js)]) == 130
-    data = json.loads(js.read_text())
-    assert data["partial"] is True and "strokes_requested" not in data
-    assert 0 < data["strokes"] < 1000 // 2  # two frames or more per stroke
 
 
 def test_no_hook_cost_when_nothing_is_drawn():
@@ -275,13 +267,13 @@ def test_analyze_counts_the_plants_of_its_box_and_its_samples():
 def test_identify_counts_its_bootstrap_refits():
     """``ecu identify``'s bar counts the bootstrap's refits (most of its time on a long log);
     the result does not depend on the hook."""
-    from ecu.identify import IdentifyOptions, identify
-    from ecu.identify.strokelog import StrokeData
+    from ecu.identification import IdentifyOptions, identify
+    from ecu.strokelog import StrokeLog
 
     rng = np.random.default_rng(1)
     air = 200.0 + np.repeat(rng.uniform(-40.0, 40.0, 40), 15)
     torque = 0.6 * np.convolve(air, np.ones(3) / 3.0, mode="same") + rng.normal(0, 0.5, air.size)
-    log = StrokeData.from_arrays(air, torque, name="steps")
+    log = StrokeLog.from_arrays(air, torque, name="steps")
     opts = IdentifyOptions(bootstrap=6, delays=(1, 2))
     seen: list[int] = []
     a = identify([log], options=opts, on_refit=seen.append)

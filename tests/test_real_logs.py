@@ -31,10 +31,23 @@ def _import(src: Path, out: Path, *extra: str) -> dict[str, object]:
     return json.loads(js.read_text())
 
 
+@pytest.fixture(scope="module")
+def imported(tmp_path_factory: pytest.TempPathFactory) -> dict[Path, Path]:
+    """Each trimmed log imported once (``hil import --json --plot``): its stroke log by its
+    source, the summary and the figure beside it. The tests only read them."""
+    d = tmp_path_factory.mktemp("imported")
+    out = {}
+    for src in TRIMMED:
+        pq = d / f"{src.stem}.parquet"
+        _import(src, pq, "--plot", str(pq.with_suffix(".png")))
+        out[src] = pq
+    return out
+
+
 @pytest.mark.parametrize("src", TRIMMED, ids=lambda p: p.stem)
-def test_import_writes_the_stroke_log_summary_and_figure(tmp_path: Path, src: Path):
-    out = tmp_path / "s.parquet"
-    s = _import(src, out, "--plot", str(tmp_path / "s.png"))
+def test_import_writes_the_stroke_log_summary_and_figure(imported: dict[Path, Path], src: Path):
+    out = imported[src]
+    s = json.loads(out.with_suffix(".json").read_text())
     assert s["source_format"] == "me7logger" and s["cylinders"] == 6
     assert set(s) >= {
         "source_format", "strokes", "segments", "strokes_invalid", "duration_s",
@@ -48,16 +61,15 @@ def test_import_writes_the_stroke_log_summary_and_figure(tmp_path: Path, src: Pa
     t = log.t_s
     rate = log.rpm / 60.0 * 3.0
     assert np.trapezoid(rate, t) == pytest.approx(len(log), rel=0.01)
-    assert (tmp_path / "s.png").stat().st_size > 10_000
+    assert out.with_suffix(".png").stat().st_size > 10_000
 
 
-def test_import_as_can_log_replays_like_our_own(tmp_path: Path):
+def test_import_as_can_log_replays_like_our_own(tmp_path: Path, imported: dict[Path, Path]):
     """The stroke log written as frames of dbc/engine.dbc: stroke indices, counters and
     CRCs that the ECU's own receive pipeline accepts, at the engine's stroke timing."""
     src = TRIMMED[1]
-    pq = tmp_path / "s.parquet"
+    pq = imported[src]
     blf = tmp_path / "s.blf"
-    _import(src, pq)
     _import(src, blf)
     cfg = load_config(ME7)
     from_pq = rp.read_series(pq, cfg)
@@ -72,9 +84,10 @@ def test_import_as_can_log_replays_like_our_own(tmp_path: Path):
     np.testing.assert_allclose(stamps - stamps[0], from_pq.t_s - from_pq.t_s[0], atol=2e-5)
 
 
-def test_replay_of_a_stroke_log_writes_the_series_and_figure(tmp_path: Path):
-    pq = tmp_path / "s.parquet"
-    _import(TRIMMED[0], pq)
+def test_replay_of_a_stroke_log_writes_the_series_and_figure(
+    tmp_path: Path, imported: dict[Path, Path]
+):
+    pq = imported[TRIMMED[0]]
     series = tmp_path / "series.csv"
     out = tmp_path / "r.json"
     argv = ["replay", str(pq), "--config", str(ME7), "--series", str(series), "--json", str(out)]
@@ -93,12 +106,12 @@ def test_replay_of_a_stroke_log_writes_the_series_and_figure(tmp_path: Path):
     assert len(pd.read_parquet(parquet)) == len(df)
 
 
-def test_invalid_strokes_split_segments_and_restart_the_observer(tmp_path: Path):
+def test_invalid_strokes_split_segments_and_restart_the_observer(
+    tmp_path: Path, imported: dict[Path, Path]
+):
     """A logger dropout: the observer holds over it and restarts after, as the ECU does
     after missing frames; nothing carries across the gap."""
-    pq = tmp_path / "s.parquet"
-    _import(TRIMMED[0], pq)
-    log = read_strokelog(pq)
+    log = read_strokelog(imported[TRIMMED[0]])
     gap = slice(3000, 3400)
     valid, torque, air = log.valid.copy(), log.torque_nm.copy(), log.air_mg.copy()
     valid[gap], torque[gap], air[gap] = False, np.nan, np.nan
@@ -118,9 +131,7 @@ def test_invalid_strokes_split_segments_and_restart_the_observer(tmp_path: Path)
     assert np.all(np.isfinite(r.disturbance[3000:3400]))  # held, not NaN
 
 
-def _intervention(src: Path, tmp_path: Path) -> rp.InterventionReport:
-    pq = tmp_path / f"{src.stem}.parquet"
-    _import(src, pq)
+def _intervention(pq: Path) -> rp.InterventionReport:
     cfg = load_config(ME7)
     observed = rp.observe_log(cfg, rp.read_series(pq, cfg))
     report, _ = rp.intervention(cfg, observed, "mibas_w", MDNORM_PER_PERCENT)
@@ -128,16 +139,16 @@ def _intervention(src: Path, tmp_path: Path) -> rp.InterventionReport:
 
 
 @pytest.mark.parametrize("src", TRIMMED, ids=lambda p: p.stem)
-def test_the_observer_follows_the_ecus_torque_intervention(tmp_path: Path, src: Path):
+def test_the_observer_follows_the_ecus_torque_intervention(imported: dict[Path, Path], src: Path):
     """Nominal model air → basic torque (mibas), actual torque (mifa) measured: the
     estimate follows −(mibas − mifa)/gain, the intervention in air, unasked."""
-    r = _intervention(src, tmp_path)
+    pq = imported[src]
+    r = _intervention(pq)
     assert r.correlation is not None and r.correlation > 0.85
     assert r.rms_disturbance_mg is not None and r.rms_intervention_mg is not None
     assert 0.8 < r.rms_disturbance_mg / r.rms_intervention_mg < 1.4
     # control: fed the basic torque itself (no intervention in it), the estimate is the
     # model error only, and it does not follow the intervention
-    pq = tmp_path / f"{src.stem}.parquet"
     cfg = load_config(ME7)
     s = rp.read_series(pq, cfg)
     basic = s.extra["mibas_w"] * MDNORM_PER_PERCENT
@@ -151,14 +162,15 @@ def test_the_observer_follows_the_ecus_torque_intervention(tmp_path: Path, src: 
 @pytest.mark.skipif(not FULL, reason="the full real logs are in ../shared/data/real-engine-logs")
 @pytest.mark.parametrize("src", FULL, ids=lambda p: p.stem)
 def test_intervention_on_the_full_logs(tmp_path: Path, src: Path):
-    r = _intervention(src, tmp_path)
+    pq = tmp_path / f"{src.stem}.parquet"
+    _import(src, pq)
+    r = _intervention(pq)
     assert r.correlation is not None and r.correlation > 0.7
     assert r.strokes_used > 25_000
 
 
-def test_bad_replay_flags_are_refused(tmp_path: Path, capfd):
-    pq = tmp_path / "s.parquet"
-    _import(TRIMMED[0], pq)
+def test_bad_replay_flags_are_refused(tmp_path: Path, imported: dict[Path, Path], capfd):
+    pq = imported[TRIMMED[0]]
     capfd.readouterr()
     for argv in (
         ["replay", str(pq), "--golden", str(tmp_path / "g.json")],

@@ -1,19 +1,16 @@
 """The fast receive and send paths are the reference paths, and the node's real-time hygiene.
 
-* The generated decoders and packers of :class:`ecu.bus.codec.FrameCodec` (``compiled=True``,
-  the default) give the same frames, bit for bit and type for type, as cantools
-  (``compiled=False``, the pure reference path), on random payloads of every message and on
-  a whole bench run through the ECU.
-* ``fast_frozen_init`` keeps a frozen dataclass what it was.
+* The signal plans of :class:`ecu.bus.codec.FrameCodec` (``compiled=True``, the default;
+  :mod:`ecu.bus.plans`) give the same frames, bit for bit and type for type, as cantools
+  (``compiled=False``, the reference path), on random payloads of every message and on a
+  whole bench run through the ECU.
 * ``serve(gc_in_slack=True)`` never collects between a frame and its command, counts its
   collections and restores the collector; what needs privileges degrades to a warning.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import gc
-import inspect
 import json
 import os
 import subprocess
@@ -27,34 +24,32 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from ecu.bus.codec import DecodedFrame, DecodeStatus, FrameCodec
+from ecu.bus.codec import DecodeStatus, FrameCodec
 from ecu.bus.frames import EcuStatus, EngineAir, EngineTorque, ThrottleAirCommand, TorqueRequest
 from ecu.cli import main as ecu_main
 from ecu.config import load_config
-from ecu.frozen import fast_frozen_init
 from ecu.node import EcuApplication
 from ecu.node import process as proc
 from ecu.node.runner import NodeStats, collect_in_slack, serve
 from ecu.node.step import EcuStep, Outgoing
-from ecu.supervision import Health, StrokeRecord
-from ecu.supervision.pipeline import Received
-from tests.conftest import needs_netns
+from tests.conftest import fuzz_examples, needs_netns
 
 COMPILED = FrameCodec()
 REFERENCE = FrameCodec(compiled=False)
+PACKERS = (FrameCodec(), FrameCodec(compiled=False))
+"""The pair that packs every example's frame back (built once: 70 ms a pair; their rolling
+counters advance together, frame for frame)."""
 NAMES = COMPILED.message_names()
 
 
 # --------------------------------------------------------------------------- codec
-def test_every_message_of_our_matrix_has_a_generated_decoder_and_packer() -> None:
+def test_every_message_of_our_matrix_has_a_signal_plan() -> None:
     for name in NAMES:
-        spec = COMPILED._by_name[name]
-        assert spec.decoder is not None and spec.packer is not None, name
-        ref = REFERENCE._by_name[name]
-        assert ref.decoder is None and ref.packer is None, name
+        assert COMPILED._spec(name).plan is not None, name
+        assert REFERENCE._spec(name).plan is None, name
 
 
-@settings(max_examples=3000, deadline=None)
+@settings(max_examples=fuzz_examples(3000), deadline=None)
 @given(
     name=st.sampled_from(NAMES),
     payload=st.binary(min_size=8, max_size=8),
@@ -62,12 +57,12 @@ def test_every_message_of_our_matrix_has_a_generated_decoder_and_packer() -> Non
     crc_ok=st.booleans(),
     timestamp=st.floats(0, 1e9, allow_nan=False),
 )
-def test_generated_decoder_is_cantools(
+def test_the_plans_decode_as_cantools(
     name: str, payload: bytes, counter: int, crc_ok: bool, timestamp: float
 ) -> None:
     """Random payloads (a valid CRC most of the time, so every signal value, in and out of
     range, is decoded): the same DecodedFrame, every value of the same type."""
-    spec = COMPILED._by_name[name]
+    spec = COMPILED._spec(name)
     data = bytearray(payload)
     data[1] = (data[1] & 0xF0) | counter
     if crc_ok:
@@ -81,13 +76,13 @@ def test_generated_decoder_is_cantools(
     assert list(ours.signals) == list(theirs.signals)
     if ours.value is not None:
         assert type(ours.value) is type(theirs.value)
-        # and back: the generated packer makes the reference path's bytes (clamping included)
-        a, b = FrameCodec(), FrameCodec(compiled=False)
+        # and back: the plan packs the reference path's bytes (clamping included)
+        a, b = PACKERS
         assert bytes(a.pack(ours.value).data) == bytes(b.pack(theirs.value).data)
 
 
 @pytest.mark.parametrize("strict", [False, True])
-def test_generated_packer_errors_and_counters_are_the_reference_paths(strict: bool) -> None:
+def test_the_plans_pack_errors_and_counters_as_the_reference_path(strict: bool) -> None:
     a, b = FrameCodec(strict=strict), FrameCodec(strict=strict, compiled=False)
     for codec in (a, b):
         codec.encode("EngineAir", {"StrokeIndex": 1, "ThrottleAirMass": 1.0, "EngineSpeed": 1.0})
@@ -157,33 +152,6 @@ def test_the_ecu_on_the_reference_codec_sends_the_same_frames(tmp_path: Path) ->
     assert out[0][0] == out[1][0] and len(out[0][0]) > 1000
     assert out[0][1] == out[1][1]
     assert out[0][1]["supervision"]["EngineAir"]["crc_errors"] > 0
-
-
-# --------------------------------------------------------------------------- frozen init
-@pytest.mark.parametrize("cls", [DecodedFrame, StrokeRecord, Received, Health])
-def test_fast_frozen_init_keeps_the_dataclass(cls: type) -> None:
-    fields: list[Any] = [("a", int), ("b", str, "x")]
-    plain = dataclasses.make_dataclass("Plain", fields, frozen=True, slots=True)
-    fast = fast_frozen_init(dataclasses.make_dataclass("Fast", fields, frozen=True, slots=True))
-    assert str(inspect.signature(fast)) == str(inspect.signature(plain))
-    f = fast(1)
-    assert (f.a, f.b) == (1, "x") and fast(a=2, b="y") == fast(2, "y")
-    with pytest.raises(dataclasses.FrozenInstanceError):
-        f.a = 3  # type: ignore[misc]
-    assert dataclasses.replace(f, b="z") == fast(1, "z") and hash(f) == hash(fast(1))
-    # the project's classes: every field is a parameter, as the dataclass made it
-    names = [p for p in inspect.signature(cls).parameters]
-    assert names == [f.name for f in dataclasses.fields(cls)]
-
-
-def test_fast_frozen_init_refuses_what_it_cannot_copy() -> None:
-    with pytest.raises(TypeError):
-        fast_frozen_init(
-            dataclasses.make_dataclass(
-                "Bad", [("a", list, dataclasses.field(default_factory=list))], frozen=True,
-                slots=True,
-            )
-        )  # fmt: skip
 
 
 # --------------------------------------------------------------------------- gc in slack

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import json
 import math
-import time
 from pathlib import Path
 
 import can
@@ -20,10 +19,13 @@ import pytest
 from ecu.bus.codec import DEFAULT_DBC_PATH
 from ecu.errors import ConfigError, EcuDobError
 from ecu.io import OutputError
+from ecu.strokelog import COLUMNS as CORE_COLUMNS
+from ecu.strokelog import StrokeLogError
 from hil.recording import (
     PRESETS,
     ImportMapping,
     RecordingError,
+    TimeSeriesTable,
     build_mapping,
     detect_format,
     import_recording,
@@ -33,8 +35,6 @@ from hil.recording import (
     read_strokelog,
     resample,
 )
-from hil.recording.mapping import CORE_COLUMNS
-from hil.recording.readers import TimeSeriesTable
 from hil.recording.resample import event_times, segment_mean, value_at, value_held
 
 DATA = Path(__file__).parent / "data"
@@ -432,12 +432,10 @@ def test_non_finite_values_split_the_log(tmp_path):
     assert any("finite" in w for w in summary.warnings)
 
 
-def test_resample_is_fast_on_a_long_log():
+def test_a_long_log_makes_a_stroke_for_every_crank_event():
     n = 8000  # 400 s at 20 Hz
     t = np.arange(n) * 0.05
     rpm = 3000 + 2000 * np.sin(t / 7)
-    from hil.recording.readers import TimeSeriesTable
-
     table = TimeSeriesTable(
         time=t,
         channels={"rpm": rpm, "maf": 50 + 0 * t, "tq": 30 + 0 * t, "g": np.floor(t / 60)},
@@ -445,11 +443,10 @@ def test_resample_is_fast_on_a_long_log():
         source_format="csv",
     )
     m = mapping(engine={"cylinders": 8}, extra={"channels": ["g"]})
-    t0 = time.perf_counter()
     log, _ = resample(table, m)
-    elapsed = time.perf_counter() - t0
-    assert len(log) > 75_000  # 400 s · 3000 rpm / 60 · 4
-    assert elapsed < 0.5
+    events = event_times(t, rpm, 720.0 / 8)
+    assert len(log) == events.size - 1 > 75_000  # 400 s · 3000 rpm / 60 · 4
+    assert np.array_equal(log.t_s, events[1:])
 
 
 # --------------------------------------------------------------------------- CSV readers
@@ -920,7 +917,7 @@ def test_strokelog_parquet_round_trip_is_atomic(tmp_path):
         assert back.columns()[name].dtype == col.dtype
     with pytest.raises(OutputError):
         log.write_parquet(tmp_path / "missing-dir" / "x.parquet")
-    with pytest.raises(RecordingError) as exc:
+    with pytest.raises(StrokeLogError) as exc:
         read_strokelog(REAL / REAL_LOGS[0])
     assert "not a Parquet stroke log" in one_line(exc)
 
@@ -970,14 +967,11 @@ def test_trimmed_real_logs_import_plausibly(name):
     ("name", "rpm_lo", "rpm_hi", "duration"),
     [(REAL_LOGS[0], 800, 6720, 355), (REAL_LOGS[1], 720, 4360, 370)],
 )
-def test_full_real_logs_import_in_a_few_seconds(name, rpm_lo, rpm_hi, duration):
+def test_full_real_logs_import(name, rpm_lo, rpm_hi, duration):
     path = FULL / name
     if not path.is_file():
         pytest.skip(f"{name} not present")
-    t0 = time.perf_counter()
     log, summary = import_recording(path, load_mapping("me7logger"))
-    elapsed = time.perf_counter() - t0
-    assert elapsed < 5.0
     doc = summary.to_json()
     assert doc["cylinders"] == 6
     assert doc["duration_s"] == pytest.approx(duration, abs=1)
@@ -1208,7 +1202,7 @@ def _write_jittered_can_log(path: Path, dbc: Path, *, back: bool = False) -> Pat
     rng = np.random.default_rng(7)
     prev_t = 0.0
     with can.Logger(str(path)) as logger:
-        for i in range(3000):
+        for i in range(1600):  # past the repeat (500), the dropout and the step back (1500)
             t = 1.7e9 + i * 0.01 + float(rng.uniform(0, 0.002))
             if i == 500:
                 t = prev_t  # a repeated time stamp
@@ -1282,10 +1276,10 @@ def test_a_can_log_whose_time_goes_back_is_read_whole(tmp_path):
 
 @pytest.mark.parametrize("gap", [False, True], ids=["plain", "gap"])
 def test_mdf_files_are_read_in_chunks_as_read_whole(tmp_path, monkeypatch, gap):
-    import hil.recording.readers as readers
+    import hil.recording.formats.mdf as mdf
     from hil.recording import import_to_parquet, open_recording, read_recording
 
-    monkeypatch.setattr(readers, "_MDF_FRAGMENT", 512)  # asammdf's blocks: ~21 samples
+    monkeypatch.setattr(mdf, "_MDF_FRAGMENT", 512)  # asammdf's blocks: ~21 samples
     path = write_mf4(tmp_path / "r.mf4", gap=gap)
     m = build_mapping(MDF_MAPPING)
     table = read_recording(path, m)

@@ -75,17 +75,31 @@ def test_rejected_frames_are_counted_and_bridged(logs):
     assert np.all(np.isfinite(result.disturbance))
 
 
-def test_replay_cli_json_and_plot(logs, tmp_path: Path):
-    out, plot = tmp_path / "r.json", tmp_path / "r.png"
-    assert (
-        hil_main(["replay", str(logs["perturbed.blf"]), "--json", str(out), "--plot", str(plot)])
-        == 0
-    )
+def test_replay_cli_json_series_and_plot(logs, tmp_path: Path):
+    """The JSON holds the figures; the per-stroke series goes to --series (CSV and Parquet
+    the same rows), the figure to --plot."""
+    import pandas as pd
+
+    out, plot, series = tmp_path / "r.json", tmp_path / "r.png", tmp_path / "s.csv"
+    log = str(logs["perturbed.blf"])
+    argv = ["replay", log, "--json", str(out), "--plot", str(plot), "--series", str(series)]
+    assert hil_main(argv) == 0
     m = json.loads(out.read_text())
     assert {"strokes", "frames_rejected", "rms_disturbance_mg", "max_disturbance_mg"} <= set(m)
-    assert set(m["series"]) >= {"k", "torque", "air", "equivalent_input", "disturbance"}
-    assert len(m["series"]["disturbance"]) == m["strokes"] == 500
+    assert "series" not in m  # the per-stroke series is not in the summary
+    df = pd.read_csv(series)
+    assert list(df.columns) == [
+        "k", "t_s", "segment", "valid", "rpm", "air_mg", "torque_nm",
+        "equivalent_input_mg", "disturbance_mg", "air_delayed_mg",
+    ]  # fmt: skip
+    assert len(df) == m["strokes"] == 500
+    d = df["disturbance_mg"].to_numpy()
+    assert np.sqrt(np.mean(d**2)) == pytest.approx(m["rms_disturbance_mg"], rel=1e-12)
+    assert np.max(np.abs(d)) == m["max_disturbance_mg"]
     assert plot.stat().st_size > 10_000
+    parquet = tmp_path / "s.parquet"
+    assert hil_main(["replay", log, "--series", str(parquet)]) == 0
+    pd.testing.assert_frame_equal(pd.read_parquet(parquet), df, check_dtype=False)
 
 
 def test_golden_regression(logs, tmp_path: Path, capfd):

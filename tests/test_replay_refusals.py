@@ -23,6 +23,7 @@ from hil.cli import main as hil_main
 from hil.config import load_config
 from tests.test_identify import _log_file
 
+ROOT = Path(__file__).resolve().parents[1]
 N = 600
 
 
@@ -126,17 +127,20 @@ def test_a_stop_signal_after_the_last_stroke_leaves_a_whole_result(
     no_air_at_first, tmp_path: Path, monkeypatch, capfd
 ):
     assert threading.current_thread() is threading.main_thread()  # the bar's handler
-    observe = rp.observe_log
+    replay = rp.replay_log
+    sent = []
 
-    def observe_then_signal(*args, **kwargs):  # the signal arrives after the last stroke
-        out = observe(*args, **kwargs)
+    def replay_then_signal(*args, **kwargs):  # the signal arrives after the last stroke
+        out = replay(*args, **kwargs)
         signal.raise_signal(signal.SIGINT)
+        sent.append(True)
         return out
 
-    monkeypatch.setattr(rp, "observe_log", observe_then_signal)
+    monkeypatch.setattr(rp, "replay_log", replay_then_signal)
     js = tmp_path / "r.json"
     status = hil_main(["replay", str(no_air_at_first), "--json", str(js)])
     data = json.loads(js.read_text())
+    assert sent  # the command replays through replay_log
     assert data["strokes"] == 300 and "partial" not in data and "stopped_by" not in data
     assert status == 0, capfd.readouterr().err
 
@@ -151,3 +155,68 @@ def test_an_empty_or_tiny_trc_is_one_line(tmp_path: Path, content: bytes):
     )
     err = run.stderr.strip().splitlines()
     assert run.returncode == 2 and len(err) == 1 and "short.trc" in err[0], err
+
+
+def _stop_at_stroke(n: int):  # type: ignore[no-untyped-def]
+    """BatchProgress.__call__ with a real SIGINT raised once ``n`` strokes are done."""
+    from ecu.progress import BatchProgress
+
+    original = BatchProgress.__call__
+    sent = []
+
+    def call(self: BatchProgress, done: int) -> bool:
+        if not sent and done >= n:
+            sent.append(done)
+            signal.raise_signal(signal.SIGINT)
+        return original(self, done)
+
+    return call
+
+
+@pytest.mark.parametrize("suffix", [".parquet", ".blf"])
+def test_a_stop_signal_writes_the_strokes_replayed_and_their_series(
+    tmp_path: Path, monkeypatch, suffix: str
+):
+    """Streamed, a stop ends the replay at the stroke it came at: the JSON of the strokes so
+    far, marked partial (the strokes asked for where the log says: a stroke log's rows),
+    and the series file with those strokes."""
+    import pandas as pd
+
+    from ecu.progress import BatchProgress
+
+    u, y = _steps()
+    log = _log_file(tmp_path, "s.parquet", u, y)
+    if suffix == ".blf":
+        log = tmp_path / "s.blf"
+        run_bench(load_config(), N, log=log)
+    whole_js, whole_series = tmp_path / "whole.json", tmp_path / "whole.parquet"
+    assert (
+        hil_main(["replay", str(log), "--json", str(whole_js), "--series", str(whole_series)]) == 0
+    )
+    monkeypatch.setattr(BatchProgress, "__call__", _stop_at_stroke(250))
+    js, series = tmp_path / "r.json", tmp_path / "r.parquet"
+    assert hil_main(["replay", str(log), "--json", str(js), "--series", str(series)]) == 130
+    data = json.loads(js.read_text())
+    assert data["partial"] is True and data["strokes"] == 250 and "series" not in data
+    if suffix == ".parquet":
+        assert data["strokes_requested"] == N
+    else:
+        assert "strokes_requested" not in data  # a CAN log's length is known at its end only
+    got, ref = pd.read_parquet(series), pd.read_parquet(whole_series)
+    pd.testing.assert_frame_equal(got, ref.iloc[:250], check_exact=True)
+
+
+def test_a_parquet_series_without_pyarrow_is_one_line_and_leaves_nothing(tmp_path: Path):
+    """The series file is staged before the replay: a missing extra names it and removes it."""
+    code = (
+        "import sys\n"
+        "sys.modules['pyarrow'] = sys.modules['pandas'] = None\n"
+        "from hil.cli import main\n"
+        f"sys.exit(main(['replay', {str(ROOT / 'tests/data/mvem_faults.csv')!r}, "
+        f"'--series', {str(tmp_path / 's.parquet')!r}, '--json', {str(tmp_path / 'r.json')!r}]))\n"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    err = done.stderr.strip().splitlines()
+    assert done.returncode == 2 and len(err) == 1, done.stderr
+    assert "'tables' extra" in err[0] and "--series" in err[0]
+    assert list(tmp_path.iterdir()) == []

@@ -30,6 +30,7 @@ from ecu.node import EcuApplication
 from ecu.node.keepalive import FORMAT, FRESHNESS_MARGIN, KeepAlive
 from ecu.node.process import ecu_beacon
 from ecu.node.runner import NodeStats
+from tests.conftest import fuzz_examples
 
 KEY = bytes(range(16))
 FV_MAX = (1 << 64) - 1
@@ -257,7 +258,9 @@ def _state(draw: st.DrawFn) -> tuple[tuple[float, float, float], float, float, f
     return (lo, hi, rate), air, disturbance, measured
 
 
-@settings(max_examples=120, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(
+    max_examples=fuzz_examples(120), deadline=None, suppress_health_check=[HealthCheck.too_slow]
+)
 @given(
     state=_state(),
     mode=st.sampled_from([m.name for m in Mode]),

@@ -9,10 +9,10 @@ from collections.abc import Callable
 import numpy as np
 import pytest
 
-import hil.simulate as simulate_module
+import hil.simulation as simulate_module
 from ecu.columns import StrokeCodes, StrokeColumns
 from hil.config import load_config
-from hil.simulate import run_loop, simulate
+from hil.simulation import run_loop, simulate
 
 SHORT, LONG = 1500, 4500
 

@@ -114,8 +114,8 @@ def test_bad_input_is_refused():
     cfg = load_config()
     with pytest.raises(ConfigError, match="positive"):
         sample_study(cfg, 0)
-    with pytest.raises(ConfigError, match="cylinders"):
-        sample_study(load_config(None, ["nominal.cylinders=6"]), 10)
+    with pytest.raises(ConfigError, match="cylinders"):  # a plant of another engine
+        sample_study(load_config(None, ["nominal.cylinders=6", "plant.cylinders=4"]), 10)
 
 
 def test_ecu_analyze_samples_adds_the_sweep(tmp_path):

@@ -32,7 +32,7 @@ from ecu.bus.secoc import (
     load_keys,
 )
 from ecu.errors import ConfigError
-from hil import bench as bench_module
+from hil.bench import inprocess as bench_module
 from hil.bench import run_bench
 from hil.cli import main as hil_main
 from hil.config import load_config

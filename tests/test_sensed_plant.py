@@ -13,7 +13,7 @@ from ecu.errors import EcuDobError
 from hil.config import load_config
 from hil.plants import DemPlant
 from hil.plants.sensed import SensedPlant
-from hil.simulate import make_plant
+from hil.simulation import make_plant
 
 
 def _run(plant, air: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -38,7 +38,7 @@ from hil.nodes import PlantApplication
 from hil.plants import DemPlant, MvemPlant
 from hil.plants.sensors import SensorParams
 from hil.scenarios import reference_profile
-from hil.simulate import SimulationResult, run_loop, simulate
+from hil.simulation import SimulationResult, run_loop, simulate
 from tests.conftest import needs_netns
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -1,5 +1,6 @@
 """Streaming replay (hil.stream): the same result for any chunking, bit for bit, and the
-per-stroke path of hil.replay.observe_log to rounding, on every kind of log."""
+per-stroke observer (the oracle of tests/test_replay_oracle.py) to rounding, on every kind
+of log."""
 
 from __future__ import annotations
 
@@ -8,13 +9,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from scipy import signal
 
 from hil import replay as rp
 from hil import stream as st
 from hil.config import load_config
 from hil.recording import StrokeLog, import_recording, load_mapping
 from hil.replay import ReplayError
+from tests.test_replay_oracle import TOL_MG, oracle
 
 ROOT = Path(__file__).resolve().parents[1]
 DATA = ROOT / "tests" / "data"
@@ -26,7 +27,6 @@ CAN_LOGS = [
 ]
 REAL = sorted((DATA / "real").glob("*.csv"))
 ME7 = ROOT / "configs" / "me7-audi-2.7t.toml"
-TOL_MG = 1e-9  # lfilter and LinearFilter.step add the same terms in another order
 
 
 def _stream(source_factory, cfg, chunk: int):  # type: ignore[no-untyped-def]
@@ -52,55 +52,32 @@ def _same_for_every_chunking(source_factory, cfg, chunks):  # type: ignore[no-un
     return whole
 
 
-def _agrees_with_observe_log(whole, old: rp.ObserverReplay) -> None:  # type: ignore[no-untyped-def]
+def _agrees_with_the_oracle(whole, cfg, series: rp.StrokeSeries) -> None:  # type: ignore[no-untyped-def]
+    """The streamed series and figures are the per-stroke observer's (to rounding)."""
     report, k, d, v, u = whole
-    o = old.report
-    assert np.array_equal(k, old.series.k)
-    for new, ref in ((d, old.disturbance), (v, old.equivalent_input), (u, old.applied_delayed)):
-        assert np.array_equal(np.isnan(new), np.isnan(ref))
-        assert np.nanmax(np.abs(new - ref)) < TOL_MG
-    for key in (
-        "strokes",
-        "frames_rejected",
-        "segments",
-        "strokes_invalid",
-        "observer_restarts",
-        "missing_torque_strokes",
-        "missing_air_strokes",
-        "supervision",
-        "assembly",
-    ):
-        assert getattr(report, key) == getattr(o, key), key
+    ref = oracle(cfg, series.torque, series.air)
+    assert np.array_equal(k, series.k)
+    for new, old in ((d, ref.disturbance), (v, ref.equivalent_input), (u, ref.air_delayed)):
+        assert np.array_equal(np.isnan(new), np.isnan(old))
+        assert np.nanmax(np.abs(new - old)) < TOL_MG
+    assert report.strokes == series.k.size and report.observer_restarts == ref.restarts
+    assert report.frames_rejected == series.frames_rejected
+    assert (report.segments, report.strokes_invalid) == (series.segments, series.strokes_invalid)
+    assert report.missing_torque_strokes == np.count_nonzero(~np.isfinite(series.torque))
+    assert report.missing_air_strokes == np.count_nonzero(~np.isfinite(series.air))
+    assert (report.supervision, report.assembly) == (series.supervision, series.assembly)
     for key in ("rms_disturbance_mg", "max_disturbance_mg", "rms_equivalent_input_error_mg"):
-        assert getattr(report, key) == pytest.approx(getattr(o, key), abs=TOL_MG, rel=1e-12)
-    i = int(np.nanargmax(np.abs(old.disturbance)))
-    assert report.max_disturbance_k == int(old.series.k[i])
-    assert report.max_disturbance_t_s == pytest.approx(float(old.series.t_s[i]))
-
-
-def test_the_short_run_loop_is_lfilter_bit_for_bit():
-    rng = np.random.default_rng(7)
-    for _ in range(50):
-        n = int(rng.integers(1, 9))
-        num = rng.normal(size=n + 1)
-        den = np.concatenate([[1.0], 0.4 * rng.normal(size=n)])
-        from ecu.lti import LinearFilter, TransferFunction
-
-        f = LinearFilter(TransferFunction(num, den))
-        f.reset(rng.normal(size=f.tf.order))
-        x = 100.0 * rng.normal(size=int(rng.integers(1, st.SHORT_RUN)))
-        iir = st._Iir(f)
-        z0 = iir.z.copy()
-        y = iir.run(x)
-        y_ref, z_ref = signal.lfilter(iir.b, iir.a, x, zi=z0)
-        assert np.array_equal(y, y_ref) and np.array_equal(iir.z, z_ref)
+        assert getattr(report, key) == pytest.approx(getattr(ref, key), abs=TOL_MG, rel=0), key
+    i = int(np.nanargmax(np.abs(ref.disturbance)))
+    assert report.max_disturbance_k == int(series.k[i])
+    assert report.max_disturbance_t_s == pytest.approx(float(series.t_s[i]))
 
 
 @pytest.mark.parametrize("path", CAN_LOGS, ids=lambda p: p.name)
 def test_can_logs_stream_exactly_and_agree_with_the_whole_log_path(path: Path):
     cfg = load_config()
     whole = _same_for_every_chunking(lambda c: st.CanLogSource(path, cfg, c), cfg, (1, 7, 64))
-    _agrees_with_observe_log(whole, rp.observe_log(cfg, rp.read_series(path, cfg)))
+    _agrees_with_the_oracle(whole, cfg, rp.read_series(path, cfg))
 
 
 def _gappy_log(n: int = 3000, seed: int = 3) -> StrokeLog:
@@ -134,14 +111,14 @@ def test_gaps_restart_the_observer_as_the_whole_log_path_does(tmp_path: Path):
         lambda c: st.StrokeLogArraySource(log, c), cfg, (1, 5, 401, 1000)
     )
     assert whole[0].observer_restarts == 3  # the gaps of 12, 5 and 40 strokes
-    _agrees_with_observe_log(whole, rp.observe_log(cfg, rp.strokes_from_strokelog(log)))
+    _agrees_with_the_oracle(whole, cfg, rp.strokes_from_strokelog(log))
     # the same log as Parquet, read in batches
     path = tmp_path / "gappy.parquet"
     log.write_parquet(path)
     from_file = _same_for_every_chunking(lambda c: st.StrokeLogSource(path, c), cfg, (333,))
     for a, b in zip(from_file[1:], whole[1:], strict=True):
         assert np.array_equal(a, b, equal_nan=True)
-    _agrees_with_observe_log(from_file, rp.observe_log(cfg, rp.read_series(path, cfg)))
+    _agrees_with_the_oracle(from_file, cfg, rp.read_series(path, cfg))
 
 
 @pytest.mark.parametrize("src", REAL, ids=lambda p: p.stem)
@@ -152,29 +129,28 @@ def test_real_me7_logs_stream_as_imported_and_replayed(src: Path):
         lambda c: st.RecordingSource(src, mapping, None, c), cfg, (1000,)
     )
     log, _ = import_recording(src, mapping)
-    _agrees_with_observe_log(whole, rp.observe_log(cfg, rp.strokes_from_strokelog(log)))
+    _agrees_with_the_oracle(whole, cfg, rp.strokes_from_strokelog(log))
     assert whole[0].rpm_min == pytest.approx(float(np.nanmin(log.rpm[log.valid])))
     assert whole[0].rpm_max == pytest.approx(float(np.nanmax(log.rpm[log.valid])))
 
 
-def test_the_series_writer_writes_the_replay_series(tmp_path: Path):
+@pytest.mark.parametrize("suffix", [".parquet", ".csv"])
+def test_the_series_writer_writes_the_replay_series(tmp_path: Path, suffix: str):
+    """Chunk by chunk, the columns of the in-memory replay (series_columns), the CSV as
+    pandas writes one (every float at full precision, NaN empty)."""
     import pandas as pd
 
     cfg = load_config()
     path = DATA / "mvem_faults.csv"
-    out = tmp_path / "series.parquet"
+    out = tmp_path / f"series{suffix}"
     st.replay_stream(path, cfg, chunk_strokes=100, series=out)
-    got = pd.read_parquet(out)
-    old = rp.observe_log(cfg, rp.read_series(path, cfg))
-    ref = rp.series_columns(old)
-    assert list(got.columns) == list(ref)
-    for name, col in ref.items():
-        a, b = got[name].to_numpy(), np.asarray(col)
-        if a.dtype.kind == "f":
-            assert np.array_equal(np.isnan(a), np.isnan(b.astype(float))), name
-            assert np.nanmax(np.abs(a - b)) < TOL_MG, name
-        else:
-            assert np.array_equal(a, b), name
+    ref = pd.DataFrame(rp.series_columns(rp.observe_log(cfg, rp.read_series(path, cfg))))
+    got = pd.read_parquet(out) if suffix == ".parquet" else pd.read_csv(out)
+    pd.testing.assert_frame_equal(got, ref, check_exact=True)
+    if suffix == ".csv":
+        written = tmp_path / "pandas.csv"
+        ref.to_csv(written, index=False)
+        assert out.read_text() == written.read_text()
 
 
 def test_bad_logs_are_one_line_errors(tmp_path: Path):

@@ -170,7 +170,7 @@ def test_the_arrow_conversions_are_pyarrows() -> None:
     same buffers written, the same arrays read (offsets, missing values)."""
     import pyarrow as pa
 
-    from ecu.identify.strokelog import arrow_array, numpy_array
+    from ecu.strokelog import arrow_array, numpy_array
 
     rng = np.random.default_rng(1)
     for x in (

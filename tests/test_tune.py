@@ -8,6 +8,7 @@ claim that the paper's Q is the best of them at its margin.
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 from pathlib import Path
@@ -18,10 +19,10 @@ import pytest
 from ecu.analysis.loop import DobLoop
 from ecu.cli import main as ecu_main
 from ecu.config import RangeBox, load_config
-from ecu.identify.report import IdentificationReport, ParameterInterval
+from ecu.identification.report import IdentificationReport, ParameterInterval
 from ecu.lti import TransferFunction
 from ecu.model import DemParameters
-from ecu.tune import (
+from ecu.tuning import (
     PAPER_Q,
     UncertaintyBox,
     certify,
@@ -29,7 +30,8 @@ from ecu.tune import (
     rejection_bandwidth,
     synthesise,
 )
-from ecu.tune.disc import Disc, polynomial
+from ecu.tuning.disc import Disc, polynomial
+from ecu.tuning.synth import Design
 
 NOMINAL = DemParameters(K=0.5, F=0.7, X=0.07, eta=0.4, Hu=1.0)
 BASE = DemParameters(K=0.8, F=0.7, X=0.07, eta=0.35, Hu=1.0)
@@ -188,6 +190,12 @@ def test_paper_box_the_papers_q_is_the_best_all_pole_first_order_q():
     assert best_bw == pytest.approx(bw_paper, rel=0.02)
 
 
+@functools.cache
+def _narrow(order: int) -> Design:
+    """The synthesis over the narrow box at margin 0.9, once per order (three tests read it)."""
+    return synthesise(NOMINAL, NARROW_BOX, loop_delay=L, order=order, margin=0.9)
+
+
 def test_paper_box_tuned_q_matches_the_paper_at_its_margin():
     d = synthesise(NOMINAL, PAPER_BOX, loop_delay=L, order=1, margin=0.935)
     _check_q(d.q)
@@ -202,7 +210,7 @@ def test_narrow_box_finds_the_much_faster_q():
     assert c1.lower == pytest.approx(0.35, abs=1e-3)
     bw_paper = rejection_bandwidth(PAPER_Q, L)
     assert rejection_bandwidth(one, L) / bw_paper == pytest.approx(1.674, abs=0.002)
-    d = synthesise(NOMINAL, NARROW_BOX, loop_delay=L, order=1, margin=0.9)
+    d = _narrow(1)
     _check_q(d.q)
     assert d.certificate.upper <= 0.9
     assert d.bandwidth >= rejection_bandwidth(one, L)
@@ -220,8 +228,7 @@ def test_wide_box_the_papers_q_fails_and_the_tuned_q_is_slower_and_certified():
 
 
 def test_richer_structure_is_never_slower():
-    d1 = synthesise(NOMINAL, NARROW_BOX, loop_delay=L, order=1, margin=0.9)
-    d2 = synthesise(NOMINAL, NARROW_BOX, loop_delay=L, order=2, margin=0.9)
+    d1, d2 = _narrow(1), _narrow(2)
     _check_q(d2.q)
     assert d2.certificate.upper <= 0.9
     assert d2.bandwidth >= d1.bandwidth
@@ -237,7 +244,7 @@ def test_sensitivity_bound_holds_and_costs_bandwidth():
         return float(np.max(np.abs(1.0 - q.freqresp(w) * np.exp(-1j * w * L))))
 
     assert ms(PAPER_Q) == pytest.approx(1.461, abs=1e-3)
-    free = synthesise(NOMINAL, NARROW_BOX, loop_delay=L, order=2, margin=0.9)
+    free = _narrow(2)
     assert ms(free.q) > 1.5
     bounded = synthesise(
         NOMINAL, NARROW_BOX, loop_delay=L, order=2, margin=0.9, max_sensitivity=1.5

@@ -10,19 +10,21 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt
 import numpy as np
-from matplotlib.axes import Axes
-from matplotlib.figure import Figure
 from numpy.typing import ArrayLike, NDArray
 
 from ecu.analysis.loop import db, frequency_grid
 from ecu.analysis.study import loop_for
 from ecu.config import Config
+from ecu.control.split import torque_split_response
+from ecu.extras import require
 from ecu.io import Outputs
+
+matplotlib = require("matplotlib", "plots", "a figure (--plot)")  # one line if it is missing
+matplotlib.use("Agg")  # headless: figures are written to files
+import matplotlib.pyplot as plt  # noqa: E402
+from matplotlib.axes import Axes  # noqa: E402
+from matplotlib.figure import Figure  # noqa: E402
 
 COLUMNS = 1000
 """Pixel columns a long series is reduced to (a figure 9 in wide at 110 dpi has ~1000)."""
@@ -290,8 +292,6 @@ def split_figure(cfg: Config) -> Figure:
     """The torque split's response to the Fig. 2 gear-shift profile on the nominal engine:
     the air torque the throttle prepares, the ignition torque spark retard takes away, the
     total, against the reference and the air path alone."""
-    from ecu.control.split import torque_split_response
-
     r = torque_split_response(cfg)
     k = np.arange(len(r.reference))
     unit = r.units.get("torque", "N·m")

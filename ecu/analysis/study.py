@@ -10,17 +10,22 @@ from __future__ import annotations
 import itertools
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 
 from ecu.analysis.loop import DobLoop, db, frequency_grid, sup_abs
-from ecu.config import Config
+from ecu.config import PAPER_PRESET, Config
+from ecu.extras import require
 from ecu.model import DemParameters, k_max_minimum_phase, require_same_cylinders
+from ecu.tuning.box import UncertaintyBox
+from ecu.tuning.report import SmallGainLimit, small_gain_limit
+from ecu.tuning.synth import PAPER_Q
 
-if TYPE_CHECKING:
-    from ecu.tune.box import UncertaintyBox
-    from ecu.tune.report import SmallGainLimit
+ANALYZE_PRESET: dict[str, Any] = {**PAPER_PRESET, "plant": {**PAPER_PRESET["plant"], "eta": 0.4}}
+"""``ecu analyze``'s defaults, below the configuration file (§4.3): H_u = 1 and eq. 8's loop
+delay d (:data:`~ecu.config.PAPER_PRESET`), the actual plant X 0.07, F 0.7, η 0.4 with
+K_act swept."""
 
 BOX_AXES = ("K", "F", "X", "eta")
 """The plant parameters the robust box spans, in this order."""
@@ -238,8 +243,7 @@ class AnalysisReport:
 
     def to_dataframe(self) -> Any:
         """The K_act sweep as a pandas DataFrame, one row per K_act (dB, rad/stroke)."""
-        import pandas as pd
-
+        pd = require("pandas", "tables", "a DataFrame of the sweep")
         return pd.DataFrame([row.to_json() for row in self.sweep])
 
     def to_json(self) -> dict[str, Any]:
@@ -381,7 +385,7 @@ def analyze(
         A box beyond ``analysis.box`` (the identified one of ``ecu identify``): the robust
         box grids it, and the report adds, for the paper's and the configured Q, the
         certified sup |QΔ| over it and the widening at which the small-gain condition is
-        lost, with the plant and ω where (:func:`ecu.tune.report.small_gain_limit`); the
+        lost, with the plant and ω where (:func:`ecu.tuning.report.small_gain_limit`); the
         K_act sweep then runs around the box's own plant (the identified engine).
     on_plant : callable, optional
         Called with the plants of the robust box evaluated so far (a progress bar).
@@ -431,9 +435,6 @@ def analyze(
 
 
 def _small_gain_limits(cfg: Config, uncertainty: UncertaintyBox) -> tuple[SmallGainLimit, ...]:
-    from ecu.tune.report import small_gain_limit
-    from ecu.tune.synth import PAPER_Q
-
     nominal = cfg.nominal.dem()
     require_same_cylinders(nominal, uncertainty.base)
     L = cfg.nominal.d + cfg.observer.transport_delay

@@ -7,8 +7,9 @@ python-can and cantools) is imported on first use of one of its names here, so t
 
 from __future__ import annotations
 
-import importlib
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
+
+from ecu.lazy import lazy_exports
 
 if TYPE_CHECKING:
     from ecu.bus.codec import (
@@ -42,7 +43,4 @@ __all__ = [
 ]
 
 
-def __getattr__(name: str) -> Any:
-    if name in __all__:
-        return getattr(importlib.import_module("ecu.bus.codec"), name)
-    raise AttributeError(f"module 'ecu.bus' has no attribute {name!r}")
+__getattr__, __dir__ = lazy_exports(__name__, dict.fromkeys(__all__, "ecu.bus.codec"))

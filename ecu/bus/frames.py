@@ -194,10 +194,13 @@ class FrameLayout:
         The frame type.
     fields : tuple of (attribute, signal, wrap)
         Dataclass attribute, DBC signal name, whether it is a stroke index taken mod 2^16.
+    signal_order : tuple of str
+        The DBC signal of each attribute, in attribute order.
     """
 
     cls: type[Frame]
     fields: tuple[tuple[str, str, bool], ...]
+    signal_order: tuple[str, ...]
 
     @property
     def name(self) -> str:
@@ -219,19 +222,17 @@ class FrameLayout:
 
     def from_signals(self, signals: Mapping[str, float]) -> Frame:
         """The typed frame of decoded physical values (integer signals become ``int``)."""
-        args: list[Any] = [signals[sig] for _, sig, _ in self.fields]
-        return self.cls(*args)
+        values: map[Any] = map(signals.__getitem__, self.signal_order)
+        return self.cls(*values)
 
 
 def layout(cls: type[Frame]) -> FrameLayout:
     """The signal layout of a frame type, from its field metadata."""
-    return FrameLayout(
-        cls,
-        tuple(
-            (f.name, str(f.metadata["signal"]), bool(f.metadata["wrap"]))
-            for f in dataclasses.fields(cls)
-        ),
+    fields = tuple(
+        (f.name, str(f.metadata["signal"]), bool(f.metadata["wrap"]))
+        for f in dataclasses.fields(cls)
     )
+    return FrameLayout(cls, fields, tuple(sig for _, sig, _ in fields))
 
 
 LAYOUTS: Final[Mapping[str, FrameLayout]] = {c.NAME: layout(c) for c in FRAME_TYPES}

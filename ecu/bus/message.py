@@ -22,7 +22,6 @@ from typing import Any
 
 import can
 
-_new = object.__new__
 _IMMUTABLE_CHANNEL = (str, int, type(None))
 """Channel types whose deep copy is the object itself (what python-can's buses put there)."""
 
@@ -32,11 +31,11 @@ class BusMessage(can.Message):
 
     __slots__ = ()
 
-    def _twin(self, channel: Any, data: Any) -> BusMessage:
+    def _copied(self, channel: Any, data: Any) -> BusMessage:
         """A new frame with this one's fields, ``channel`` and ``data`` (which python-can's
         ``__init__`` would have turned into: no payload for a remote frame, a bytearray
         kept as it is, anything else made one; a missing ``dlc`` the payload's length)."""
-        m: BusMessage = _new(BusMessage)
+        m: BusMessage = object.__new__(BusMessage)  # every slot is set below
         m.timestamp = self.timestamp
         m.arbitration_id = self.arbitration_id
         m.is_extended_id = self.is_extended_id
@@ -56,7 +55,7 @@ class BusMessage(can.Message):
         return m
 
     def __copy__(self) -> BusMessage:
-        return self._twin(self.channel, self.data)  # (the payload shared, as python-can's)
+        return self._copied(self.channel, self.data)  # (the payload shared, as python-can's)
 
     def __deepcopy__(self, memo: dict[int, Any] | None) -> BusMessage:
         channel = self.channel
@@ -69,4 +68,4 @@ class BusMessage(can.Message):
             # Inside a larger copy (which may hold this payload elsewhere too), or a payload
             # of another type: copied as python-can copies it.
             data = deepcopy(data, memo)
-        return self._twin(channel, data)
+        return self._copied(channel, data)

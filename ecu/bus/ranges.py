@@ -1,7 +1,7 @@
 """What the ECU sends must fit the CAN matrix it sends on.
 
-The codec clamps a value outside its signal's range to the range (cantools and the compiled
-packers alike, :class:`~ecu.bus.codec.FrameCodec` with ``strict=False``): on a matrix whose
+The codec clamps a value outside its signal's range to the range (cantools and the signal
+plans alike, :class:`~ecu.bus.codec.FrameCodec` with ``strict=False``): on a matrix whose
 command signal spans [0, 5] mg a commanded 250 mg would go out as 5 mg without a word. So
 the ranges the configuration lets the ECU send are checked against the matrix once, when
 the ECU is built on it (:func:`check_sent_ranges`): the command's air against

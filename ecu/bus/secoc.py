@@ -43,6 +43,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, Final
 
 from ecu.errors import ConfigError
+from ecu.extras import require
 from ecu.report import Report
 
 if TYPE_CHECKING:
@@ -89,12 +90,12 @@ _warned: set[str] = set()  # key files warned about in this process (once each)
 
 
 def _keyed_cmac(key: bytes) -> CMAC:
-    """A CMAC context keyed with ``key`` (``cryptography`` is imported when SecOC is used:
-    a node without it starts as fast as before)."""
-    from cryptography.hazmat.primitives import cmac
-    from cryptography.hazmat.primitives.ciphers import algorithms
-
-    return cmac.CMAC(algorithms.AES(key))
+    """A CMAC context keyed with ``key`` (``cryptography``, the ``secoc`` extra, is imported
+    when SecOC is used)."""
+    cmac = require("cryptography.hazmat.primitives.cmac", "secoc", "authenticated frames")
+    ciphers = require("cryptography.hazmat.primitives.ciphers", "secoc", "authenticated frames")
+    context: CMAC = cmac.CMAC(ciphers.algorithms.AES(key))
+    return context
 
 
 def aes_cmac(key: bytes, message: bytes) -> bytes:

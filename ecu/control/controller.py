@@ -35,15 +35,13 @@ divided by the η_sp applied to it.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 from enum import IntEnum
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Final, NamedTuple
 
 from ecu.control.feedforward import Feedforward
 from ecu.control.limits import ActuatorLimits
 from ecu.control.observer import DisturbanceObserver
 from ecu.control.spark import IgnitionPath
-from ecu.frozen import frozen_builder
 from ecu.lti import TransferFunction
 from ecu.model import DemParameters
 
@@ -60,8 +58,11 @@ class Mode(IntEnum):
     LIMP = 3
 
 
-@dataclass(frozen=True, slots=True)
-class ControllerOutput:
+OBSERVING: Final[tuple[Mode, ...]] = (Mode.OBSERVER_ACTIVE, Mode.OBSERVER_HELD)
+"""The modes whose command subtracts the observer's estimate."""
+
+
+class ControllerOutput(NamedTuple):
     """What the controller decided at crank event ``k``.
 
     Attributes
@@ -121,16 +122,6 @@ class ControllerOutput:
     spark_limited: bool = False
     air_torque_predicted: float = math.nan
     measured_efficiency: float = 1.0
-
-
-_output = frozen_builder(ControllerOutput)
-"""``ControllerOutput(*fields)`` in field order, without the frozen ``__init__``."""
-
-_isfinite = math.isfinite
-_OBSERVING = (Mode.OBSERVER_ACTIVE, Mode.OBSERVER_HELD)
-_HELD = Mode.OBSERVER_HELD
-_LIMP = Mode.LIMP
-_FEEDFORWARD_ONLY = Mode.FEEDFORWARD_ONLY
 
 
 class TorqueController:
@@ -215,7 +206,6 @@ class TorqueController:
         self._missing = 0
         self.feedforward = Feedforward(nominal)
         self.observer = DisturbanceObserver(nominal, q)
-        self._feedforward_step = self.feedforward.inverse.step  # Feedforward.step, bound
         self.reset(0.0, 0.0)
         self._started = False  # step() before reset() starts at its first operating point
 
@@ -319,13 +309,12 @@ class TorqueController:
         measured air — instead of from zero, which would saturate the command at once.
         """
         if not self._started:
-            start = torque if torque is not None and _isfinite(torque) else reference
-            if _isfinite(start):
-                ok_air = air is not None and _isfinite(air)
+            start = torque if torque is not None and math.isfinite(torque) else reference
+            if math.isfinite(start):
+                ok_air = air is not None and math.isfinite(air)
                 self.reset(start, air if ok_air else None, mode)
-        if not self.observer_enabled and mode in _OBSERVING:  # _effective
-            mode = _FEEDFORWARD_ONLY
-        if not _isfinite(reference):
+        mode = self._effective(mode)
+        if not math.isfinite(reference):
             reference = self._last_reference
         self._last_reference = reference
         spark = self.spark
@@ -338,29 +327,29 @@ class TorqueController:
 
         observer = self.observer
         last_command = self._last_command
-        torque_ok = torque is not None and _isfinite(torque)
+        applied = air if air is not None and math.isfinite(air) else last_command
+        torque_ok = torque is not None and math.isfinite(torque)
         if torque_ok and self._missing >= self.restart_after:
             assert torque is not None
-            now_air = air if air is not None and _isfinite(air) else last_command
-            observer.reset(now_air, torque)
+            observer.reset(applied, torque)
             self.restarts += 1
         self._missing = 0 if torque_ok else self._missing + 1
-        estimate = observer.observe(torque, (mode is _HELD) or not torque_ok)  # freeze
+        freeze = mode is Mode.OBSERVER_HELD or not torque_ok
+        estimate = observer.observe(torque, freeze)
         if self.transport_delay == 1:
-            observer.record(air if air is not None and _isfinite(air) else last_command)
+            observer.record(applied)
 
-        subtracted = estimate if mode in _OBSERVING else 0.0  # _subtracted
+        subtracted = self._subtracted(mode, estimate)
         air_reference = reference
         if spark is not None:
             air_reference = self._air_reference(reference, mode, subtracted)
-        c = self._feedforward_step(air_reference)
-        raw = self.limp_air if mode is _LIMP else c - subtracted  # _raw
+        c = self.feedforward.step(air_reference)
+        raw = self._raw(mode, c, subtracted)
 
         previous = self._mode
         if mode is not previous:
             # What the old mode would command now, including any ramp still running.
-            old_raw = self.limp_air if previous is _LIMP else c - self._applied_estimate
-            self._ramp_total = old_raw + self._offset - raw
+            self._ramp_total = self._raw(previous, c, self._applied_estimate) + self._offset - raw
             self._ramp_left = self.reengage_strokes
         left = self._ramp_left
         if left > 0:
@@ -376,16 +365,12 @@ class TorqueController:
         self._last_command = command
         self._mode = mode
         self._applied_estimate = subtracted
-        if spark is None:
-            return _output(
-                k, k + self.transport_delay, command, c, estimate, subtracted,
-                observer.equivalent_input, offset, mode, limited, air_reference,
-                -1, 1.0, False, math.nan, eta_measured,
-            )  # fmt: skip
-        spark_stroke = k + spark.delay
-        t_air = observer.predict(spark.delay)
-        eta, spark_limited = spark.decide(spark.target_reference(reference), t_air)
-        return _output(
+        spark_stroke, eta, spark_limited, t_air = -1, 1.0, False, math.nan
+        if spark is not None:
+            spark_stroke = k + spark.delay
+            t_air = observer.predict(spark.delay)
+            eta, spark_limited = spark.decide(spark.target_reference(reference), t_air)
+        return ControllerOutput(
             k, k + self.transport_delay, command, c, estimate, subtracted,
             observer.equivalent_input, offset, mode, limited, air_reference,
             spark_stroke, eta, spark_limited, t_air, eta_measured,
@@ -393,13 +378,13 @@ class TorqueController:
 
     # -- helpers -------------------------------------------------------------------------
     def _effective(self, mode: Mode) -> Mode:
-        if not self.observer_enabled and mode in (Mode.OBSERVER_ACTIVE, Mode.OBSERVER_HELD):
+        if not self.observer_enabled and mode in OBSERVING:
             return Mode.FEEDFORWARD_ONLY
         return mode
 
     @staticmethod
     def _subtracted(mode: Mode, estimate: float) -> float:
-        return estimate if mode in (Mode.OBSERVER_ACTIVE, Mode.OBSERVER_HELD) else 0.0
+        return estimate if mode in OBSERVING else 0.0
 
     def _raw(self, mode: Mode, c: float, subtracted: float) -> float:
         return self.limp_air if mode is Mode.LIMP else c - subtracted

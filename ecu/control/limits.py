@@ -5,8 +5,6 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-_isfinite = math.isfinite
-
 
 @dataclass(frozen=True, slots=True)
 class ActuatorLimits:
@@ -53,7 +51,7 @@ class ActuatorLimits:
         limited : bool
             True if the desired value was changed.
         """
-        if not _isfinite(desired):
+        if not math.isfinite(desired):
             desired = previous
         # max()/min() spelt out (the same result, NaN included: max(a, b) is b only if
         # b > a), at a third of the builtins' cost.

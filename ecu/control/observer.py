@@ -25,8 +25,6 @@ from ecu.lti import DelayLine, LinearFilter, TransferFunction
 from ecu.lti.tf import FloatArray
 from ecu.model import DemParameters
 
-_isfinite = math.isfinite
-
 
 @dataclass(frozen=True)
 class ObserverState:
@@ -75,12 +73,6 @@ class DisturbanceObserver:
         self.q = LinearFilter(q)
         self.applied = DelayLine(nominal.d)
         self.model = LinearFilter(nominal.undelayed_tf())
-        # Bound once: the filters' steps and the delay line keep their identity on reset.
-        self._model_step = self.model.step
-        self._inverse_step = self.inverse.step
-        self._q_step = self.q.step
-        self._applied = self.applied.buffer
-        self._d = nominal.d
         self._q_dc_gain = self.q.tf.dc_gain()  # Q(1), for the resets (no numpy call then)
         self.predicted_torque = 0.0
         self.equivalent_input = 0.0
@@ -99,18 +91,17 @@ class DisturbanceObserver:
         freeze : bool
             Hold the estimate: the Q filter does not advance.
         """
-        u_d = self._applied[0] if self._d else math.nan  # DelayLine.peek
-        self.predicted_torque = p = self._model_step(u_d + self.estimate)
-        y = torque if torque is not None and _isfinite(torque) else p
-        self.equivalent_input = v = self._inverse_step(y)
+        u_d = self.applied.peek()
+        self.predicted_torque = p = self.model.step(u_d + self.estimate)
+        y = torque if torque is not None and math.isfinite(torque) else p
+        self.equivalent_input = v = self.inverse.step(y)
         if not freeze:
-            self.estimate = self._q_step(v - u_d)
+            self.estimate = self.q.step(v - u_d)
         return self.estimate
 
     def record(self, air: float) -> None:
         """The air applied in segment k (mg), after the limits."""
-        if self._d:
-            self._applied.append(air)  # DelayLine.step: the line keeps d values
+        self.applied.step(air)
 
     def predict(self, ahead: int = 1) -> float:
         """The nominal model's torque ``ahead`` strokes after the last observed one, N·m.

@@ -2,15 +2,15 @@
 
 The realisation is the transposed direct form II of ``scipy.signal.lfilter``, with the same
 state convention (``zi``/``zf`` of length ``max(len(num), len(den)) - 1``), so a state
-taken from one path continues bit-for-bit in the other. The per-stroke path works on plain
-Python floats: at one sample per call numpy's per-call overhead would dominate.
+taken from one path continues in the other. The per-stroke path is one loop on plain Python
+floats (at one sample per call numpy's per-call overhead would dominate); whole series go
+through ``lfilter``.
 """
 
 from __future__ import annotations
 
-import functools
 from collections import deque
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -28,24 +28,16 @@ class LinearFilter:
     zi : array_like, optional
         Initial state (``lfilter`` convention). Zero if omitted.
 
-    Attributes
-    ----------
-    step : callable
-        ``step(x) -> y``: advance one stroke with input ``x`` and return the output.
-    peek : callable
-        ``peek(x) -> y``: the output that ``step(x)`` would return, without changing the
-        state.
-
     Notes
     -----
-    ``step`` realises, for state s of length n,
+    :meth:`step` realises, for state s of length n,
 
         y = b0·x + s0
         s_i = b_{i+1}·x − a_{i+1}·y + s_{i+1}   (s_n ≡ 0)
 
-    It is generated once per filter with the coefficients bound and the state in closure
-    cells, the recursion unrolled in this order: the same operations in the same order as
-    the loop, so the same floats (and ``lfilter``'s), at a third of the loop's cost.
+    in this order of operations (the floats the ECU's figures and the goldens were made
+    with); :meth:`filter` runs ``scipy.signal.lfilter`` over a whole series, which adds the
+    same terms in another order (equal to about 1e-12, ``tests/test_lti.py``).
 
     Examples
     --------
@@ -57,17 +49,14 @@ class LinearFilter:
     >>> [round(f.step(1.0), 3) for _ in range(4)]
     [0.3, 0.51, 0.657, 0.76]
     >>> y, state = LinearFilter(q).filter([1.0, 1.0, 1.0, 1.0])
-    >>> y.round(3).tolist(), bool(state[0] == f.state[0])  # the same floats, the same state
+    >>> y.round(3).tolist(), bool(abs(state[0] - f.state[0]) < 1e-12)
     ([0.3, 0.51, 0.657, 0.76], True)
     >>> f.reset_steady(1.0)  # steady state at a constant input
     >>> round(f.step(1.0), 9)
     1.0
     """
 
-    __slots__ = ("_a", "_b", "_gain", "_get", "_n", "_put", "peek", "step", "tf")
-
-    step: Callable[[float], float]
-    peek: Callable[[float], float]
+    __slots__ = ("_a", "_b", "_gain", "_n", "_s", "tf")
 
     def __init__(self, tf: TransferFunction, zi: ArrayLike | None = None) -> None:
         self.tf = tf.normalized()
@@ -79,9 +68,7 @@ class LinearFilter:
         self._b: list[float] = b.tolist()
         self._a: list[float] = a.tolist()
         self._n = n
-        self.step, self.peek, self._get, self._put = _unrolled(n)(
-            *self._b, *self._a[1:], *([0.0] * n)
-        )
+        self._s: list[float] = [0.0] * n  # the state, plain floats (one sample per call)
         self._gain: list[float] | None = None  # the steady-state gain, once a reset needs it
         if zi is not None:
             self.reset(zi)
@@ -92,21 +79,42 @@ class LinearFilter:
     def __deepcopy__(self, memo: dict[int, object]) -> LinearFilter:
         return LinearFilter(self.tf, self.state)
 
+    # -- per stroke ------------------------------------------------------------------
+    def step(self, x: float) -> float:
+        """Advance one stroke with input ``x`` and return the output."""
+        b = self._b
+        n = self._n
+        if not n:
+            return b[0] * x + 0.0
+        a = self._a
+        s = self._s
+        y = b[0] * x + s[0]
+        i = 1
+        while i < n:
+            s[i - 1] = b[i] * x - a[i] * y + s[i]
+            i += 1
+        s[n - 1] = b[n] * x - a[n] * y
+        return y
+
+    def peek(self, x: float) -> float:
+        """The output that ``step(x)`` would return, without changing the state."""
+        return self._b[0] * x + (self._s[0] if self._n else 0.0)
+
     # -- state -----------------------------------------------------------------------
     @property
     def state(self) -> FloatArray:
         """A copy of the current state (``zf`` after the last step)."""
-        return np.asarray(self._get(), dtype=float)
+        return np.asarray(self._s, dtype=float)
 
     def reset(self, zi: ArrayLike | None = None) -> None:
         """Set the state (zero if ``zi`` is None)."""
         if zi is None:
-            self._put([0.0] * self._n)
+            self._s[:] = [0.0] * self._n
             return
         z = np.asarray(zi, dtype=float).ravel()
         if z.size != self._n:
             raise ValueError(f"filter state must have {self._n} elements, got {z.size}")
-        self._put(z.tolist())
+        self._s[:] = z.tolist()
 
     def _steady_gain(self) -> list[float]:
         """g with the steady state for a constant input x equal to g·x, element by element
@@ -139,11 +147,11 @@ class LinearFilter:
 
     def reset_steady(self, x: float) -> None:
         """Reset to the steady state for constant input ``x``."""
-        self._put(self._steady_list(x))
+        self._s[:] = self._steady_list(x)
 
     # -- batch path ------------------------------------------------------------------
     def filter(self, x: ArrayLike, *, advance: bool = True) -> tuple[FloatArray, FloatArray]:
-        """Filter a whole series from the current state.
+        """Filter a whole series from the current state (``scipy.signal.lfilter``).
 
         Parameters
         ----------
@@ -161,53 +169,14 @@ class LinearFilter:
         if self._n == 0:
             y = self._b[0] * xs
             return y, np.zeros(0)
-        from scipy import signal  # the batch path only: importing scipy.signal costs ~1 s
+        # Deferred: importing scipy.signal takes 1–2 s, which the ECU's start-up (one
+        # sample per call, never a whole series) does not pay.
+        from scipy import signal
 
-        y, zf = signal.lfilter(self._b, self._a, xs, zi=np.asarray(self._get()))
+        y, zf = signal.lfilter(self._b, self._a, xs, zi=np.asarray(self._s))
         if advance:
-            self._put(np.asarray(zf, dtype=float).tolist())
+            self._s[:] = np.asarray(zf, dtype=float).tolist()
         return np.asarray(y, dtype=float), np.asarray(zf, dtype=float)
-
-
-_Unrolled = tuple[
-    Callable[[float], float],
-    Callable[[float], float],
-    Callable[[], list[float]],
-    Callable[[Sequence[float]], None],
-]
-
-
-@functools.cache
-def _unrolled(n: int) -> Callable[..., _Unrolled]:
-    """The factory of the unrolled step of an order-``n`` filter: called with
-    ``b0 … bn, a1 … an, s0 … s(n−1)``, it returns ``(step, peek, get, put)`` sharing the
-    state cells (``get``/``put``: the state as a list)."""
-    b = [f"b{i}" for i in range(n + 1)]
-    a = [f"a{i}" for i in range(1, n + 1)]
-    st = [f"s{i}" for i in range(n)]
-    head = f"    def step(x):\n        nonlocal {', '.join(st)}\n" if n else "    def step(x):\n"
-    lines = [f"def factory({', '.join(b + a + st)}):", head.rstrip("\n")]
-    lines.append("        y = b0 * x + s0" if n else "        y = b0 * x + 0.0")
-    for i in range(n - 1):
-        lines.append(f"        s{i} = b{i + 1} * x - a{i + 1} * y + s{i + 1}")
-    if n:
-        lines.append(f"        s{n - 1} = b{n} * x - a{n} * y")
-    lines.append("        return y")
-    lines.append("    def peek(x):")
-    lines.append("        return b0 * x + s0" if n else "        return b0 * x + 0.0")
-    lines.append("    def get():")
-    lines.append(f"        return [{', '.join(st)}]")
-    lines.append("    def put(v):")
-    if n:
-        lines.append(f"        nonlocal {', '.join(st)}")
-        lines.append(f"        {', '.join(st)}, = v")
-    else:
-        lines.append("        pass")
-    lines.append("    return step, peek, get, put")
-    env: dict[str, object] = {}
-    exec("\n".join(lines), env)  # our own source: n is an int
-    factory: Callable[..., _Unrolled] = env["factory"]  # type: ignore[assignment]
-    return factory
 
 
 class DelayLine:
@@ -242,7 +211,7 @@ class DelayLine:
         return self._buf[0] if self.d else float("nan")
 
     def reset(self, value: float = 0.0) -> None:
-        """Fill the line with ``value`` (in place: :attr:`buffer` stays the same object)."""
+        """Fill the line with ``value``."""
         self._buf.clear()
         self._buf.extend([value] * self.d)
 
@@ -257,10 +226,3 @@ class DelayLine:
             raise ValueError(f"delay line holds {self.d} values, got {len(values)}")
         self._buf.clear()
         self._buf.extend(values)
-
-    @property
-    def buffer(self) -> deque[float]:
-        """The line itself, oldest first (``d > 0``: ``buffer[0]`` is what the next
-        ``step`` returns, ``buffer.append(x)`` is ``step(x)``); the same object for the
-        line's life, for a hot loop to bind."""
-        return self._buf

@@ -39,6 +39,7 @@ of this project (gasoline ``H_u = 44`` MJ/kg, so 1 mg of fuel at η = 0.4 gives
 from __future__ import annotations
 
 import math
+from typing import Annotated
 
 from pydantic import Field, model_validator
 
@@ -66,6 +67,16 @@ DEFAULT_CYLINDERS = 4
 
 MAX_CYLINDERS = 12
 """Largest cylinder count the model accepts."""
+
+# The DEM's parameters, each bounded once where G̃⁻¹ stays finite (the DEM and the physical
+# operating point share them).
+Efficiency = Annotated[float, Field(ge=ETA_MIN, le=1.0, json_schema_extra={"unit": "–"})]
+HeatingValue = Annotated[
+    float, Field(ge=HU_MIN, le=HU_MAX, json_schema_extra={"unit": "MJ/kg (1: normalised)"})
+]
+Delay = Annotated[int, Field(ge=1, le=16, json_schema_extra={"unit": "strokes"})]
+AirFuelRatio = Annotated[float, Field(ge=1.0, le=100.0, json_schema_extra={"unit": "–"})]
+Cylinders = Annotated[int, Field(ge=1, le=MAX_CYLINDERS, json_schema_extra={"unit": "–"})]
 
 
 def segment_angle_rad(cylinders: int = DEFAULT_CYLINDERS) -> float:
@@ -152,14 +163,14 @@ class DemParameters(Section):
     (6, 0.3811)
     """
 
-    K: float = Field(0.5, ge=0.0, le=1.0)
-    F: float = Field(0.7, ge=0.0, lt=1.0)
-    X: float = Field(0.07, ge=X_MIN, le=100.0)
-    eta: float = Field(0.4, ge=ETA_MIN, le=1.0)
-    Hu: float = Field(HU_GASOLINE_MJ_PER_KG, ge=HU_MIN, le=HU_MAX)
-    d: int = Field(2, ge=1, le=16)
-    afr: float = Field(AFR_STOICH, ge=1.0, le=100.0)
-    cylinders: int = Field(DEFAULT_CYLINDERS, ge=1, le=MAX_CYLINDERS)
+    K: float = Field(0.5, ge=0.0, le=1.0, json_schema_extra={"unit": "–"})
+    F: float = Field(0.7, ge=0.0, lt=1.0, json_schema_extra={"unit": "–"})
+    X: float = Field(0.07, ge=X_MIN, le=100.0, json_schema_extra={"unit": "–"})
+    eta: Efficiency = 0.4
+    Hu: HeatingValue = HU_GASOLINE_MJ_PER_KG
+    d: Delay = 2
+    afr: AirFuelRatio = AFR_STOICH
+    cylinders: Cylinders = DEFAULT_CYLINDERS
 
     # -- derived quantities -----------------------------------------------------------
     @property
@@ -283,11 +294,11 @@ class PhysicalOperatingPoint(Section):
     displacement_l: float = Field(2.362, gt=0.0, le=100.0)
     manifold_volume_l: float = Field(6.75, gt=0.0, le=1000.0)
     K: float = Field(0.8, ge=0.0, le=1.0)
-    eta: float = Field(0.4, ge=ETA_MIN, le=1.0)
-    Hu: float = Field(HU_GASOLINE_MJ_PER_KG, ge=HU_MIN, le=HU_MAX)
-    d: int = Field(2, ge=1, le=16)
-    afr: float = Field(AFR_STOICH, ge=1.0, le=100.0)
-    cylinders: int = Field(DEFAULT_CYLINDERS, ge=1, le=MAX_CYLINDERS)
+    eta: Efficiency = 0.4
+    Hu: HeatingValue = HU_GASOLINE_MJ_PER_KG
+    d: Delay = 2
+    afr: AirFuelRatio = AFR_STOICH
+    cylinders: Cylinders = DEFAULT_CYLINDERS
 
     @property
     def omega_e(self) -> float:

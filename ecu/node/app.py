@@ -12,7 +12,9 @@ engine then stays at base spark.
 
 ``on_message`` and ``on_timer`` return an :class:`~ecu.node.step.EcuStep`: the controller's
 outputs and the frames to send, each with the receipt time of the last frame it needed, so
-the runner can measure the latency up to the ``send`` call.
+the runner can measure the latency up to the ``send`` call. The status frame is a
+:class:`~ecu.node.step.Deferred` one: packed once the command before it was handed to
+``send``.
 """
 
 from __future__ import annotations
@@ -35,20 +37,15 @@ from ecu.bus.frames import (
 from ecu.bus.matrix import MappedCodec
 from ecu.bus.ranges import check_sent_ranges
 from ecu.config import Config
-from ecu.control import ControllerOutput, Mode, stroke_controller
+from ecu.control import ControllerOutput, Mode, TorqueController
 from ecu.errors import ConfigError
-from ecu.frozen import frozen_builder
 from ecu.node.report import EcuReport
-from ecu.node.step import IDLE, EcuStep, Outgoing, deferred, ecu_step, outgoing
-from ecu.supervision import FaultFlag, ModeLadder, StrokeRecord, unwrap
+from ecu.node.step import IDLE, Deferred, EcuStep, Outgoing
+from ecu.supervision import FaultFlag, Health, ModeLadder, StrokeRecord, unwrap
 from ecu.supervision.pipeline import ReceivePipeline
 
-_FLAG_BITS = tuple((int(f), f.name.lower()) for f in FaultFlag if f and f.name)
-_REQUEST = TorqueRequest.NAME
-_isfinite = math.isfinite
-_air_command = frozen_builder(ThrottleAirCommand)
-_ecu_status = frozen_builder(EcuStatus)
-_ignition_command = frozen_builder(IgnitionCommand)
+_FLAG_NAMES = tuple((f, str(f.name).lower()) for f in FaultFlag if f)
+"""Each fault flag and its key in :attr:`EcuApplication.faults`."""
 
 
 @dataclass
@@ -184,7 +181,7 @@ class EcuApplication:
         self.supervisor = self.inputs.supervisor
         self.assembler = self.inputs.assembler
         self.ladder = ModeLadder(cfg.ecu.ladder)
-        self.controller = stroke_controller(cfg)
+        self.controller = TorqueController.from_config(cfg)
         self.ignition = cfg.spark.enabled and self._has_ignition_frame(self.codec)
         e = cfg.ecu
         self.schedule = ReferenceSchedule(
@@ -202,8 +199,6 @@ class EcuApplication:
         self._sent_status = 0
         # A user's matrix (MappedCodec) has no place for the status.
         self._status = not isinstance(self.codec, MappedCodec)
-        self._pack = self.codec.pack
-        self._max_gap = self.assembler.max_gap
         self._torque_missing = 0
         self._last_k: int | None = None
         self._last_reference: float | None = None
@@ -290,36 +285,33 @@ class EcuApplication:
 
     # -- one stroke ---------------------------------------------------------------------
     def _process(self, records: list[StrokeRecord]) -> EcuStep:
-        if len(records) == 1:  # the usual case: the frame that completes one stroke
-            result = self._stroke(records[0])
-            return IDLE if result is None else ecu_step(result[1], (result[0],))
-        frames: list[Outgoing] = []
+        frames: list[Outgoing | Deferred] = []
         outputs: list[ControllerOutput] = []
         for rec in records:
             result = self._stroke(rec)
             if result is not None:
                 outputs.append(result[0])
                 frames += result[1]
-        return ecu_step(tuple(frames), tuple(outputs)) if outputs else IDLE
+        return EcuStep(tuple(frames), tuple(outputs)) if outputs else IDLE
 
-    def _stroke(self, rec: StrokeRecord) -> tuple[ControllerOutput, tuple[Outgoing, ...]] | None:
+    def _stroke(
+        self, rec: StrokeRecord
+    ) -> tuple[ControllerOutput, tuple[Outgoing | Deferred, ...]] | None:
         k = rec.k
         last = self._last_k
         self._last_k = k
         supervisor = self.supervisor
-        if last is not None and k - last > self._max_gap:
+        if last is not None and k - last > self.assembler.max_gap:
             # The engine's stroke count jumped (a plant or sensor restart): the clocks of
             # the timeouts and the requests move with it, instead of seeing every frame as
             # ages old.
             supervisor.rebase(k - last - 1)
             self.schedule.rebase(k - last - 1)
-        # FaultFlag bits as an int (no enum arithmetic), and what the ladder reads of this
-        # stroke's Health besides the torque: the request's age, a suspected spoofer.
-        faults, request_age, spoof = supervisor.close(k, _REQUEST)
+        faults = supervisor.tick(k)
         torque = rec.torque
-        torque_ok = torque is not None and _isfinite(torque)
+        torque_ok = torque is not None and math.isfinite(torque)
         missing = self._torque_missing = 0 if torque_ok else self._torque_missing + 1
-        reference, _exact = self.schedule.get(k + self.horizon)
+        reference, exact = self.schedule.get(k + self.horizon)
         if reference is None:
             # No request yet: hold the torque the engine makes (or the last reference).
             reference = self._last_reference if self._last_reference is not None else torque
@@ -334,17 +326,21 @@ class EcuApplication:
             assert torque is not None
             self.controller.reset(torque, rec.air)
             self.initialised = True
-        requested = self.ladder.decide(missing, request_age, spoof)
+        health = Health(
+            k, torque_ok, rec.air is not None, exact, missing,
+            supervisor.age(TorqueRequest.NAME, k), faults, supervisor.spoof_suspected(),
+        )  # fmt: skip
+        requested = self.ladder.update(health)
         result = self.controller.step(k, torque, reference, air=rec.air, mode=requested)
         mode = result.mode  # what the controller applied (e.g. no observer when disabled)
         self.last_output = result
         self.strokes += 1
         self._mode_counts[mode] += 1
         if faults:
-            for bit, name in _FLAG_BITS:
-                if faults & bit:
+            for flag, name in _FLAG_NAMES:
+                if flag in faults:
                     self.faults[name] += 1
-        if spoof:
+        if health.spoof_suspected:
             self.faults["spoof_suspected"] += 1
         if self.keep_log:
             lg = self.log
@@ -356,37 +352,38 @@ class EcuApplication:
             lg.mode.append(int(mode))
             if self.controller.spark is not None:
                 lg.spark_efficiency.append(result.spark_efficiency)
-        t_ref = rec.t_ns if rec.t_ns is not None else 0
-        m = int(mode)
-        pack = self._pack
-        command = pack(_air_command(result.target_stroke, result.air_command, m))
-        if self._status:
-            # No latency waits for the status: built and packed once the frames before it
-            # have been handed to send.
-            status = deferred(self._pack_status, (k, result.disturbance, faults, m), t_ref)
-            self._sent_status += 1
+        return result, self._frames(result, health, rec.t_ns if rec.t_ns is not None else 0)
+
+    def _frames(
+        self, result: ControllerOutput, health: Health, t_ref: int
+    ) -> tuple[Outgoing | Deferred, ...]:
+        """What the stroke sends: the ignition command (first: the combustion it is for
+        comes before the segment the air is for), the air command, the status."""
+        m = int(result.mode)
+        out: list[Outgoing | Deferred] = []
+        command = self.codec.pack(ThrottleAirCommand(result.target_stroke, result.air_command, m))
         if self.ignition:
-            # First: the combustion it is for comes before the segment the air is for.
-            ignition = pack(_ignition_command(result.spark_stroke, result.spark_efficiency, m))
+            ignition = self.codec.pack(
+                IgnitionCommand(result.spark_stroke, result.spark_efficiency, m)
+            )
             if ignition is not None:
                 self._sent_ignition += 1
-                if command is None:
-                    return result, (outgoing(ignition, t_ref),)
-                self._sent_command += 1
-                if self._status:
-                    return result, (outgoing(ignition, t_ref), outgoing(command, t_ref), status)
-                return result, (outgoing(ignition, t_ref), outgoing(command, t_ref))
-        if command is None:
-            return result, ()
-        self._sent_command += 1
+                out.append(Outgoing(ignition, t_ref))
+        if command is not None:
+            self._sent_command += 1
+            out.append(Outgoing(command, t_ref))
         if self._status:
-            return result, (outgoing(command, t_ref), status)
-        return result, (outgoing(command, t_ref),)
+            # No latency waits for the status: packed once the frames before it have been
+            # handed to send.
+            values = (health.k, result.disturbance, int(health.faults), m)
+            out.append(Deferred(self._pack_status, values, t_ref))
+            self._sent_status += 1
+        return tuple(out)
 
     def _pack_status(self, values: tuple[int, float, int, int]) -> can.Message:
         """The ``EcuStatus`` of (stroke, disturbance, fault bits, mode), packed."""
         k, d, faults, mode = values
-        msg = self._pack(_ecu_status(k, max(-1000.0, min(1000.0, d)), faults, mode))
+        msg = self.codec.pack(EcuStatus(k, max(-1000.0, min(1000.0, d)), faults, mode))
         assert msg is not None  # (only a user's matrix has no status; none is made then)
         return msg
 

@@ -11,9 +11,13 @@ import can
 
 from ecu.config import Config
 from ecu.errors import ConfigError
+from ecu.node.localbus import INTERFACE as LOCAL_INTERFACE
 
-_NO_BITRATE = ("virtual", "socketcan", "udp_multicast")
+_NO_BITRATE = ("virtual", LOCAL_INTERFACE, "socketcan", "udp_multicast")
 """Interfaces without a bit rate to set (python-can refuses or ignores it)."""
+
+IN_PROCESS: tuple[str, ...] = ("virtual", LOCAL_INTERFACE)
+"""The interfaces whose buses exist only inside one process."""
 
 
 def resolve_bus(cfg: Config, **extra: Any) -> tuple[dict[str, Any], str]:
@@ -80,9 +84,10 @@ def refuse_in_process_bus(cfg: Config, node: str, *, command_line: bool) -> None
     """A node started from the command line on python-can's ``virtual`` bus can never meet
     its partners (that bus lives inside one process): say so at once."""
     kwargs, _ = resolve_bus(cfg)
-    if command_line and kwargs["interface"] == "virtual":
+    if command_line and kwargs["interface"] in IN_PROCESS:
         raise ConfigError(
-            f"{node} on the in-process 'virtual' bus would wait for partners that cannot come "
+            f"{node} on the in-process {kwargs['interface']!r} bus would wait for partners "
+            "that cannot come "
             "(it exists only inside one process): give -i/-c (e.g. -i socketcan -c vcan0), "
             "bus.interface, or python-can's configuration; `hil bench` runs all nodes in one "
             "process on 'virtual'"

@@ -22,7 +22,7 @@ import can
 
 from ecu.node.latency import LatencyHistogram
 from ecu.node.report import LatencySummary
-from ecu.node.step import Outgoing, Step
+from ecu.node.step import Deferred, Outgoing, Step
 
 
 class Application(Protocol):
@@ -61,7 +61,7 @@ full" at once otherwise, and a loaded machine does fill it), s."""
 
 def send_all(
     bus: can.BusABC,
-    frames: Iterable[Outgoing],
+    frames: Iterable[Outgoing | Deferred],
     stats: NodeStats,
     *,
     measured_id: int | None = None,

@@ -13,10 +13,9 @@ calls :meth:`StrokeAssembler.flush` because its wall-time pairing deadline passe
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, NamedTuple
 
 from ecu.bus.frames import STROKE_WRAP as WRAP
-from ecu.frozen import fast_frozen_init, frozen_builder
 
 HALF = WRAP // 2
 
@@ -33,9 +32,7 @@ def unwrap(raw: int, reference: int) -> int:
     return reference + ((raw - reference + HALF) % WRAP) - HALF
 
 
-@fast_frozen_init
-@dataclass(frozen=True, slots=True)
-class StrokeRecord:
+class StrokeRecord(NamedTuple):
     """The measurements of stroke k.
 
     Attributes
@@ -65,10 +62,6 @@ class StrokeRecord:
     def complete(self) -> bool:
         """Both frames present."""
         return self.torque is not None and self.air is not None
-
-
-_record = frozen_builder(StrokeRecord)
-"""``StrokeRecord(*fields)``, all given, without the frozen ``__init__`` (the hot path)."""
 
 
 @dataclass(slots=True)
@@ -130,13 +123,13 @@ class StrokeAssembler:
         self, raw_index: int, torque: float, cylinder: int | None, t_ns: int
     ) -> list[StrokeRecord]:
         """An ``EngineTorque`` frame (values already validated)."""
-        return self.put(raw_index, t_ns, True, torque, cylinder)
+        return self._put(raw_index, t_ns, True, torque, cylinder)
 
     def add_air(
         self, raw_index: int, air: float, rpm: float | None, t_ns: int
     ) -> list[StrokeRecord]:
         """An ``EngineAir`` frame (values already validated)."""
-        return self.put(raw_index, t_ns, False, air, rpm)
+        return self._put(raw_index, t_ns, False, air, rpm)
 
     def flush(self) -> list[StrokeRecord]:
         """Emit the oldest open stroke as it is (its pairing deadline has passed), and every
@@ -163,7 +156,11 @@ class StrokeAssembler:
         return min(times) if times else None
 
     # -- internals ------------------------------------------------------------------------
-    def _add(self, raw: int, t_ns: int, **values: float | int | None) -> list[StrokeRecord]:
+    def _put(
+        self, raw: int, t_ns: int, torque_frame: bool, value: float, extra: Any
+    ) -> list[StrokeRecord]:
+        """A torque frame (``torque_frame``; ``value`` the torque, ``extra`` the cylinder)
+        or an air frame (``value`` the air, ``extra`` the rpm) of stroke index ``raw``."""
         if self._next is None:
             self._next = raw
         k = unwrap(raw, self._next)
@@ -171,52 +168,8 @@ class StrokeAssembler:
         if k < self._next:
             self.stats.late += 1
             return out
-        if k - self._next > self.max_gap:
-            # Too far to fill with missing strokes: emit what is open and start again at k.
-            for j in sorted(self._pending):
-                self._next = j
-                out.append(self._emit())
-            self.stats.resyncs += 1
-            self._next = k
-        if any(j > k for j in self._pending):
-            self.stats.out_of_order += 1
-        p = self._pending.setdefault(k, _Partial())
-        key = "torque" if "torque" in values else "air"
-        if getattr(p, key) is not None:
-            self.stats.duplicates += 1
-            return out
-        for name, v in values.items():
-            setattr(p, name, v)
-        if p.t_ns is None or t_ns > p.t_ns:
-            p.t_ns = t_ns
-        # Emit in order: complete strokes, and strokes a later frame has overtaken.
-        while self._pending:
-            head = self._pending.get(self._next)
-            newest = max(self._pending)
-            if (
-                head is not None and head.torque is not None and head.air is not None
-            ) or newest - self._next >= self.reorder_window:
-                out.append(self._emit())
-            else:
-                break
-        return out
-
-    def put(
-        self, raw: int, t_ns: int, torque_frame: bool, value: float, extra: Any
-    ) -> list[StrokeRecord]:
-        """:meth:`add_torque` (``torque_frame``; ``value`` the torque, ``extra`` the
-        cylinder) or :meth:`add_air` (``value`` the air, ``extra`` the rpm) in one call,
-        without keyword packing: the hot path."""
-        nxt = self._next
-        if nxt is None:
-            self._next = nxt = raw
-        k = nxt + ((raw - nxt + HALF) % WRAP) - HALF
-        out: list[StrokeRecord] = []
-        if k < nxt:
-            self.stats.late += 1
-            return out
         pending = self._pending
-        if k - nxt > self.max_gap:
+        if k - self._next > self.max_gap:
             # Too far to fill with missing strokes: emit what is open and start again at k.
             for j in sorted(pending):
                 self._next = j
@@ -230,28 +183,21 @@ class StrokeAssembler:
         p = pending.get(k)
         if p is None:
             p = pending[k] = _Partial()
+        if (p.torque if torque_frame else p.air) is not None:
+            self.stats.duplicates += 1
+            return out
         if torque_frame:
-            if p.torque is not None:
-                self.stats.duplicates += 1
-                return out
-            p.torque = value
-            p.cylinder = extra
+            p.torque, p.cylinder = value, extra
         else:
-            if p.air is not None:
-                self.stats.duplicates += 1
-                return out
-            p.air = value
-            p.rpm = extra
+            p.air, p.rpm = value, extra
         if p.t_ns is None or t_ns > p.t_ns:
             p.t_ns = t_ns
         # Emit in order: complete strokes, and strokes a later frame has overtaken.
-        window = self.reorder_window
         while pending:
             nxt = self._next
-            assert nxt is not None
             head = pending.get(nxt)
             if (head is not None and head.torque is not None and head.air is not None) or (
-                max(pending) - nxt >= window
+                max(pending) - nxt >= self.reorder_window
             ):
                 out.append(self._emit())
             else:
@@ -263,7 +209,7 @@ class StrokeAssembler:
         k = self._next
         p = self._pending.pop(k, None) or _Partial()
         torque, air = p.torque, p.air
-        rec = _record(k, torque, air, p.rpm, p.cylinder, p.t_ns)
+        rec = StrokeRecord(k, torque, air, p.rpm, p.cylinder, p.t_ns)
         stats = self.stats
         stats.emitted += 1
         if k and k % WRAP == 0:

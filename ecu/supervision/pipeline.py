@@ -8,15 +8,13 @@ counted (in the supervisor's statistics and :attr:`ReceivePipeline.rejected`) an
 from __future__ import annotations
 
 from collections import Counter
-from dataclasses import dataclass
-from typing import Protocol
+from typing import NamedTuple, Protocol
 
 import can
 
-from ecu.bus.codec import DecodedFrame, FrameCodec
+from ecu.bus.codec import DecodedFrame
 from ecu.bus.frames import EngineAir, EngineTorque, TorqueRequest
 from ecu.config import EcuConfig
-from ecu.frozen import fast_frozen_init, frozen_builder
 from ecu.supervision.assembler import StrokeAssembler, StrokeRecord
 from ecu.supervision.supervisor import FrameSupervisor, Verdict
 
@@ -30,9 +28,7 @@ class InputCodec(Protocol):
     def decode_inputs(self, msg: can.Message) -> tuple[DecodedFrame, ...]: ...
 
 
-@fast_frozen_init
-@dataclass(frozen=True, slots=True)
-class Received:
+class Received(NamedTuple):
     """What one received frame gave.
 
     Attributes
@@ -51,15 +47,6 @@ class Received:
     accepted: bool
     records: list[StrokeRecord]
     request: TorqueRequest | None = None
-
-
-_received = frozen_builder(Received)
-"""``Received(frame, accepted, records, request)``, all given, without the frozen
-``__init__`` (the hot path)."""
-
-_ACCEPT = Verdict.ACCEPT
-_ACCEPT_AFTER_LOSS = Verdict.ACCEPT_AFTER_LOSS
-assert {v for v in Verdict if v.accepted} == {_ACCEPT, _ACCEPT_AFTER_LOSS}
 
 
 class ReceivePipeline:
@@ -87,17 +74,7 @@ class ReceivePipeline:
         self.assembler = StrokeAssembler(reorder_window=cfg.reorder_window)
         self._received: dict[str, int] = {}  # (a plain dict: half the time of a Counter)
         self.rejected = 0
-        self._check = self.supervisor.check
-        self._put = self.assembler.put
         self._watched = frozenset(timeouts)
-        # The project's own matrix: one frame per message, decoded directly (what
-        # FrameCodec.decode_inputs does, without the tuple).
-        self._decode_one = (
-            codec.decode
-            if isinstance(codec, FrameCodec)
-            and type(codec).decode_inputs is FrameCodec.decode_inputs
-            else None
-        )
 
     @property
     def received(self) -> Counter[str]:
@@ -106,8 +83,6 @@ class ReceivePipeline:
 
     def push(self, msg: can.Message, t_ns: int) -> Received:
         """Decode, supervise and assemble one frame received at ``t_ns``."""
-        if self._decode_one is not None:
-            return self._one(self._decode_one(msg), t_ns)
         frames = self.codec.decode_inputs(msg)
         if len(frames) == 1:
             return self._one(frames[0], t_ns)
@@ -119,7 +94,7 @@ class ReceivePipeline:
             records += got.records
             request = got.request or request
             accepted = accepted and got.accepted
-        return _received(frames[-1], accepted, records, request)
+        return Received(frames[-1], accepted, records, request)
 
     def _one(self, frame: DecodedFrame, t_ns: int) -> Received:
         name = frame.name
@@ -127,21 +102,21 @@ class ReceivePipeline:
         counts = self._received
         counts[key] = counts.get(key, 0) + 1
         if name not in self._watched:
-            return _received(frame, False, _NO_RECORDS, None)  # not an input (e.g. our own)
-        verdict = self._check(frame, self.assembler.next_stroke)
-        if verdict is not _ACCEPT and verdict is not _ACCEPT_AFTER_LOSS:
+            return Received(frame, False, _NO_RECORDS)  # not an input (e.g. our own)
+        verdict = self.supervisor.check(frame, self.assembler.next_stroke)
+        if verdict is not Verdict.ACCEPT and verdict is not Verdict.ACCEPT_AFTER_LOSS:
             self.rejected += 1
-            return _received(frame, False, _NO_RECORDS, None)
+            return Received(frame, False, _NO_RECORDS)
         value = frame.value
-        if isinstance(value, EngineAir):  # (StrokeAssembler.add_air / add_torque)
-            recs = self._put(value.stroke, t_ns, False, value.air_mg, value.rpm)
-            return _received(frame, True, recs, None)
+        if isinstance(value, EngineAir):
+            recs = self.assembler.add_air(value.stroke, value.air_mg, value.rpm, t_ns)
+            return Received(frame, True, recs)
         if isinstance(value, EngineTorque):
-            recs = self._put(value.stroke, t_ns, True, value.torque_nm, value.cylinder)
-            return _received(frame, True, recs, None)
+            recs = self.assembler.add_torque(value.stroke, value.torque_nm, value.cylinder, t_ns)
+            return Received(frame, True, recs)
         if isinstance(value, TorqueRequest):
-            return _received(frame, True, _NO_RECORDS, value)
-        return _received(frame, False, _NO_RECORDS, None)
+            return Received(frame, True, _NO_RECORDS, value)
+        return Received(frame, False, _NO_RECORDS)
 
     def flush(self) -> list[StrokeRecord]:
         """Emit the oldest open stroke as it is (its pairing deadline passed)."""

@@ -18,13 +18,12 @@ import enum
 from collections import deque
 from collections.abc import Iterable, Mapping
 from dataclasses import asdict, dataclass, field
+from typing import NamedTuple
 
 from ecu.bus.codec import P01_COUNTER_MAX, DecodedFrame, DecodeStatus
 from ecu.bus.frames import EngineAir, EngineTorque, TorqueRequest
-from ecu.frozen import fast_frozen_init
 
 COUNTER_MODULUS = P01_COUNTER_MAX + 1
-assert COUNTER_MODULUS == 15  # the literal of FrameSupervisor.check's inlined sequence test
 
 
 class FaultFlag(enum.IntFlag):
@@ -104,9 +103,7 @@ class FrameStats:
         return asdict(self)
 
 
-@fast_frozen_init
-@dataclass(frozen=True, slots=True)
-class Health:
+class Health(NamedTuple):
     """What the ECU knows about its inputs at stroke k.
 
     Attributes
@@ -159,20 +156,11 @@ class _Track:
     stats: FrameStats = field(default_factory=FrameStats)
     anomalies: deque[bool] = field(default_factory=lambda: deque(maxlen=SPOOF_WINDOW))
     spoof_strokes: int = 0
-    anomaly_count: int = 0  # sum(anomalies), kept as they are appended
+    anomaly_count: int = 0  # sum(anomalies), kept by FrameSupervisor.check
     timeout_flag: int = 0  # the FaultFlag bit of this message's timeout
 
-    def note(self, anomaly: bool) -> None:
-        """Append to :attr:`anomalies`, keeping :attr:`anomaly_count` equal to their sum."""
-        q = self.anomalies
-        if len(q) == q.maxlen and q[0]:
-            self.anomaly_count -= 1
-        q.append(anomaly)
-        if anomaly:
-            self.anomaly_count += 1
 
-
-# Per verdict, precomputed for the hot path: (the FrameStats counter it increments or "",
+# Per verdict: (the FrameStats counter it increments or "",
 # it used up a counter value (CRC, invalid counter, bad length), accepted, fault-flag bits).
 _PLAN: dict[Verdict, tuple[str, bool, bool, int]] = {
     v: (
@@ -192,20 +180,11 @@ _PLAN: dict[Verdict, tuple[str, bool, bool, int]] = {
     for v in Verdict
 }
 
-_PLAN_ACCEPT = _PLAN[Verdict.ACCEPT]
-_STATUS_OK = DecodeStatus.OK
-
 _ALL_BITS = 0
 for _f in FaultFlag:
     _ALL_BITS |= int(_f)
 _FLAGS: tuple[FaultFlag, ...] = tuple(FaultFlag(i) for i in range(_ALL_BITS + 1))
-"""Every FaultFlag value by its integer: the hot path keeps the bits as an int."""
-
-_ACCEPT = Verdict.ACCEPT
-_ACCEPT_AFTER_LOSS = Verdict.ACCEPT_AFTER_LOSS
-_REPEATED = Verdict.REPEATED
-_OUT_OF_SEQUENCE = Verdict.OUT_OF_SEQUENCE
-_INVALID_COUNTER = Verdict.INVALID_COUNTER
+"""Every FaultFlag value by its integer (the flags are gathered as the int of their bits)."""
 
 
 class FrameSupervisor:
@@ -255,40 +234,30 @@ class FrameSupervisor:
         s.received += 1
         protected = frame.protected
         status = frame.status
-        if status is _STATUS_OK and protected:
-            # The common case, inlined: a valid frame with the next alive counter
-            # (_sequence's delta of 1, note(False), the ACCEPT plan with no flag).
-            counter = frame.counter
-            last = track.last_counter
-            if counter is not None and last is not None and (counter - last) % 15 == 1:
-                track.last_counter = counter
-                q = track.anomalies
-                if len(q) == SPOOF_WINDOW and q[0]:
-                    track.anomaly_count -= 1
-                q.append(False)
-                track.failed_since_accept = 0
-                s.accepted += 1
-                if stroke is not None:
-                    track.last_accept_stroke = stroke
-                track.timed_out = False
-                return _ACCEPT
-        # (Enum members hash in Python: the common case is tested by identity first.)
-        verdict = None if status is _STATUS_OK else _STATUS_VERDICT.get(status)
-        if verdict is None:
+        if status is not DecodeStatus.OK:
+            verdict = _STATUS_VERDICT[status]
+        elif protected:
+            verdict = self._sequence(track, frame.counter)
+        else:
             # An unprotected frame (someone else's CAN matrix without E2E) has no counter:
             # only its range was checked, and its timeout is watched at every stroke.
-            verdict = self._sequence(track, frame.counter) if protected else _ACCEPT
-        counter_name, used_up, accepted, flag = (
-            _PLAN_ACCEPT if verdict is _ACCEPT else _PLAN[verdict]
-        )
+            verdict = Verdict.ACCEPT
+        counter_name, used_up, accepted, flag = _PLAN[verdict]
         if counter_name:
             setattr(s, counter_name, getattr(s, counter_name) + 1)
         if used_up:
             track.failed_since_accept += 1
         elif protected and frame.counter is not None:
             # A frame with a valid CRC: was its counter the next one? A second sender with
-            # its own alive counter shows as an anomaly nearly every frame it sends.
-            track.note(verdict is not _ACCEPT)
+            # its own alive counter shows as an anomaly nearly every frame it sends. The
+            # anomalies of the last SPOOF_WINDOW such frames are counted as they come.
+            anomaly = verdict is not Verdict.ACCEPT
+            q = track.anomalies
+            if len(q) == SPOOF_WINDOW and q[0]:
+                track.anomaly_count -= 1
+            q.append(anomaly)
+            if anomaly:
+                track.anomaly_count += 1
         if accepted:
             track.failed_since_accept = 0
             s.accepted += 1
@@ -300,31 +269,27 @@ class FrameSupervisor:
 
     def _sequence(self, track: _Track, counter: int | None) -> Verdict:
         if counter is None:
-            return _INVALID_COUNTER
+            return Verdict.INVALID_COUNTER
         last = track.last_counter
         track.last_counter = counter
         if last is None:
-            return _ACCEPT
+            return Verdict.ACCEPT
         delta = (counter - last) % COUNTER_MODULUS
         if delta == 1:
-            return _ACCEPT
+            return Verdict.ACCEPT
         if delta == 0:
             track.last_counter = last
-            return _REPEATED
+            return Verdict.REPEATED
         # Failed frames used up counter values; the window stays below half the counter
         # range, or every step would look like a plausible loss.
         if delta <= min(self.max_delta + track.failed_since_accept, COUNTER_MODULUS // 2):
             # Frames that arrived but failed were counted as such, not as lost.
             track.stats.lost += max(0, delta - 1 - track.failed_since_accept)
-            return _ACCEPT_AFTER_LOSS
-        return _OUT_OF_SEQUENCE
+            return Verdict.ACCEPT_AFTER_LOSS
+        return Verdict.OUT_OF_SEQUENCE
 
     def tick(self, stroke: int) -> FaultFlag:
         """Close stroke ``stroke``: timeouts, and the faults gathered since the last tick."""
-        return _FLAGS[self.tick_bits(stroke)]
-
-    def tick_bits(self, stroke: int) -> int:
-        """:meth:`tick`, the flags as the integer of their bits (the hot path)."""
         flags = self._pending
         self._pending = 0
         for track in self._track_list:
@@ -336,19 +301,7 @@ class FrameSupervisor:
                     track.stats.timeouts += 1
                     track.timed_out = True
                 flags |= track.timeout_flag
-        return flags
-
-    def close(self, stroke: int, name: str) -> tuple[int, int, bool]:
-        """:meth:`tick` (the flags as the integer of their bits), :meth:`age` of ``name``
-        after it and :meth:`spoof_suspected` of any watched message, in one call: what a
-        stroke needs of the supervisor, for the hot path."""
-        flags = self.tick_bits(stroke)
-        last = self._tracks[name].last_accept_stroke
-        age = 0 if last is None or last >= stroke else stroke - last
-        for t in self._track_list:
-            if t.anomaly_count >= SPOOF_ANOMALIES:
-                return flags, age, True
-        return flags, age, False
+        return _FLAGS[flags]
 
     def spoof_suspected(self, name: str | None = None) -> bool:
         """A second sender of ``name`` (of any watched message if None) is suspected: at
@@ -358,10 +311,7 @@ class FrameSupervisor:
         gives a second sender away."""
         if name is not None:
             return self._tracks[name].anomaly_count >= SPOOF_ANOMALIES
-        for t in self._track_list:  # noqa: SIM110  (a loop: no generator per stroke)
-            if t.anomaly_count >= SPOOF_ANOMALIES:
-                return True
-        return False
+        return any(t.anomaly_count >= SPOOF_ANOMALIES for t in self._track_list)
 
     def rebase(self, offset: int) -> None:
         """The stroke count jumped by ``offset`` strokes (a resynchronisation): the strokes of

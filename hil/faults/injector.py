@@ -37,7 +37,7 @@ import e2e
 from ecu.bus.codec import FrameCodec
 from ecu.bus.frames import EngineAir, EngineTorque, TorqueRequest
 from ecu.bus.message import BusMessage
-from hil.faults.spec import FaultSpec
+from hil.faults.spec import FaultSpec, parse_fault
 
 _P01 = e2e.p01.E2E_P01_DATAID_BOTH
 
@@ -261,6 +261,4 @@ class InjectingBus(can.BusABC):
 
 def parse_faults(texts: Iterable[str]) -> list[FaultSpec]:
     """Every ``--fault`` of a command line."""
-    from hil.faults.spec import parse_fault
-
     return [parse_fault(t) for t in texts]

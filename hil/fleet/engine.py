@@ -25,8 +25,7 @@ from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from typing import Any, TextIO
 
-from ecu.analysis.sampling import LOOPBACK, distributed_api, local_cluster, quiet_distributed
-from ecu.commandline import max_workers
+from ecu.cluster import LOOPBACK, distributed_api, local_cluster, max_workers, quiet_distributed
 from ecu.errors import ConfigError, EcuDobError
 from hil.fleet.logs import LogRef
 from hil.fleet.task import (

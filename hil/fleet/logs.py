@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import Final
 
 from ecu.errors import ConfigError
+from ecu.extras import require
 
 __all__ = ["LOG_SUFFIXES", "LogRef", "expand_logs"]
 
@@ -75,8 +76,7 @@ class LogRef:
         if not self.remote:
             yield Path(self.url)
             return
-        import fsspec
-
+        fsspec = require("fsspec", "fleet", "reading logs from URLs")
         suffix = "".join(Path(self.name).suffixes[-2:])
         fd, tmp = tempfile.mkstemp(prefix="fleet-", suffix=suffix)
         try:
@@ -94,12 +94,9 @@ def _is_log(path: str) -> bool:
 
 
 def _expand_remote(item: str) -> list[str]:
+    core = require("fsspec.core", "fleet", "reading logs from URLs")
     try:
-        import fsspec.core
-    except ImportError:  # pragma: no cover - fsspec comes with dask
-        raise ConfigError(f"LOGS {item!r}: reading URLs needs fsspec") from None
-    try:
-        fs, path = fsspec.core.url_to_fs(item)
+        fs, path = core.url_to_fs(item)
     except (ImportError, ValueError) as exc:
         raise ConfigError(f"LOGS {item!r}: {exc}") from None
     try:

@@ -8,8 +8,11 @@ from typing import Any
 
 import numpy as np
 
+from ecu.extras import require
 from hil.fleet.summary import FleetSummary
 from hil.fleet.task import IDENTIFY_PARAMETERS, FleetRow
+
+_PLOTS = "hil fleet --plot"
 
 __all__ = ["fleet_figures"]
 
@@ -20,7 +23,7 @@ def _short(name: str, n: int = 34) -> str:
 
 
 def _distributions(rows: Sequence[FleetRow]) -> Any:
-    import matplotlib.pyplot as plt
+    plt = require("matplotlib.pyplot", "plots", _PLOTS)
 
     figures = (
         ("rms_disturbance_mg", "rms disturbance d̂ [mg]"),
@@ -42,7 +45,7 @@ def _distributions(rows: Sequence[FleetRow]) -> Any:
 
 
 def _worst(summary: FleetSummary) -> Any:
-    import matplotlib.pyplot as plt
+    plt = require("matplotlib.pyplot", "plots", _PLOTS)
 
     worst = summary.worst
     fig, ax = plt.subplots(figsize=(9, 0.45 * max(len(worst), 2) + 1.2), constrained_layout=True)
@@ -60,7 +63,7 @@ def _worst(summary: FleetSummary) -> Any:
 
 
 def _compare(rows: Sequence[FleetRow], summary: FleetSummary) -> Any:
-    import matplotlib.pyplot as plt
+    plt = require("matplotlib.pyplot", "plots", _PLOTS)
 
     pairs = (
         ("rms_disturbance_mg", "rms disturbance [mg]"),
@@ -84,7 +87,7 @@ def _compare(rows: Sequence[FleetRow], summary: FleetSummary) -> Any:
 
 
 def _parameters(rows: Sequence[FleetRow], summary: FleetSummary) -> Any:
-    import matplotlib.pyplot as plt
+    plt = require("matplotlib.pyplot", "plots", _PLOTS)
 
     fig, axes = plt.subplots(
         1, len(IDENTIFY_PARAMETERS), figsize=(13, 3.8), constrained_layout=True
@@ -121,9 +124,7 @@ def _parameters(rows: Sequence[FleetRow], summary: FleetSummary) -> Any:
 def fleet_figures(rows: Sequence[FleetRow], summary: FleetSummary) -> dict[str, Any]:
     """The figures, by file name (``distributions.png``, ``worst.png``, and with the options
     ``compare.png``, ``parameters.png``)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
+    require("matplotlib", "plots", _PLOTS).use("Agg")
     ok = [r for r in rows if r.ok]
     figs = {"distributions.png": _distributions(ok), "worst.png": _worst(summary)}
     if summary.compare is not None:

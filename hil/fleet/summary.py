@@ -237,7 +237,7 @@ def _spread(rows: Sequence[FleetRow], name: str) -> ParameterSpread:
         return ParameterSpread(logs=0)
     ci = None
     if x.size > 1:
-        from scipy.stats import t
+        from scipy.stats import t  # 70 MB and 0.5 s: the client needs it for this alone
 
         ci = float(t.ppf(0.975, x.size - 1) * x.std(ddof=1) / math.sqrt(x.size))
     return ParameterSpread(

@@ -14,7 +14,10 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from ecu.extras import require
 from hil.fleet.task import COMPARE_FIGURES, IDENTIFY_PARAMETERS, FleetRow
+
+_TABLE = "the fleet table (Parquet)"
 
 __all__ = ["columns", "read_table", "row_record", "write_table"]
 
@@ -88,8 +91,8 @@ def write_table(
     path: str | Path, rows: Sequence[FleetRow], *, compare: bool, identify: bool
 ) -> None:
     """Write the rows as Parquet at ``path`` (the caller makes it atomic)."""
-    import pyarrow as pa
-    import pyarrow.parquet as pq
+    pa = require("pyarrow", "tables", _TABLE)
+    pq = require("pyarrow.parquet", "tables", _TABLE)
 
     cols = columns(compare=compare, identify=identify)
     recs = [row_record(r, compare=compare, identify=identify) for r in rows]
@@ -109,6 +112,6 @@ def _plain(x: Any) -> Any:
 
 def read_table(path: str | Path) -> list[dict[str, Any]]:
     """The table's rows as records (for tests and scripts)."""
-    import pyarrow.parquet as pq
+    pq = require("pyarrow.parquet", "tables", _TABLE)
 
     return list(pq.read_table(str(path)).to_pylist())

@@ -20,10 +20,14 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from ecu.errors import ConfigError, EcuDobError
+from ecu.errors import ConfigError, EcuDobError, one_line
+from ecu.identification.fit import IdentifyOptions, identify
 from ecu.report import Report
+from ecu.strokelog import StrokeLog
+from hil import stream as st
 from hil.config import HilConfig, load_config
 from hil.fleet.logs import LogRef
+from hil.recording import detect_format, load_mapping
 
 __all__ = [
     "IDENTIFY_PARAMETERS",
@@ -68,7 +72,7 @@ class FleetSettings:
         For time-based recordings (``--mapping``; an ME7Logger CSV without it takes the
         ``me7logger`` preset).
     identify : bool
-        Fit the DEM to each log (``ecu.identify``).
+        Fit the DEM to each log (``ecu.identification``).
     chunk_strokes : int
         Strokes per chunk of the streaming replay.
     bootstrap : int
@@ -164,15 +168,11 @@ def load_settings(
         compared = tuple(out)
     imp = None
     if mapping is not None:
-        from hil.recording import load_mapping
-
         imp = load_mapping(mapping, sets)
     if chunk_strokes < 1:
         raise ConfigError(f"--chunk-strokes must be positive, got {chunk_strokes}")
     if split_strokes is not None and split_strokes < 1:
         raise ConfigError(f"--split-strokes must be positive, got {split_strokes}")
-    if identify:
-        _identify_api()  # refuse --identify now when the identification is not there
     return FleetSettings(
         configs=tuple(named),
         compare=compared,
@@ -292,7 +292,7 @@ COMPARE_FIGURES: tuple[str, ...] = (
 
 @dataclass
 class FleetIdentified(Report):
-    """The DEM fitted to the log (``ecu.identify``).
+    """The DEM fitted to the log (``ecu.identification``).
 
     Attributes
     ----------
@@ -322,23 +322,8 @@ class FleetIdentified(Report):
 # -- the task ------------------------------------------------------------------------------
 
 
-def _one_line(exc: BaseException) -> str:
-    text = " ".join((str(exc).strip() or type(exc).__name__).split())
-    return text[:400]
-
-
 def _diff(a: float | None, b: float | None) -> float | None:
     return None if a is None or b is None or not math.isfinite(a - b) else float(a - b)
-
-
-def _identify_api() -> tuple[Any, Any, Any]:
-    """``identify``, ``IdentifyOptions``, ``StrokeData`` of :mod:`ecu.identify`."""
-    try:
-        from ecu.identify.fit import IdentifyOptions, identify
-        from ecu.identify.strokelog import StrokeData
-    except ImportError as exc:
-        raise ConfigError(f"--identify needs ecu.identify, which is not available: {exc}") from None
-    return identify, IdentifyOptions, StrokeData
 
 
 class _Collect:
@@ -369,11 +354,10 @@ class _Collect:
 def _identified(
     collected: _Collect, name: str, cylinders: int, fmt: str, bootstrap: int
 ) -> FleetIdentified:
-    identify, IdentifyOptions, StrokeData = _identify_api()
     valid = collected.array("valid").astype(bool)
     rpm = collected.array("rpm").astype(float)
     valid = valid & np.isfinite(rpm)
-    data = StrokeData(
+    data = StrokeLog(
         name=name,
         segment=collected.array("segment").astype(np.int64),
         valid=valid,
@@ -387,7 +371,7 @@ def _identified(
     try:
         rep = identify([data], options=IdentifyOptions(bootstrap=bootstrap))
     except EcuDobError as exc:
-        return FleetIdentified(error=_one_line(exc))
+        return FleetIdentified(error=one_line(exc, 400))
     params = {p: float(rep.parameters[p]) for p in IDENTIFY_PARAMETERS if p in rep.parameters}
     hw = {
         p: float(rep.confidence_95[p].half_width)
@@ -407,25 +391,18 @@ def _identified(
 def _cylinders_of(path: Path, settings: FleetSettings) -> tuple[str, int | None, Any]:
     """The kind of a log, its engine's cylinders (None: it does not say) and the mapping
     to import it with (None: not a time-based recording)."""
-    from hil.recording import detect_format
-    from hil.stream import probe_can_cylinders
-
     if path.suffix.lower() == ".parquet":
-        from hil.stream import StrokeLogSource
-
-        return "strokelog", StrokeLogSource(path).cylinders, None
+        return "strokelog", st.StrokeLogSource(path).cylinders, None
     mapping = settings.mapping
     fmt = detect_format(path, None if mapping is None else mapping.format)
     if fmt == "can" and (mapping is None or mapping.can.dbc is None):
-        return "can", probe_can_cylinders(path), None
+        return "can", st.probe_can_cylinders(path), None
     if mapping is None:
         if fmt != "me7logger":
             raise ConfigError(
                 f"a {fmt} file: give --mapping FILE.toml naming its channels "
                 "(docs/how-to/own-logs.md)"
             )
-        from hil.recording import load_mapping
-
         mapping = load_mapping("me7logger")
     return fmt, int(mapping.engine.cylinders), mapping
 
@@ -453,10 +430,10 @@ def _fill(
 
 def _error_text(exc: BaseException) -> str:
     if isinstance(exc, EcuDobError):
-        return _one_line(exc)
+        return one_line(exc, 400)
     if isinstance(exc, MemoryError):
         return "out of memory"
-    return f"{type(exc).__name__}: {_one_line(exc)}"
+    return f"{type(exc).__name__}: {one_line(exc, 400)}"
 
 
 # -- large stroke logs in ranges -------------------------------------------------------------
@@ -472,8 +449,6 @@ def plan_log(ref: LogRef, settings: FleetSettings) -> list[tuple[int, int]] | No
     (:func:`merge_log`) give the row of the whole log exactly. Never raises: a log it
     cannot plan is replayed whole (and its error reported there).
     """
-    from hil import stream as st
-
     if settings.split_strokes is None or settings.identify:
         return None
     try:
@@ -507,8 +482,6 @@ class RangePart:
 
 def process_range(ref: LogRef, settings: FleetSettings, start: int, stop: int) -> RangePart:
     """Replay strokes ``start`` … ``stop − 1`` of a stroke log; never raises."""
-    from hil import stream as st
-
     t0 = time.perf_counter()
     part = RangePart(start=start)
     try:
@@ -526,8 +499,6 @@ def process_range(ref: LogRef, settings: FleetSettings, start: int, stop: int) -
 def merge_log(ref: LogRef, settings: FleetSettings, parts: Sequence[RangePart]) -> FleetRow:
     """The row of a log replayed in ranges: the same as :func:`process_log`'s (``wall_s``
     is the ranges' time added up); never raises."""
-    from hil import stream as st
-
     row = FleetRow(file=ref.url, format="strokelog")
     try:
         bad = next((p for p in parts if p.error or p.results is None), None)
@@ -550,8 +521,6 @@ def merge_log(ref: LogRef, settings: FleetSettings, parts: Sequence[RangePart]) 
 
 def process_log(ref: LogRef, settings: FleetSettings) -> FleetRow:
     """Replay one log of the fleet; never raises (an error is the row's ``error``)."""
-    from hil import stream as st
-
     t0 = time.perf_counter()
     row = FleetRow(file=ref.url)
     try:
@@ -584,10 +553,10 @@ def process_log(ref: LogRef, settings: FleetSettings) -> FleetRow:
                     collected, ref.name, int(row.cylinders or 4), fmt, settings.bootstrap
                 )
     except EcuDobError as exc:
-        row.error = _one_line(exc)
+        row.error = one_line(exc, 400)
     except MemoryError:
         row.error = "out of memory"
     except Exception as exc:  # a reader's or library's own error: still one row
-        row.error = f"{type(exc).__name__}: {_one_line(exc)}"
+        row.error = f"{type(exc).__name__}: {one_line(exc, 400)}"
     row.wall_s = time.perf_counter() - t0
     return row

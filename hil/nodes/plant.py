@@ -98,6 +98,10 @@ class PlantApplication:
         Stroke index of the plant's segment 0 (a plant taking over from a log).
     keep_series : bool
         Keep the torque and air of every segment (False: only the last, for long soaks).
+    hears_partners : bool
+        Hear the ECU's status and the TCU's requests (:attr:`partners`: the start-up
+        handshake and the lockstep pace of a node process). False (the in-process bench,
+        which needs neither): only the commands are decoded, as an acceptance filter would.
     """
 
     def __init__(
@@ -109,6 +113,7 @@ class PlantApplication:
         *,
         first_stroke: int = 0,
         keep_series: bool = True,
+        hears_partners: bool = True,
     ) -> None:
         self.plant = plant
         self.keep_series = keep_series
@@ -135,6 +140,11 @@ class PlantApplication:
         self._ignition_from: int | None = None  # the first combustion one was sent for
         self.spark: list[float] = []
         self.partners = Partners()
+        self._commands_only = (
+            None
+            if hears_partners
+            else frozenset(codec.frame_id(m) for m in (ThrottleAirCommand, IgnitionCommand))
+        )
 
     @property
     def k(self) -> int:
@@ -148,6 +158,9 @@ class PlantApplication:
     def on_message(self, msg: can.Message, t_ns: int = 0) -> Step:
         """Take ``ThrottleAirCommand`` and ``IgnitionCommand`` frames; everything else is
         ignored."""
+        only = self._commands_only
+        if only is not None and getattr(msg, "arbitration_id", None) not in only:
+            return _IDLE
         frame = self.codec.decode(msg)
         if frame.name == IgnitionCommand.NAME:
             self._on_ignition(frame)
@@ -235,10 +248,10 @@ class PlantApplication:
         ):
             name = frame.NAME
             msg = self.codec.pack(frame)
-            if f.hits(drop, k):
+            if drop and f.hits(drop, k):  # (no windows: nothing to look at)
                 self.injected[f"{name}_dropped"] += 1
                 continue
-            if f.hits(corrupt, k):
+            if corrupt and f.hits(corrupt, k):
                 msg.data[4] ^= 0x01  # a payload bit flipped on the wire
                 self.injected[f"{name}_corrupted"] += 1
             frames.append(msg)

@@ -71,8 +71,9 @@ class TcuApplication:
         self._sent_up_to = -1
         self.hellos = 0
         # What the TCU listens to, as a controller's acceptance filter would: the crank
-        # events and the ECU's announcement (the commands and status after it: not decoded).
-        self._heard = frozenset(codec.frame_id(m) for m in (EngineTorque, EngineAir, EcuStatus))
+        # events, and before the first of them the ECU's announcement (its status).
+        self._events = frozenset(codec.frame_id(m) for m in (EngineTorque, EngineAir))
+        self._status_id = codec.frame_id(EcuStatus)
 
     def _request(self, target: int) -> Outgoing:
         r = float(self.reference[min(target, len(self.reference) - 1)])
@@ -96,7 +97,8 @@ class TcuApplication:
         """On crank event j (``EngineTorque(j)`` or ``EngineAir(j)``, whichever comes first)
         request stroke ``j + lead + h``; on the ECU's announcement before the first event,
         the first requests again."""
-        if getattr(msg, "arbitration_id", None) not in self._heard:
+        arb = getattr(msg, "arbitration_id", None)
+        if arb not in self._events and (arb != self._status_id or self._last_event is not None):
             return _IDLE
         frame = self.codec.decode(msg)
         event = frame.value

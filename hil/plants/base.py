@@ -5,8 +5,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Protocol
 
-from ecu.frozen import frozen_builder
-
 FIRING_ORDERS: dict[int, tuple[int, ...]] = {
     3: (1, 2, 3),  # inline three
     4: (1, 3, 4, 2),  # inline four (the paper's 2AZ-FE)
@@ -61,11 +59,6 @@ class PlantSample:
     air: float
     rpm: float
     cylinder: int
-
-
-plant_sample = frozen_builder(PlantSample)
-"""``PlantSample(k, torque, air, rpm, cylinder)``, all given, without the frozen
-``__init__`` (a plant's step, once per stroke)."""
 
 
 class Plant(Protocol):

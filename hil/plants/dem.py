@@ -14,7 +14,7 @@ from __future__ import annotations
 from collections import deque
 
 from ecu.model import DemParameters
-from hil.plants.base import PlantSample, firing_order, plant_sample, spark_efficiency
+from hil.plants.base import PlantSample, firing_order, spark_efficiency
 
 
 class DemPlant:
@@ -99,4 +99,4 @@ class DemPlant:
         self._k = k + 1
         self._spark = 1.0  # the next combustion is at base spark unless told otherwise
         # the power stroke of segment k burns the charge drawn d segments earlier
-        return plant_sample(k, torque, air_command, self.rpm, self._firing[(k - self._d) % n])
+        return PlantSample(k, torque, air_command, self.rpm, self._firing[(k - self._d) % n])

@@ -18,8 +18,8 @@ import numpy as np
 from ecu.bus.codec import FrameCodec
 from ecu.bus.frames import EngineAir, EngineTorque, signal
 from ecu.node.recorder import FrameRecorder
+from ecu.strokelog import StrokeLog
 from hil.plants.base import firing_order
-from hil.recording.strokelog import StrokeLog
 
 
 @dataclass

@@ -4,42 +4,34 @@ from __future__ import annotations
 
 import functools
 import math
-from collections.abc import Callable, Iterable, Iterator
-from dataclasses import dataclass
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import numpy as np
 from numpy.typing import NDArray
 
 from ecu.io import Outputs, write_json
+from ecu.strokelog import ROW_GROUP_STROKES, StrokeLog, StrokeLogFile, StrokeLogWriter
+from hil.recording.formats.detect import detect_format
+from hil.recording.formats.dispatch import open_recording
 from hil.recording.mapping import ImportMapping, normalise_unit, short
-from hil.recording.readers import (
-    CHUNK_SAMPLES,
-    RecordingError,
-    TimeSeriesTable,
-    detect_format,
-    open_recording,
-)
-from hil.recording.resample import ResampleStats, StreamResampler, concat_logs
-from hil.recording.sampling import ValueCounts
-from hil.recording.strokelog import (
-    ROW_GROUP_STROKES,
+from hil.recording.resample import StreamResampler, concat_logs
+from hil.recording.sampling import exact_median
+from hil.recording.summary import (
+    LOCKSTEP,
     ImportSummary,
-    StrokeLog,
-    StrokeLogWriter,
-    StrokeRate,
+    RecordingFigures,
+    StrokeFigures,
+    import_summary,
 )
+from hil.recording.table import CHUNK_SAMPLES, RecordingError, TimeSeriesTable
 
 __all__ = [
     "ImportStream",
-    "RecordingFigures",
-    "StrokeFigures",
     "check_units",
-    "exact_median",
     "import_committed",
     "import_recording",
     "import_to_parquet",
-    "summarise",
 ]
 
 _SPEED = ("rpm", "rad/s", "1/s")
@@ -80,217 +72,6 @@ def check_units(table: TimeSeriesTable, mapping: ImportMapping) -> None:
     air_family = _AIR_FLOW if mapping.air.unit in _AIR_FLOW else (mapping.air.unit,)
     _check_one(table, "air", mapping.air.source, mapping.air.unit, air_family)
     _check_one(table, "torque", mapping.torque.source, mapping.torque.unit, (mapping.torque.unit,))
-
-
-_LOCKSTEP = (
-    ": the time stamps are not engine time (a lockstep bench run?); hil replay reads such "
-    "logs stroke by stroke"
-)
-
-
-def _fmt(x: float) -> str:
-    return f"{x:.3g}"
-
-
-@dataclass
-class StrokeFigures:
-    """What the summary needs of the strokes, added up piece by piece (the median of the
-    stroke rate aside: :func:`exact_median`).
-
-    Attributes
-    ----------
-    strokes, strokes_invalid : int
-        Strokes, and those marked invalid.
-    segments : int
-        Runs of valid strokes.
-    rpm_min, rpm_max : float
-        Speed range over the valid strokes (±inf while there are none).
-    sps_min, sps_max : float
-        Stroke rate range over the valid strokes, 1/s.
-    valid : int
-        Valid strokes.
-    """
-
-    strokes: int = 0
-    strokes_invalid: int = 0
-    segments: int = 0
-    rpm_min: float = math.inf
-    rpm_max: float = -math.inf
-    sps_min: float = math.inf
-    sps_max: float = -math.inf
-    valid: int = 0
-
-    def add(self, log: StrokeLog, mapping: ImportMapping) -> None:
-        """Count the strokes of ``log``."""
-        self.strokes += len(log)
-        self.strokes_invalid += log.strokes_invalid
-        self.segments = max(self.segments, log.segments)
-        rpm = log.rpm[log.valid]
-        self.valid += int(rpm.size)
-        if rpm.size:
-            sps = np.asarray(mapping.engine.strokes_per_s(rpm), dtype=np.float64)
-            self.rpm_min = min(self.rpm_min, float(rpm.min()))
-            self.rpm_max = max(self.rpm_max, float(rpm.max()))
-            self.sps_min = min(self.sps_min, float(sps.min()))
-            self.sps_max = max(self.sps_max, float(sps.max()))
-
-
-@dataclass(frozen=True)
-class RecordingFigures:
-    """What the summary needs of the recording: format, samples, span (s), median step (s)."""
-
-    source_format: str
-    samples: int
-    duration_s: float
-    period_s: float
-
-
-def exact_median(source: Callable[[], Iterable[NDArray[np.float64]]], cap: int = 1 << 16) -> float:
-    """``np.median`` of values that are read in pieces, exactly, in bounded memory.
-
-    The values are read again (``source()``) a few times: the range is cut into 1024 bins,
-    the bin that holds the middle rank is kept, until at most ``cap`` values are left,
-    which are then sorted, or the bin cannot be cut any finer in floating point, when its
-    few distinct values are counted (:class:`~hil.recording.sampling.ValueCounts`). NaN
-    without values.
-    """
-    n = 0
-    lo, hi = math.inf, -math.inf
-    for x in source():
-        if x.size:
-            n += int(x.size)
-            lo = min(lo, float(x.min()))
-            hi = max(hi, float(x.max()))
-    if n == 0:
-        return math.nan
-    top = float(np.nextafter(hi, math.inf))
-
-    def select(rank: int) -> float:
-        a, b, below, inside = lo, top, 0, n  # values in [a, b); `below` of them under a
-        stuck: tuple[float, float] | None = None
-        while True:
-            if inside > cap and (a, b) == stuck:
-                # no narrower bin in floating point: [a, b) holds few distinct doubles (a
-                # million equal speeds: one), counted rather than held
-                left = ValueCounts()
-                for x in source():
-                    left.add(x[(x >= a) & (x < b)])
-                return left.at(rank - below)
-            if inside <= cap:
-                kept = [x[(x >= a) & (x < b)] for x in source()]
-                return float(np.sort(np.concatenate(kept))[rank - below])
-            edges = np.linspace(a, b, 1025)
-            counts = np.zeros(1024, dtype=np.int64)
-            for x in source():
-                xi = x[(x >= a) & (x < b)]
-                idx = np.clip(np.searchsorted(edges, xi, side="right") - 1, 0, 1023)
-                counts += np.bincount(idx, minlength=1024)
-            cum = np.cumsum(counts)
-            k = int(np.searchsorted(cum, rank - below + 1, side="left"))
-            na, nb = float(edges[k]), float(edges[k + 1]) if k < 1023 else b
-            if na == a and nb == b:
-                stuck = (a, b)
-                continue
-            below += int(cum[k - 1]) if k else 0
-            inside = int(counts[k])
-            a, b = na, nb
-
-    if n % 2:
-        return select(n // 2)
-    return float(np.mean(np.array([select(n // 2 - 1), select(n // 2)])))
-
-
-def _summary(
-    figs: StrokeFigures,
-    sps_median: float,
-    rec: RecordingFigures,
-    mapping: ImportMapping,
-    stats: ResampleStats,
-    warnings: list[str],
-    columns: Iterable[str],
-    log_units: dict[str, str],
-) -> ImportSummary:
-    eng = mapping.engine
-    rate = (
-        StrokeRate(sps_median, figs.sps_min, figs.sps_max)
-        if figs.valid
-        else StrokeRate(np.nan, np.nan, np.nan)
-    )
-    fs = 1.0 / rec.period_s
-    notes = list(warnings)
-    if figs.valid and fs < rate.max:
-        notes.append(
-            f"sampled at {_fmt(fs)} Hz, below the stroke rate of {rate.min:.0f}–{rate.max:.0f} "
-            f"strokes/s: dynamics above {_fmt(fs / 2)} Hz are not in the data"
-        )
-    if stats.dropouts:
-        notes.append(
-            f"{stats.dropouts} logger dropouts (steps over {mapping.resample.max_gap_samples:g} "
-            f"sample periods, {stats.dropout_s:.3g} s in all): {stats.strokes_in_dropouts} "
-            "strokes in them are invalid"
-        )
-    if stats.strokes_stopped:
-        notes.append(
-            f"{stats.strokes_stopped} strokes with the engine below "
-            f"{mapping.resample.stop_rpm:g} rpm (mapping.resample.stop_rpm) are invalid"
-        )
-    if stats.strokes_nonfinite:
-        notes.append(
-            f"{stats.samples_nonfinite} samples without a finite speed, air or torque: "
-            f"{stats.strokes_nonfinite} strokes are invalid"
-        )
-    if stats.strokes_implausible:
-        notes.append(
-            f"{stats.strokes_implausible} strokes are invalid, their values not physical: "
-            f"{stats.implausible}"
-        )
-    if rec.source_format == "me7logger" and mapping.torque.source.startswith("mi"):
-        notes.append(
-            f"torque {mapping.torque.source!r} is the ECU's torque model, "
-            "not a cylinder-pressure measurement"
-        )
-    if rec.source_format == "can" and rec.samples > 8 * max(figs.strokes, 1):
-        notes.append(
-            f"{rec.samples} frames of {short(mapping.speed.source)} but only {figs.strokes} "
-            f"strokes by their time stamps{_LOCKSTEP}"
-        )
-    units = {"k": "", "t_s": "s", "segment": "", "valid": "", **log_units}
-    return ImportSummary(
-        source_format=rec.source_format,
-        strokes=figs.strokes,
-        segments=figs.segments,
-        strokes_invalid=figs.strokes_invalid,
-        strokes_implausible=stats.strokes_implausible,
-        duration_s=rec.duration_s,
-        sample_rate_hz=float(fs),
-        stroke_rate_hz=rate,
-        rpm_min=figs.rpm_min if figs.valid else float("nan"),
-        rpm_max=figs.rpm_max if figs.valid else float("nan"),
-        cylinders=eng.cylinders,
-        warnings=notes,
-        units={k: units[k] for k in columns if k in units},
-    )
-
-
-def summarise(
-    log: StrokeLog,
-    table: TimeSeriesTable,
-    mapping: ImportMapping,
-    stats: ResampleStats,
-    warnings: list[str],
-) -> ImportSummary:
-    """The summary of an import (docs/reference/json.md), with the warnings a user must read."""
-    figs = StrokeFigures()
-    figs.add(log, mapping)
-    sps = np.asarray(mapping.engine.strokes_per_s(log.rpm[log.valid]), dtype=np.float64)
-    rec = RecordingFigures(
-        table.source_format,
-        len(table),
-        float(table.time[-1] - table.time[0]),
-        table.sample_period_s,
-    )
-    median = float(np.median(sps)) if sps.size else math.nan
-    return _summary(figs, median, rec, mapping, stats, warnings, log.columns(), log.units)
 
 
 class ImportStream:
@@ -390,7 +171,7 @@ class ImportStream:
             return f"no valid stroke of {self.figures.strokes}: " + ", ".join(shown)
         rec = self.recording
         return f"{rec.samples} samples over {rec.t_last - rec.t_first:.3g} s make no stroke" + (
-            _LOCKSTEP if rec.table.source_format == "can" else ""
+            LOCKSTEP if rec.table.source_format == "can" else ""
         )
 
     def empty(self) -> StrokeLog:
@@ -406,7 +187,7 @@ class ImportStream:
             rec.table.source_format, rec.samples, rec.t_last - rec.t_first, rec.period
         )
         empty = self.empty()
-        return _summary(
+        return import_summary(
             self.figures,
             sps_median,
             figs,
@@ -483,7 +264,7 @@ def import_to_parquet(
     on_stroke: Callable[[int], object] | None = None,
 ) -> ImportSummary:
     """``hil import LOG --out X.parquet`` in bounded memory: the recording is read in chunks
-    and its strokes written as they come (:class:`~hil.recording.strokelog.StrokeLogWriter`);
+    and its strokes written as they come (:class:`~ecu.strokelog.StrokeLogWriter`);
     the file is the one :func:`import_recording` + :meth:`StrokeLog.write_parquet` writes,
     byte for byte.
 
@@ -524,8 +305,6 @@ def import_to_parquet(
     >>> round(float(log.torque_nm[0]), 2), round(float(log.rpm[0]))
     (100.28, 1500)
     """
-    from ecu.identify.strokelog import StrokeLogFile
-
     imp = ImportStream(path, mapping, dbc, chunk_samples)
     writer = StrokeLogWriter(out)
     written = 0

@@ -39,8 +39,9 @@ from ecu.bus.frames import (
 from ecu.bus.frames import TorqueRequest as TorqueRequestFrame
 from ecu.config import format_error, parse_override, set_dotted
 from ecu.errors import ConfigError
-from ecu.identify.strokelog import PLAUSIBLE
 from ecu.section import Interval, Section
+from ecu.strokelog import COLUMNS as CORE_COLUMNS
+from ecu.strokelog import OPTIONAL_QUANTITIES, PLAUSIBLE
 
 __all__ = [
     "CORE_COLUMNS",
@@ -72,20 +73,6 @@ CarrySample = Literal["interpolate", "mean", "hold"]
 """Also ``"hold"`` (the last logged value at or before the event: the values stay the
 log's own) for the optional quantities and the extra channels."""
 Format = Literal["me7logger", "csv", "mdf", "can"]
-
-CORE_COLUMNS: Final[tuple[str, ...]] = (
-    "k",
-    "t_s",
-    "segment",
-    "valid",
-    "rpm",
-    "air_mg",
-    "torque_nm",
-)
-"""The columns every stroke log has, in order."""
-
-OPTIONAL_QUANTITIES: Final[tuple[str, ...]] = ("throttle", "pedal", "gear", "spark")
-"""Quantities a mapping may name besides speed, air and torque (their column names)."""
 
 # Unit spellings met in logs and mappings → the canonical unit. A unit that normalises to
 # something outside a quantity's set is "not convertible" for that quantity.

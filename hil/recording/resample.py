@@ -31,17 +31,17 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from fractions import Fraction
-from typing import Any, Final
+from typing import Final
 
 import numpy as np
 from numpy.typing import NDArray
 
 from ecu.segments import SegmentCounter
+from ecu.strokelog import StrokeLog
 from hil.recording.mapping import MG_PER_S, RPM_PER, CarrySample, ImportMapping, short
 from hil.recording.plausibility import RangeCheck
-from hil.recording.readers import RecordingError, TimeSeriesTable
 from hil.recording.sampling import (
     count_in_span,
     sample_as,
@@ -51,7 +51,7 @@ from hil.recording.sampling import (
     value_at,
     value_held,
 )
-from hil.recording.strokelog import StrokeLog
+from hil.recording.table import RecordingError, TimeSeriesTable
 
 __all__ = [
     "MG_PER_S",
@@ -310,6 +310,16 @@ class StreamResampler:
             )
         return self._emit(final=True)
 
+    def empty(self) -> StrokeLog:
+        """A log of no strokes with the columns, header and units of the strokes made."""
+        log = StrokeLog.empty(self.cylinders, optional=self.optional, extra=self.extra)
+        return replace(
+            log,
+            source_format=self.source_format,
+            strokes_per_cycle=self.strokes_per_cycle,
+            units=dict(self.units),
+        )
+
     @property
     def stats(self) -> ResampleStats:
         """The counts so far (complete after :meth:`finish`)."""
@@ -533,28 +543,4 @@ def resample(
 
 def concat_logs(parts: list[StrokeLog], rs: StreamResampler) -> StrokeLog:
     """The strokes of a :class:`StreamResampler` in one log (its columns and units)."""
-    columns = [p.columns() for p in parts]
-
-    def cat(name: str, dtype: Any) -> NDArray[Any]:
-        arrays = [c[name] for c in columns]
-        return np.concatenate(arrays) if arrays else np.zeros(0, dtype=dtype)
-
-    opt: dict[str, Any] = {
-        name: cat(name, np.float64) if name in rs.optional else None
-        for name in ("throttle", "pedal", "gear", "spark")
-    }
-    return StrokeLog(
-        k=cat("k", np.int64),
-        t_s=cat("t_s", np.float64),
-        segment=cat("segment", np.int64),
-        valid=cat("valid", np.bool_),
-        rpm=cat("rpm", np.float64),
-        air_mg=cat("air_mg", np.float64),
-        torque_nm=cat("torque_nm", np.float64),
-        cylinders=rs.cylinders,
-        source_format=rs.source_format,
-        strokes_per_cycle=rs.strokes_per_cycle,
-        extra={x: cat(x, np.float64) for x in rs.extra},
-        units=dict(rs.units),
-        **opt,
-    )
+    return StrokeLog.concat(parts, rs.empty())

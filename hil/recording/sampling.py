@@ -8,13 +8,18 @@ exact mean over the segment. Each segment's integral is summed from the samples 
 alone: no running sum over the log, whose rounding grows with it (a spike of 1e20 once
 made every later difference of such sums 0). A segment that touches a non-finite sample
 gets NaN (nothing is bridged). :func:`resample_onto` takes a signal on its own time base
-onto another (an MDF channel, a CAN signal onto the speed's); :class:`ValueCounts` and
-:class:`StepMedian` give exact medians in memory bounded by the distinct values.
+onto another (an MDF channel, a CAN signal onto the speed's), whole or a window at a time
+(a streamed read: the same values); :class:`ValueCounts`
+and :class:`StepMedian` give exact medians in memory bounded by the distinct values, and
+:func:`exact_median` the median of values read again in pieces.
 """
 
 from __future__ import annotations
 
+import array
 import math
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
@@ -22,10 +27,13 @@ from numpy.typing import NDArray
 from hil.recording.mapping import CarrySample
 
 __all__ = [
+    "SignalPass",
+    "SignalSpan",
     "StepMedian",
     "ValueCounts",
     "bad_intervals",
     "count_in_span",
+    "exact_median",
     "resample_onto",
     "sample_as",
     "segment_integral",
@@ -126,46 +134,6 @@ def sample_as(
     return segment_mean(t, y, a, b)
 
 
-def resample_onto(
-    ts: FloatArray,
-    ys: FloatArray,
-    tb: FloatArray,
-    max_gap_samples: float,
-    *,
-    hold: bool = False,
-) -> FloatArray:
-    """A signal on its own time base, linearly interpolated onto the base ``tb``.
-
-    With ``hold`` the last value at or before each base time is taken instead (the values
-    stay the signal's own: a gear stays a whole gear). Outside the signal's span and inside
-    its gaps (a step longer than ``max_gap_samples`` of its median period) the result is
-    NaN: nothing is interpolated across a gap.
-    """
-    fin = np.isfinite(ts)  # a sample without a time (a damaged file) is none
-    order = np.argsort(ts[fin], kind="stable")
-    ts, ys = ts[fin][order], ys[fin][order]
-    keep = np.ones(ts.size, dtype=bool)
-    keep[1:] = np.diff(ts) > 0
-    ts, ys = ts[keep], ys[keep]
-    if ts.size == 0:
-        return np.full(tb.shape, np.nan)
-    if ts.size == 1:
-        return np.where(tb == ts[0], ys[0], np.nan)
-    if hold:
-        i = np.searchsorted(ts, tb, side="right") - 1
-        y = np.where((i >= 0) & (tb <= ts[-1]), ys[np.clip(i, 0, ts.size - 1)], np.nan)
-    else:
-        y = np.interp(tb, ts, ys, left=np.nan, right=np.nan)
-    steps = np.diff(ts)
-    limit = max_gap_samples * float(np.median(steps)) * (1.0 + 1e-9)
-    j = np.searchsorted(ts, tb, side="right")
-    inside = (j > 0) & (j < ts.size)
-    jj = np.clip(j, 1, ts.size - 1)
-    in_gap = inside & (steps[jj - 1] > limit) & (tb != ts[jj - 1])
-    y[in_gap] = np.nan
-    return y
-
-
 class ValueCounts:
     """Numbers that arrive in pieces, kept as their distinct values and how often each came
     (16 bytes a distinct value): exact ranks and median in memory bounded by the distinct
@@ -222,3 +190,162 @@ class StepMedian:
     def median(self) -> float:
         """``np.median`` of all the steps (NaN without any)."""
         return self.steps.median()
+
+
+@dataclass(frozen=True)
+class SignalSpan:
+    """What a signal's values at any time depend on besides its samples nearby.
+
+    Attributes
+    ----------
+    size : int
+        Distinct sample times.
+    first, last : float
+        First and last sample time, s.
+    value0 : float
+        The first sample's value.
+    step : float
+        Median step between its distinct sample times, s (the gap rule's unit).
+    """
+
+    size: int
+    first: float
+    last: float
+    value0: float
+    step: float
+
+
+def resample_onto(
+    ts: FloatArray,
+    ys: FloatArray,
+    tb: FloatArray,
+    max_gap_samples: float,
+    *,
+    hold: bool = False,
+    signal: SignalSpan | None = None,
+) -> FloatArray:
+    """A signal on its own time base, linearly interpolated onto the base ``tb``.
+
+    With ``hold`` the last value at or before each base time is taken instead (the values
+    stay the signal's own: a gear stays a whole gear). Outside the signal's span and inside
+    its gaps (a step longer than ``max_gap_samples`` of its median period) the result is
+    NaN: nothing is interpolated across a gap.
+
+    With ``signal`` (the whole signal's, learnt by a first pass of a streamed read),
+    ``ts``/``ys`` are a window of its distinct, increasing samples around ``tb`` (the last
+    sample at or before ``tb[0]`` and one after ``tb[-1]``, unless the signal ends first):
+    the same values bit for bit however the base times are cut.
+    """
+    if signal is None:
+        fin = np.isfinite(ts)  # a sample without a time (a damaged file) is none
+        order = np.argsort(ts[fin], kind="stable")
+        ts, ys = ts[fin][order], ys[fin][order]
+        keep = np.ones(ts.size, dtype=bool)
+        keep[1:] = np.diff(ts) > 0
+        ts, ys = ts[keep], ys[keep]
+        signal = SignalSpan(
+            size=int(ts.size),
+            first=float(ts[0]) if ts.size else math.nan,
+            last=float(ts[-1]) if ts.size else math.nan,
+            value0=float(ys[0]) if ys.size else math.nan,
+            step=float(np.median(np.diff(ts))) if ts.size >= 2 else math.nan,
+        )
+    if signal.size == 0:
+        return np.full(tb.shape, np.nan)
+    if signal.size == 1:
+        return np.where(tb == signal.first, signal.value0, np.nan)
+    if hold:
+        i = np.searchsorted(ts, tb, side="right") - 1
+        ok = (tb >= signal.first) & (tb <= signal.last)
+        y = np.where(ok, ys[np.clip(i, 0, ts.size - 1)], np.nan)
+    else:
+        y = np.interp(tb, ts, ys, left=np.nan, right=np.nan)
+    if ts.size >= 2:
+        limit = max_gap_samples * signal.step * (1.0 + 1e-9)
+        j = np.searchsorted(ts, tb, side="right")
+        inside = (tb >= signal.first) & (tb < signal.last)
+        jj = np.clip(j, 1, ts.size - 1)
+        with np.errstate(invalid="ignore"):
+            in_gap = inside & (np.diff(ts)[jj - 1] > limit) & (tb != ts[jj - 1])
+        y[in_gap] = np.nan
+    return np.asarray(y, dtype=np.float64)
+
+
+@dataclass
+class SignalPass:
+    """What a first pass over a streamed signal learns of it (an MDF channel, a CAN
+    signal): its :class:`SignalSpan`, and how many values it had."""
+
+    raw: int = 0  # values read
+    size: int = 0  # distinct times (a repeated time keeps its first value)
+    first: float = math.nan
+    last: float = math.nan
+    prev: float = -math.inf
+    value0: float = math.nan
+    med: StepMedian = field(default_factory=StepMedian)
+    pending: array.array[float] = field(default_factory=lambda: array.array("d"))
+
+    def flush(self) -> None:
+        """Count the steps of the times held in :attr:`pending`."""
+        if len(self.pending):
+            self.med.add(np.frombuffer(self.pending, dtype=np.float64).copy())
+            self.pending = array.array("d")
+
+    def span(self) -> SignalSpan:
+        """The signal's span, once every sample has been seen (and flushed)."""
+        return SignalSpan(self.size, self.first, self.last, self.value0, self.med.median())
+
+
+def exact_median(source: Callable[[], Iterable[NDArray[np.float64]]], cap: int = 1 << 16) -> float:
+    """``np.median`` of values that are read in pieces, exactly, in bounded memory.
+
+    The values are read again (``source()``) a few times: the range is cut into 1024 bins,
+    the bin that holds the middle rank is kept, until at most ``cap`` values are left,
+    which are then sorted, or the bin cannot be cut any finer in floating point, when its
+    few distinct values are counted (:class:`ValueCounts`). NaN
+    without values.
+    """
+    n = 0
+    lo, hi = math.inf, -math.inf
+    for x in source():
+        if x.size:
+            n += int(x.size)
+            lo = min(lo, float(x.min()))
+            hi = max(hi, float(x.max()))
+    if n == 0:
+        return math.nan
+    top = float(np.nextafter(hi, math.inf))
+
+    def select(rank: int) -> float:
+        a, b, below, inside = lo, top, 0, n  # values in [a, b); `below` of them under a
+        stuck: tuple[float, float] | None = None
+        while True:
+            if inside > cap and (a, b) == stuck:
+                # no narrower bin in floating point: [a, b) holds few distinct doubles (a
+                # million equal speeds: one), counted rather than held
+                left = ValueCounts()
+                for x in source():
+                    left.add(x[(x >= a) & (x < b)])
+                return left.at(rank - below)
+            if inside <= cap:
+                kept = [x[(x >= a) & (x < b)] for x in source()]
+                return float(np.sort(np.concatenate(kept))[rank - below])
+            edges = np.linspace(a, b, 1025)
+            counts = np.zeros(1024, dtype=np.int64)
+            for x in source():
+                xi = x[(x >= a) & (x < b)]
+                idx = np.clip(np.searchsorted(edges, xi, side="right") - 1, 0, 1023)
+                counts += np.bincount(idx, minlength=1024)
+            cum = np.cumsum(counts)
+            k = int(np.searchsorted(cum, rank - below + 1, side="left"))
+            na, nb = float(edges[k]), float(edges[k + 1]) if k < 1023 else b
+            if na == a and nb == b:
+                stuck = (a, b)
+                continue
+            below += int(cum[k - 1]) if k else 0
+            inside = int(counts[k])
+            a, b = na, nb
+
+    if n % 2:
+        return select(n // 2)
+    return float(np.mean(np.array([select(n // 2 - 1), select(n // 2)])))

@@ -1,0 +1,84 @@
+"""``ecu identify --toml``: the fitted model as a ``[nominal]`` section ``--config`` accepts."""
+
+from __future__ import annotations
+
+import tomllib
+from pathlib import Path
+
+from ecu.config import Config, build_config, nominal_section
+from ecu.errors import ConfigError
+from ecu.identification.logs import IdentifyError
+from ecu.identification.report import IdentificationReport
+
+__all__ = ["nominal_toml"]
+
+
+def nominal_toml(report: IdentificationReport, json_path: str | Path | None = None) -> str:
+    """The ``[nominal]`` section of the identified model (and ``[tune]`` pointing at the
+    identification's JSON, so that ``ecu tune-q --config`` takes its box).
+
+    Raises
+    ------
+    IdentifyError
+        With :attr:`IdentificationReport.nominal_refused` (not converged, not better than
+        the static baseline — both figures in the message —, or not minimum phase: the
+        bound and the nearest admissible K_nom), or a section ``--config`` would refuse.
+    """
+    p = report.parameters
+    refused = report.nominal_refused
+    if refused is not None:
+        only_phase = refused.startswith("the fit is not minimum phase")
+        hint = "; --set nominal.K=… on the fitted values" if only_phase else ""
+        raise IdentifyError(f"{refused} (no [nominal] written{hint})")
+    lines = [
+        f"# ecu identify: the DEM fitted to {', '.join(report.logs)}",
+        f"# fit {report.fit_percent:.2f} % (static gain {report.baseline_fit_percent:.2f} %), "
+        f"{report.strokes_used} strokes, torque from {report.torque_source}",
+    ]
+    if report.validation_logs:
+        val = ", ".join(
+            f"{name} {v:.2f} % (static {b:.2f} %)"
+            for name, v, b in zip(
+                report.validation_logs,
+                report.validation_fit_percent,
+                report.baseline_validation_fit_percent,
+                strict=True,
+            )
+        )
+        lines.append(f"# validation: {val}")
+    if "offset_nm" in p:
+        lines.append(
+            f"# torque offset {p['offset_nm']:.4g} N·m (friction, pumping) is not part of the "
+            "nominal model: the observer sees it as a constant disturbance"
+        )
+    if report.speed_schedule is not None:
+        s = report.speed_schedule
+        lines.append(
+            f"# F = exp(−4π/(ω_e·τ_f)), τ_f = {s.tau_f_s:.4g} s, given at {s.rpm_ref:.0f} rpm "
+            f"(F {s.F_range[0]:.3g}…{s.F_range[1]:.3g} over {s.rpm_range[0]:.0f}–"
+            f"{s.rpm_range[1]:.0f} rpm)"
+        )
+    lines += nominal_section(
+        {
+            **{k: p[k] for k in ("K", "F", "X", "eta")},
+            "Hu": report.given.get("Hu", 44.0),
+            "afr": report.given.get("afr", 14.7),
+            "d": report.d,
+            "cylinders": report.cylinders,
+        }
+    )
+    if json_path is not None:
+        where = str(Path(json_path).resolve()).replace("\\", "\\\\").replace('"', '\\"')
+        lines += [
+            "# the uncertainty box of ecu tune-q: these 95 % intervals (× tune.widen)",
+            "[tune]",
+            'box = "identified"',
+            f'identified = "{where}"',
+            "",
+        ]
+    text = "\n".join(lines)
+    try:
+        build_config(tomllib.loads(text), Config)
+    except (ConfigError, tomllib.TOMLDecodeError) as exc:  # never write what --config refuses
+        raise IdentifyError(f"the identified model is not a valid configuration: {exc}") from None
+    return text

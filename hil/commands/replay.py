@@ -1,0 +1,234 @@
+"""``hil replay``: a recorded log through the observer, onto a bus, against golden outputs,
+or handed over to the plant model."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from ecu.commandline import (
+    add_bus_options,
+    add_common,
+    input_file,
+    input_text,
+    non_negative_float,
+    output_file,
+    positive_float,
+    positive_int,
+)
+from ecu.errors import ConfigError
+from ecu.io import discard, stage, write_json
+from ecu.node.bus import open_node_bus
+from ecu.progress import BatchProgress, mark_partial
+from hil import replay as rp
+from hil.commands.common import checked_outputs, commit, config_from
+from hil.config import HilConfig
+from hil.stream import SeriesWriter
+
+HELP = (
+    "a recorded log through the observer, onto a bus, "
+    "against golden outputs, or handed over to the plant model"
+)
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    add_common(p)
+    p.add_argument(
+        "log",
+        type=input_file,
+        metavar="LOG",
+        help="python-can log (.blf .asc .log .csv .trc .mf4 …) or a stroke log (.parquet)",
+    )
+    p.add_argument(
+        "--series",
+        type=output_file,
+        metavar="FILE",
+        help="write one row per stroke (.parquet or .csv): k, t_s, segment, valid, rpm, "
+        "air_mg, torque_nm, equivalent_input_mg, disturbance_mg, air_delayed_mg and the "
+        "extra channels",
+    )
+    p.add_argument(
+        "--intervention",
+        metavar="CHANNEL",
+        help="compare the estimate with basic − actual torque, CHANNEL the log's basic torque "
+        "(ME7: mibas_w); the JSON gets 'intervention'",
+    )
+    p.add_argument(
+        "--intervention-scale",
+        type=positive_float,
+        default=1.0,
+        metavar="NM",
+        help="N·m per unit of --intervention (ME7's %%: MDNORM/100, e.g. 6)",
+    )
+    p.add_argument(
+        "--spark-efficiency",
+        metavar="CHANNEL",
+        help="divide the torque by this spark efficiency before the observer, as the ECU's "
+        "torque split does: a channel of the log or NUM/DEN of two (ME7: mifa_w/mibas_w, "
+        "with mifa_w among the import mapping's extra channels); the JSON gets "
+        "'spark_efficiency'",
+    )
+    p.add_argument("--to-bus", action="store_true", help="send the log's input frames onto bus.*")
+    add_bus_options(p)
+    p.add_argument(
+        "--timing",
+        choices=["original", "stroke"],
+        default="original",
+        help="with --to-bus: recorded gaps, or one crank event per stroke at plant.rpm",
+    )
+    p.add_argument("--speed", type=positive_float, default=1.0,
+                   help="with --to-bus: time divided by this")  # fmt: skip
+    p.add_argument("--golden", type=input_text, metavar="FILE.json",
+                   help="compare the ECU's outputs to these")  # fmt: skip
+    p.add_argument("--update-golden", action="store_true", help="write --golden instead")
+    p.add_argument(
+        "--tolerance",
+        type=non_negative_float,
+        default=1e-6,
+        metavar="MG",
+        help="largest accepted difference of air command and estimate, mg",
+    )
+    p.add_argument(
+        "--takeover",
+        type=positive_int,
+        metavar="N",
+        help="replay up to stroke N, then the plant model runs on under the ECU",
+    )
+    p.add_argument(
+        "--strokes",
+        type=positive_int,
+        default=200,
+        help="with --takeover: strokes to run after N (default 200)",
+    )
+
+
+def run(args: argparse.Namespace) -> int:
+    cfg = config_from(args)
+    # What each way of replaying writes; a flag that cannot apply is refused, not ignored.
+    writes = {"to_bus": (), "golden": ("json",), "takeover": ("json",)}
+    modes = [m for m in writes if getattr(args, m) not in (None, False)]
+    if len(modes) > 1:
+        raise ConfigError(" and ".join(_flag(m) for m in modes) + " exclude each other")
+    if not modes:
+        return _observe(args, cfg)
+    mode = modes[0]
+    for f in ("series", "plot", "json", "intervention", "spark_efficiency"):
+        if getattr(args, f) and f not in writes[mode]:
+            raise ConfigError(f"{_flag(f)} cannot apply with {_flag(mode)}")
+    if Path(args.log).suffix.lower() == ".parquet":
+        raise ConfigError(
+            f"{_flag(mode)} needs a CAN log; a stroke log (.parquet) is replayed through the "
+            "observer (or written as a CAN log by hil import --out FILE.blf)"
+        )
+    msgs = rp.read_log(args.log)
+    if args.to_bus:
+        bus = open_node_bus(cfg, announce=True)
+        try:
+            n = rp.replay_to_bus(bus, msgs, timing=args.timing, rpm=cfg.plant.rpm, speed=args.speed)
+        finally:
+            bus.shutdown()
+        print(
+            f"replayed {n} frames onto {cfg.bus.interface}:{cfg.bus.channel} "
+            f"({args.timing} timing, speed ×{args.speed:g})"
+        )
+        return 0
+    if args.golden:
+        produced = rp.ecu_on_log(cfg, msgs)
+        golden_path = Path(args.golden)
+        if args.update_golden:
+            write_json(golden_path, {"log": Path(args.log).name, **produced.to_json()})
+            print(f"golden outputs written to {golden_path} ({len(produced.target)} strokes)")
+            return 0
+        if not golden_path.is_file():
+            raise rp.ReplayError(
+                f"golden file {str(golden_path)!r} does not exist (create it with --update-golden)"
+            )
+        golden = rp.load_golden(golden_path)
+        try:
+            report = rp.compare_golden(produced, golden, args.tolerance)
+        except rp.GoldenMismatchError as exc:
+            print(f"hil replay: {exc}", file=sys.stderr)
+            return 1
+        if args.json:
+            write_json(args.json, report.to_json())
+        print(
+            f"outputs match {golden_path} ({len(produced.target)} strokes, "
+            f"max |Δair| {report.max_diff_air_command:.3g} mg)"
+        )
+        return 0
+    result = rp.takeover(cfg, msgs, args.takeover, args.strokes)
+    if args.json:
+        write_json(args.json, result.to_json())
+    print(
+        f"plant takes over at stroke {result.takeover_stroke}: torque step "
+        f"{result.torque_step_at_takeover:+.3f} N·m, final mode {result.final_mode}"
+    )
+    return 0
+
+
+def _flag(dest: str) -> str:
+    return "--" + dest.replace("_", "-")
+
+
+def _observe(args: argparse.Namespace, cfg: HilConfig) -> int:
+    """The log through the observer, streamed: the series to ``--series`` as it comes (a
+    file staged beside its target, moved into place with the other outputs)."""
+    outputs = checked_outputs(args, args.series)
+    source = rp.open_log(args.log, cfg)
+    total: int | None = getattr(source, "rows", None)  # a stroke log says; a CAN log not
+    staged = stage(Path(args.series)) if args.series else None
+    writer: SeriesWriter | None = None
+    try:
+        writer = None if staged is None else SeriesWriter(staged)
+        with BatchProgress.for_command(args, "hil replay", total) as progress:
+            run = rp.replay_log(
+                source,
+                cfg,
+                spark_efficiency=args.spark_efficiency,
+                intervention=(
+                    (args.intervention, args.intervention_scale) if args.intervention else None
+                ),
+                sinks=[] if writer is None else [writer],
+                keep=bool(args.plot),  # the figure needs every stroke
+                on_stroke=progress,
+            )
+        m = run.report
+        requested = total if total is not None else (m.strokes if run.complete else None)
+        data = mark_partial(m.to_json(), progress, requested)
+        note = progress.note(m.strokes, requested)
+        if writer is not None:
+            outputs.add(args.series, writer.move_to)
+        title = Path(args.log).name
+        commit(args, outputs, data, "plot_replay", run.observed, title=title, note=note, cfg=cfg)
+    finally:
+        if writer is not None:
+            writer.close()
+        if staged is not None:
+            discard(staged)  # (gone when committed: moved into place)
+    rms = "n/a" if m.rms_disturbance_mg is None else f"{m.rms_disturbance_mg:.2f}"
+    peak = "n/a" if m.max_disturbance_mg is None else f"{m.max_disturbance_mg:.2f}"
+    print(
+        f"{Path(args.log).name}: {m.strokes} strokes ({m.segments} segments, "
+        f"{m.strokes_invalid} invalid), {m.frames_rejected} frames rejected; "
+        f"disturbance rms {rms} mg, max {peak} mg"
+    )
+    se = m.spark_efficiency
+    if se is not None:
+        w = se.rms_disturbance_mg_without
+        without = "n/a" if w is None else f"{w:.2f}"
+        print(
+            f"  torque divided by the spark efficiency {se.channel} (mean "
+            f"{se.mean_efficiency or 0:.3f}, {se.strokes_retarded} strokes retarded, "
+            f"{se.strokes_unknown} unknown): disturbance rms {rms} mg, {without} mg without"
+        )
+    iv = m.intervention
+    if iv is not None:
+        corr = "n/a" if iv.correlation is None else f"{iv.correlation:.3f}"
+        print(
+            f"  against the intervention −({iv.channel}·{iv.scale_nm:g} − torque) / "
+            f"{iv.torque_per_air_nm_per_mg:.3f} N·m/mg: correlation {corr}, rms "
+            f"{iv.rms_disturbance_mg or 0:.1f} mg (estimate) vs "
+            f"{iv.rms_intervention_mg or 0:.1f} mg (intervention), {iv.strokes_used} strokes"
+        )
+    return progress.status("hil replay", m.strokes, requested)
