@@ -20,8 +20,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from ecu import identification  # its names load on first use: the fit only with --identify
 from ecu.errors import ConfigError, EcuDobError, one_line
-from ecu.identification.fit import IdentifyOptions, identify
 from ecu.report import Report
 from ecu.strokelog import StrokeLog
 from hil import stream as st
@@ -369,7 +369,9 @@ def _identified(
         t_s=collected.array("t_s").astype(float),
     )
     try:
-        rep = identify([data], options=IdentifyOptions(bootstrap=bootstrap))
+        rep = identification.identify(
+            [data], options=identification.IdentifyOptions(bootstrap=bootstrap)
+        )
     except EcuDobError as exc:
         return FleetIdentified(error=one_line(exc, 400))
     params = {p: float(rep.parameters[p]) for p in IDENTIFY_PARAMETERS if p in rep.parameters}
