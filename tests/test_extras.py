@@ -102,3 +102,15 @@ def test_a_missing_extra_is_one_line_naming_it(
     assert len(lines) == 1, done.stderr[-2000:]
     assert f"'{extra}' extra" in lines[0] and f"ecu-dob[{extra}]" in lines[0]
     assert not [p for p in tmp_path.iterdir() if p.suffix in (".png", ".parquet", ".json")]
+
+
+def test_the_extras_named_are_the_package_extras() -> None:
+    import tomllib
+
+    from ecu.extras import EXTRAS
+
+    extras = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"][
+        "optional-dependencies"
+    ]
+    assert set(EXTRAS) == set(extras) - {"all", "dev"}
+    assert extras["all"] == [f"ecu-dob[{','.join(EXTRAS)}]"]
